@@ -10,14 +10,32 @@ import cv2
 import numpy as np
 import pytest
 
-from lab import calibration as C
-from lab.camera import CameraModel, load_camera
+import dataclasses
 
-P2_TRUTH = {"width": 1920, "height": 1080, "fx": 1385.42, "fy": 1382.17, "cx": 963.58, "cy": 544.21,
-            "k1": 0.0524, "k2": -0.1241, "p1": -0.0008, "p2": 0.0013, "k3": 0.0895}
+from lab import calibration as C
+from lab import papers
+from lab.camera import CameraModel, load_camera
+from lab.params import ConfigError, load_config
+
+CFG = load_config(C.CalibrationConfig, None, section="calibration")
+P2_TRUTH = dict(CFG.truth)
 # a small camera keeps the tests fast; same distortion as P2's
 SMALL = {**P2_TRUTH, "width": 640, "height": 480, "fx": 560.0, "fy": 558.0, "cx": 321.3, "cy": 238.6}
-RENDER = {"distance_m": [0.45, 0.8], "tilt_deg": 35.0, "roll_deg": 25.0}
+RENDER = dataclasses.replace(CFG.render, distance_m=[0.45, 0.8])
+
+
+def test_params_truth_is_p2_table1():
+    for k in ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "width", "height"):
+        assert P2_TRUTH[k] == papers.P2_TABLE1_CALIBRATION[k], k
+
+
+def test_config_errors_name_the_key():
+    section = dataclasses.asdict(CFG)
+    with pytest.raises(ConfigError, match="unknown key 'render.blur'"):
+        load_config(C.CalibrationConfig, {**section, "render": {**section["render"], "blur": 1}}, section="calibration")
+    del section["n_views"]
+    with pytest.raises(ConfigError, match="missing key 'n_views'"):
+        load_config(C.CalibrationConfig, section, section="calibration")
 
 
 @pytest.fixture(scope="module")
@@ -46,20 +64,28 @@ def test_rendered_corners_detected_within_a_tenth_of_a_pixel(small_views):
     # no systematic offset (a half-pixel convention error would show here)
     bias = np.concatenate([C.match_corner_order(C.detect_corners(v.image, (9, 6)), v.corners) - v.corners for v in views]).mean(0)
     assert np.abs(bias).max() < 0.02
+    # the stage's metric gives the same figures
+    per_corner, summary = C.corner_detection_errors([(f"v{i}", v.image) for i, v in enumerate(views)], views,
+                                                    pattern=(9, 6))
+    assert np.allclose(np.sort(per_corner), np.sort(e))
+    assert summary["mean_px"] == pytest.approx(e.mean()) and summary["p99_px"] >= summary["mean_px"]
+    with pytest.raises(ValueError, match="2 photos for 1 rendered views"):
+        C.corner_detection_errors([("a", views[0].image)] * 2, views[:1], pattern=(9, 6))
 
 
 def test_renderer_is_deterministic():
     cam = CameraModel.from_params(SMALL)
-    a = C.render_views(cam, n_views=2, seed=3, render=RENDER, progress=False)
-    b = C.render_views(cam, n_views=2, seed=3, render=RENDER, progress=False)
-    c = C.render_views(cam, n_views=2, seed=4, render=RENDER, progress=False)
+    a = C.render_views(cam, pattern=(9, 6), square_mm=25.0, n_views=2, seed=3, render=RENDER, progress=False)
+    b = C.render_views(cam, pattern=(9, 6), square_mm=25.0, n_views=2, seed=3, render=RENDER, progress=False)
+    c = C.render_views(cam, pattern=(9, 6), square_mm=25.0, n_views=2, seed=4, render=RENDER, progress=False)
     assert all(np.array_equal(x.image, y.image) for x, y in zip(a, b))
     assert not np.array_equal(a[0].image, c[0].image)
 
 
 def test_recovers_known_intrinsics(small_views):
     cam, views = small_views
-    result = C.calibrate([(f"v{i}", v.image) for i, v in enumerate(views)], min_views=10, progress=False)
+    result = C.calibrate([(f"v{i}", v.image) for i, v in enumerate(views)], pattern=(9, 6), square_mm=25.0,
+                         min_views=10, progress=False)
     assert result.rms_px < 0.1
     rel = C.relative_errors(result.camera, cam)
     assert rel["fx"] < 0.002 and rel["fy"] < 0.002
@@ -71,8 +97,10 @@ def test_recovers_known_intrinsics(small_views):
 def test_p2_camera_full_resolution():
     """P2's 1920x1080 camera: the stage's targets, RMS <= 0.1 px and focal within 0.2 %."""
     cam = CameraModel.from_params(P2_TRUTH)
-    views = C.render_views(cam, n_views=12, seed=2022, render={"distance_m": [0.35, 0.7]}, progress=False)
-    result = C.calibrate([(f"v{i}", v.image) for i, v in enumerate(views)], progress=False)
+    views = C.render_views(cam, pattern=tuple(CFG.pattern), square_mm=CFG.square_mm, n_views=12, seed=2022,
+                           render=CFG.render, progress=False)
+    result = C.calibrate([(f"v{i}", v.image) for i, v in enumerate(views)], pattern=tuple(CFG.pattern),
+                         square_mm=CFG.square_mm, min_views=10, progress=False)
     rel = C.relative_errors(result.camera, cam)
     assert result.rms_px <= 0.1 and rel["fx"] <= 0.002 and rel["fy"] <= 0.002
 
@@ -88,7 +116,7 @@ def test_board_not_found_is_named_and_skipped(tmp_path, small_views):
     _cam, views = small_views
     _write_views(tmp_path / "photos", views, blank={3})
     with pytest.warns(UserWarning, match="view_03.png: no 9x6 chessboard found"):
-        result = C.calibrate_folder(tmp_path / "photos", progress=False)
+        result = C.calibrate_folder(tmp_path / "photos", pattern=(9, 6), square_mm=25.0, min_views=10, progress=False)
     assert result.skipped == ["view_03.png"]
     assert "view_03.png" not in result.views and len(result.views) == len(views) - 1
 
@@ -98,7 +126,7 @@ def test_too_few_views_is_an_error_that_names_them(tmp_path, small_views):
     _write_views(tmp_path / "photos", views[:11], blank={0, 5})
     with pytest.warns(UserWarning):
         with pytest.raises(C.CalibrationError, match=r"only 9 usable views \(need 10\).*view_00.png, view_05.png"):
-            C.calibrate_folder(tmp_path / "photos", progress=False)
+            C.calibrate_folder(tmp_path / "photos", pattern=(9, 6), square_mm=25.0, min_views=10, progress=False)
 
 
 def test_mixed_sizes_is_an_error_that_names_them(small_views):
@@ -106,7 +134,7 @@ def test_mixed_sizes_is_an_error_that_names_them(small_views):
     images = [(f"v{i}.png", v.image) for i, v in enumerate(views[:10])]
     images.append(("odd.png", cv2.resize(views[0].image, (320, 240))))
     with pytest.raises(C.CalibrationError, match=r"different sizes.*320x240: odd.png"):
-        C.calibrate(images, progress=False)
+        C.calibrate(images, pattern=(9, 6), square_mm=25.0, min_views=10, progress=False)
 
 
 def test_unreadable_image_is_named(tmp_path):

@@ -36,16 +36,61 @@ def test_pixel_to_ray_unit_and_principal_point(p2):
     assert rays[1, 0] < 0 and rays[1, 1] < 0
 
 
+D435I = {"fx": 612.41, "fy": 610.65, "cx": 314.25, "cy": 237.78, "width": 640, "height": 480}
+
+
 def test_backproject_pinhole_hand_case():
-    cam = C.d435i_camera()
+    cam = C.CameraModel.from_params(D435I)
+    assert cam.is_pinhole
     X = C.backproject_depth(cam, [[cam.cx + 0.1 * cam.fx, cam.cy - 0.2 * cam.fy]], 0.5)
     np.testing.assert_allclose(X[0], [0.05, -0.1, 0.5], atol=1e-12)
+    # the pinhole shortcut and OpenCV's undistortion agree
+    uv = np.array([[0.0, 0.0], [639.0, 479.0], [100.5, 300.25]])
+    with_cv = C.CameraModel(cam.K, np.array([0.0, 0.0, 0.0, 0.0, 1e-300]), cam.image_size)
+    np.testing.assert_allclose(C.backproject_depth(cam, uv, [0.4, 0.5, 0.6]),
+                               C.backproject_depth(with_cv, uv, [0.4, 0.5, 0.6]), atol=1e-12)
 
 
-def test_d435i_profile():
-    cam = C.d435i_camera()
+def test_as_camera_reads_every_form(tmp_path):
+    cam = C.as_camera(D435I)
     assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.image_size) == (612.41, 610.65, 314.25, 237.78, (640, 480))
-    assert C.d435i_camera({**C.D435I_PROFILE, "fx": 600.0}).fx == 600.0
+    assert C.as_camera(cam) is cam
+    path = C.save_camera(tmp_path / "camera.json", cam)
+    assert C.as_camera(path).fx == C.as_camera(str(path)).fx == 612.41
+    assert C.as_camera(cam.to_dict()).cy == 237.78
+    with pytest.raises(ValueError, match="missing height"):
+        C.as_camera({k: v for k, v in D435I.items() if k != "height"})
+    with pytest.raises(TypeError):
+        C.as_camera(612.41)
+
+
+def test_backproject_mask_and_depth_at():
+    cam = C.CameraModel.from_params(D435I)
+    depth = np.zeros((480, 640), np.uint16)
+    depth[240:243, 314:317] = 500
+    depth[241, 315] = 0  # a hole
+    mask = np.zeros((480, 640), bool)
+    mask[239:244, 313:318] = True
+    pts = C.backproject_mask(cam, depth, mask)
+    assert pts.shape == (8, 3) and np.allclose(pts[:, 2], 0.5)
+    np.testing.assert_allclose(pts[0], [(314 - 314.25) / 612.41 * 0.5, (240 - 237.78) / 610.65 * 0.5, 0.5])
+    assert C.depth_at(depth, (315, 241), half_window=1) == 0.5
+    assert np.isnan(C.depth_at(depth, (315, 241), half_window=0))          # the hole itself
+    assert np.isnan(C.depth_at(depth, (315, 241), half_window=1, depth_range_m=(0.6, 2.0)))
+    assert np.isnan(C.depth_at(depth, (700, 10), half_window=2)) and np.isnan(C.depth_at(depth, (np.nan, 1), half_window=2))
+    with pytest.raises(ValueError, match="mask shape"):
+        C.backproject_mask(cam, depth, mask[:10])
+
+
+def test_rigid_transform_accepts_rotation_vectors_and_near_rotations():
+    T = C.RigidTransform([0.0, 0.0, np.pi / 2], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(T.apply([1.0, 0.0, 0.0]), [0.0, 1.0, 0.0], atol=1e-12)
+    typed = np.round(C.rotation_matrix("z", 30.0), 5)  # four-decimal matrix from a YAML file
+    R = C.RigidTransform(typed, [0, 0, 0]).R
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    with pytest.raises(ValueError, match="NaN"):
+        C.RigidTransform(np.eye(3), [np.nan, 0, 0])
+    assert np.array_equal(C.RigidTransform.identity().matrix(), np.eye(4))
 
 
 def test_plane_hypothesis_yawed_camera_hand_case():
@@ -81,7 +126,7 @@ def test_rigid_transform_inverse_compose_params():
     np.testing.assert_allclose(A.t, [0.1, 0.0, -0.05])
     np.testing.assert_allclose(A.matrix()[:3, :3], A.R)
     with pytest.raises(ValueError, match="rotation"):
-        C.RigidTransform(np.diag([1.0, 1.0, -1.0]))
+        C.RigidTransform(np.diag([1.0, 1.0, -1.0]), np.zeros(3))
     with pytest.raises(ValueError, match="axis"):
         C.rotation_matrix("w", 1.0)
 

@@ -1,6 +1,6 @@
 """lab.localization: the plane hypothesis and RGB-D methods in simulation."""
 
-import copy
+import dataclasses
 
 import numpy as np
 import pandas as pd
@@ -9,11 +9,12 @@ import pytest
 from lab import camera as C
 from lab import localization as L
 from lab.config import load_params
+from lab.params import ConfigError, load_config
 
 
 @pytest.fixture(scope="module")
 def params():
-    return copy.deepcopy(load_params("localization"))
+    return load_config(L.LocalizationConfig, None, section="localization")
 
 
 @pytest.fixture(scope="module")
@@ -23,9 +24,8 @@ def truth():
 
 def _quiet(p, **errors):
     """params with every error source off, then ``errors`` switched on."""
-    p = copy.deepcopy(p)
-    p["errors"] = {k: False for k in p["errors"]} | errors
-    return p
+    off = {f.name: False for f in dataclasses.fields(p.errors)}
+    return dataclasses.replace(p, errors=L.ErrorSources(**(off | errors)))
 
 
 def test_exact_inputs_give_exact_plane_hypothesis(params, truth):
@@ -57,10 +57,10 @@ def test_closed_form_on_axis_hand_case():
 
 
 def test_seed_makes_stage_deterministic(params, truth):
-    p = copy.deepcopy(params)
-    p["n_targets"] = 8
-    p["sweep"] = {"repeats": 1, "distance_mm": [400, 600], "angle_deg": [0, 10], "off_plane_mm": [0, 20]}
-    p["errors"] = {**p["errors"], "calibration": False, "extrinsics": True}
+    p = dataclasses.replace(
+        params, n_targets=8,
+        sweep=L.SweepConfig(repeats=1, distance_mm=[400, 600], angle_deg=[0, 10], off_plane_mm=[0, 20]),
+        errors=dataclasses.replace(params.errors, calibration=False, extrinsics=True))
     cams = L.build_cameras(p, camera_truth=truth)
     a = L.stage_metrics(L.run_stage(p, cams, progress=False), p)
     b = L.stage_metrics(L.run_stage(p, cams, progress=False), p)
@@ -72,10 +72,9 @@ def test_seed_makes_stage_deterministic(params, truth):
 
 def test_p2_mean_error_reproduced_on_plane(params, truth):
     """Berries on the plane, params' pixel noise, exact calibration: mean within 1 mm of P2's 4.23."""
-    p = copy.deepcopy(params)
-    p["errors"] = {**p["errors"], "off_plane": False, "calibration": False}
+    p = dataclasses.replace(params, errors=dataclasses.replace(params.errors, off_plane=False, calibration=False))
     cams = L.build_cameras(p, camera_truth=truth)
-    tab = L.error_table(L.simulate(p, cams, seed=p["seed"], n=400), tolerance_mm=p["tolerance_mm"])
+    tab = L.error_table(L.simulate(p, cams, seed=p.seed, n=400), tolerance_mm=p.tolerance_mm)
     assert abs(tab.loc["plane_box_centre", "mean_mm"] - L.P2_TABLE2["mean_mm"]) < 1.0
 
 
@@ -97,7 +96,27 @@ def test_calibration_error_uses_recovered_camera(params, truth, tmp_path):
 
 
 def test_depth_noise_model():
-    assert L.depth_noise_sd_mm(1000.0, focal_px=800.0, baseline_mm=50.0, subpixel=0.08) == pytest.approx(2.0)
+    assert C.stereo_depth_sd(1000.0, focal_px=800.0, baseline=50.0, subpixel=0.08) == pytest.approx(2.0)
+    # one model in any unit: metres in, metres out
+    assert C.stereo_depth_sd(1.0, focal_px=800.0, baseline=0.05, subpixel=0.08) == pytest.approx(0.002)
+
+
+def test_config_rejects_unknown_and_missing_keys():
+    section = load_params("localization")
+    with pytest.raises(ConfigError, match="unknown key 'errors.lens'"):
+        load_config(L.LocalizationConfig, {**section, "errors": {**section["errors"], "lens": True}}, section="localization")
+    with pytest.raises(ConfigError, match="missing key 'tolerance_mm'"):
+        load_config(L.LocalizationConfig, {k: v for k, v in section.items() if k != "tolerance_mm"}, section="localization")
+    bad = load_config(L.LocalizationConfig, {**section, "plane_camera": "phone"}, section="localization")
+    with pytest.raises(ValueError, match="plane_camera"):
+        L.build_cameras(bad, camera_truth=load_params("calibration")["truth"])
+
+
+def test_p2_figures_come_from_lab_papers():
+    from lab import papers
+
+    assert L.P2_TABLE2["mean_mm"] == papers.P2_TABLE2_LOCALIZATION_MM["mean"] == 4.23
+    assert L.P2_TABLE4["n_success"] == 46 and L.P2_TABLE4["success_rate"] == pytest.approx(0.92)
 
 
 def test_error_table_and_crossover():
@@ -111,16 +130,15 @@ def test_error_table_and_crossover():
 
 
 def test_sweep_shapes_and_plots(params, truth, tmp_path):
-    p = _quiet(params, pixel_noise=True)
-    p["n_targets"] = 5
+    p = dataclasses.replace(_quiet(params, pixel_noise=True), n_targets=5)
     cams = L.build_cameras(p, camera_truth=truth)
-    sw = L.sweep(p, cams, "off_plane_mm", [0.0, 30.0], seed=0)
+    sw = L.sweep(p, cams, "off_plane_mm", [0.0, 30.0], seed=0, repeats=1)
     assert len(sw) == 2 * len(L.METHODS)
     wide = L.sweep_wide(sw)
     assert list(wide.columns) == ["off_plane_mm", *L.METHODS]
     a = wide.set_index("off_plane_mm")["plane_box_centre"]
     assert a[30.0] > a[0.0] + 20.0
     with pytest.raises(ValueError, match="cannot sweep"):
-        L.sweep(p, cams, "radius_mm", [1.0], seed=0)
+        L.sweep(p, cams, "radius_mm", [1.0], seed=0, repeats=1)
     paths = L.write_plots({"sweeps": {"off_plane_mm": sw}}, tmp_path / "plots")
     assert pd.read_csv(paths[0]).shape == (2, 5)

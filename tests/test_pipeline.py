@@ -12,10 +12,10 @@ from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 from lab import config, io, pipeline, report
 
 
-def _notebook(path, *, body="assert x > 0\nprint('x is', x)"):
+def _notebook(path, *, body="assert params['x'] > 0\nprint('x is', params['x'])"):
     nb = new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    params = new_code_cell("x = 1")
+    params = new_code_cell("params = None")
     params.metadata["tags"] = ["parameters"]
     nb.cells = [new_markdown_cell("# A stage\n$a^2$"), params, new_code_cell(body)]
     nbformat.write(nb, str(path))
@@ -23,7 +23,7 @@ def _notebook(path, *, body="assert x > 0\nprint('x is', x)"):
 
 
 def test_run_notebook_injects_parameters_and_renders_offline_html(tmp_path):
-    nb = _notebook(tmp_path / "stage.ipynb", body="import matplotlib\nmatplotlib.use('Agg')\nprint('x is', x)")
+    nb = _notebook(tmp_path / "stage.ipynb", body="import matplotlib\nmatplotlib.use('Agg')\nprint('x is', params['x'])")
     html = tmp_path / "out" / "stage.html"
     executed = tmp_path / "out" / "stage.ipynb"
     pipeline.run_notebook(nb, html, parameters={"x": 41}, executed=executed, progress=False)
@@ -38,7 +38,7 @@ def test_run_notebook_injects_parameters_and_renders_offline_html(tmp_path):
 
 def test_metrics_get_the_machine_stamped(tmp_path, monkeypatch):
     monkeypatch.setenv("LAB_ROOT", str(tmp_path))
-    body = "import json, pathlib\npathlib.Path(metrics).write_text(json.dumps({'v': x}))"
+    body = "import json, pathlib\npathlib.Path(params['metrics']).write_text(json.dumps({'v': params['x']}))"
     nb = _notebook(tmp_path / "stage.ipynb", body=body)
     pipeline.run_notebook(nb, tmp_path / "stage.html", parameters={"x": 3, "metrics": "m.json"}, progress=False)
     m = json.loads((tmp_path / "m.json").read_text())
@@ -53,19 +53,31 @@ def test_failing_notebook_leaves_no_report(tmp_path):
     assert not html.exists() and not list(tmp_path.glob(".stage.html*"))
 
 
-def test_every_stage_notebook_has_a_parameters_cell_matching_params_yaml(project_root):
-    params = config.load_params(path=project_root / "params.yaml")
+def test_every_stage_notebook_takes_its_section_as_one_params_variable(project_root):
+    """One source for every value: the parameters cell holds `params = None` and nothing else;
+    the notebook validates the injected section against its module's schema."""
     for nb_path in sorted((project_root / "notebooks").glob("*.ipynb")):
         nb = nbformat.read(str(nb_path), as_version=4)
         tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
         assert len(tagged) == 1, f"{nb_path.name}: needs exactly one cell tagged 'parameters'"
         assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), f"{nb_path.name}: committed with outputs"
-        # the section that dvc.yaml injects must only hold keys the notebook declares
+        code = [ln for ln in tagged[0].source.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        assert code == ["params = None"], f"{nb_path.name}: the parameters cell must be `params = None`, got {code}"
         section = _section_for(project_root, nb_path.name)
-        if section:
-            declared = set(re.findall(r"^(\w+)\s*=", tagged[0].source, flags=re.M))
-            missing = set(params[section]) - declared
-            assert not missing, f"{nb_path.name}: params.yaml[{section}] keys not in its parameters cell: {missing}"
+        assert section, f"{nb_path.name}: no dvc.yaml stage runs it with --section"
+        body = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
+        assert re.search(rf"load_config\(\s*[\w.]+,\s*params,\s*section=\"{section}\"\)", body), (
+            f"{nb_path.name}: does not validate its section with load_config(<Schema>, params, section=\"{section}\")")
+
+
+def test_run_notebook_refuses_an_override_of_an_unknown_key(tmp_path, monkeypatch):
+    (tmp_path / "params.yaml").write_text("stage: {x: 1}\n")
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    monkeypatch.setenv("LAB_ROOT", str(tmp_path))
+    nb = _notebook(tmp_path / "stage.ipynb")
+    with pytest.raises(KeyError, match="section 'stage' has no key 'y'"):
+        pipeline.run_notebook(nb, tmp_path / "stage.html", section="stage", parameters={"y": 2}, progress=False)
+    assert not (tmp_path / "stage.html").exists()
 
 
 def _section_for(root, notebook_name):
@@ -142,7 +154,7 @@ def test_cli_help_lists_every_command(project_root):
 
     out = subprocess.run([sys.executable, "-m", "lab", "--help"], capture_output=True, text=True, cwd=project_root)
     assert out.returncode == 0
-    for cmd in ("calibrate", "convert", "detect", "serve", "run-notebook", "index"):
+    for cmd in ("calibrate", "convert", "detect", "serve", "run-notebook", "index", "deps"):
         assert cmd in out.stdout
     bad = subprocess.run([sys.executable, "-m", "lab", "nope"], capture_output=True, text=True, cwd=project_root)
     assert bad.returncode == 2 and "unknown command 'nope'" in bad.stderr

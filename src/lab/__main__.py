@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("lab.robot", "serve picking targets to a UR arm over XML-RPC"),
     "run-notebook": ("lab.pipeline", "execute a stage notebook with papermill and render its HTML report"),
     "index": ("lab.report", "write reports/index.html linking every stage report"),
+    "deps": ("lab.deps", "list the src/lab files a stage notebook imports (its dvc.yaml deps)"),
 }
 
 

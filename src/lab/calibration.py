@@ -34,8 +34,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .camera import CameraModel, save_camera
+from .params import MISSING
 
 __all__ = [
+    "CalibrationConfig",
+    "RenderConfig",
     "CalibrationError",
     "CalibrationResult",
     "RenderedView",
@@ -48,6 +51,7 @@ __all__ = [
     "calibrate_folder",
     "relative_errors",
     "match_corner_order",
+    "corner_detection_errors",
 ]
 
 log = logging.getLogger(__name__)
@@ -57,6 +61,36 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 class CalibrationError(ValueError):
     """The photos cannot give a calibration (too few boards, mixed sizes...)."""
+
+
+@dataclass
+class RenderConfig:
+    """params.yaml ``calibration.render``: how the synthetic photos are taken."""
+
+    distance_m: list[float] = MISSING      # board centre distance from the camera [min, max]
+    tilt_deg: float = MISSING              # max rotation about the board's x and y axes
+    roll_deg: float = MISSING              # max rotation about the optical axis
+    blur_sigma_px: list[float] = MISSING   # Gaussian optical blur [min, max], drawn per view
+    noise_sigma: float = MISSING           # sensor noise, grey levels
+    gain: list[float] = MISSING            # global exposure [min, max], drawn per view
+    vignetting: float = MISSING            # brightness fall-off at the image corners
+
+
+@dataclass
+class CalibrationConfig:
+    """params.yaml ``calibration``: the schema of the calibration stage (see there for values)."""
+
+    seed: int = MISSING
+    images: str = MISSING                  # "synthetic" or a folder of real photos
+    out_images: str = MISSING
+    out_camera: str = MISSING
+    metrics: str = MISSING
+    pattern: list[int] = MISSING           # inner corners (columns, rows)
+    square_mm: float = MISSING
+    n_views: int = MISSING
+    min_views: int = MISSING
+    truth: dict[str, float] = MISSING      # the camera the synthetic photos are rendered with
+    render: RenderConfig = MISSING
 
 
 # --------------------------------------------------------------------------- board
@@ -112,11 +146,12 @@ def _board_texture(pattern: tuple[int, int], px_per_square: int, margin_squares:
     return tex
 
 
-def _random_pose(rng: np.random.Generator, camera: CameraModel, objp: np.ndarray, extent: np.ndarray, render: dict):
+def _random_pose(rng: np.random.Generator, camera: CameraModel, objp: np.ndarray, extent: np.ndarray,
+                 render: RenderConfig):
     """Draw a board pose whose board (with margin) lies fully inside the image."""
     w, h = camera.image_size
-    dmin, dmax = render.get("distance_m", (0.35, 0.7))
-    tilt, roll = np.radians(render.get("tilt_deg", 35.0)), np.radians(render.get("roll_deg", 25.0))
+    dmin, dmax = render.distance_m
+    tilt, roll = np.radians(render.tilt_deg), np.radians(render.roll_deg)
     centre = objp[:, :2].mean(axis=0)
     for _ in range(1000):
         ang = np.array([rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt), rng.uniform(-roll, roll)])
@@ -143,7 +178,7 @@ def render_view(
     pattern: tuple[int, int],
     square_mm: float,
     rng: np.random.Generator,
-    render: dict | None = None,
+    render: RenderConfig,
     grid: np.ndarray | None = None,
 ) -> RenderedView:
     """Render one photo of the board at pose (rvec, tvec) through ``camera``.
@@ -152,7 +187,6 @@ def render_view(
     the board's texture is sampled there (8x supersampled, box filtered), so the picture
     is the distorted view a real lens would give. Then blur, exposure, vignetting, noise.
     """
-    render = render or {}
     grid = _normalized_grid(camera) if grid is None else grid
     h, w = grid.shape[:2]
     square = square_mm / 1000.0
@@ -178,15 +212,15 @@ def render_view(
         tex = cv2.GaussianBlur(tex, (0, 0), sigmaX=k)
     img = cv2.remap(tex, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.55)
     img = img * 0.8 + 0.1  # black is not 0, white not 1: printed paper under light
-    sigma = rng.uniform(*render.get("blur_sigma_px", (0.5, 1.1)))
+    sigma = rng.uniform(*render.blur_sigma_px)
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=sigma)
-    gain = rng.uniform(*render.get("gain", (0.6, 1.25)))
+    gain = rng.uniform(*render.gain)
     yy, xx = np.mgrid[0:h, 0:w]
     r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
     direction = rng.uniform(-1, 1, size=2)
-    light = 1.0 - render.get("vignetting", 0.25) * r2 + 0.1 * (direction[0] * (xx / w - 0.5) + direction[1] * (yy / h - 0.5))
+    light = 1.0 - render.vignetting * r2 + 0.1 * (direction[0] * (xx / w - 0.5) + direction[1] * (yy / h - 0.5))
     img = img * gain * light * 255.0
-    img = img + rng.normal(0.0, render.get("noise_sigma", 2.0), size=img.shape)
+    img = img + rng.normal(0.0, render.noise_sigma, size=img.shape)
     image = np.clip(np.round(img), 0, 255).astype(np.uint8)
     corners, _ = cv2.projectPoints(board_points(pattern, square_mm), np.asarray(rvec, float), t, camera.K, camera.dist)
     return RenderedView(image=image, rvec=np.asarray(rvec, float), tvec=t, corners=corners.reshape(-1, 2))
@@ -195,15 +229,14 @@ def render_view(
 def render_views(
     camera: CameraModel,
     *,
-    pattern: tuple[int, int] = (9, 6),
-    square_mm: float = 25.0,
-    n_views: int = 25,
-    seed: int = 0,
-    render: dict | None = None,
+    pattern: tuple[int, int],
+    square_mm: float,
+    n_views: int,
+    seed: int,
+    render: RenderConfig,
     progress: bool = True,
 ) -> list[RenderedView]:
     """Render ``n_views`` synthetic chessboard photos of ``camera`` at random poses."""
-    render = render or {}
     rng = np.random.default_rng(seed)
     grid = _normalized_grid(camera)
     cols, rows = pattern
@@ -274,8 +307,8 @@ class CalibrationResult:
     skipped: list[str]
     corners: list[np.ndarray] = field(repr=False)       # detected, per view, (N, 2)
     reprojected: list[np.ndarray] = field(repr=False)   # reprojected, per view, (N, 2)
-    pattern: tuple[int, int] = (9, 6)
-    square_mm: float = 25.0
+    pattern: tuple[int, int]
+    square_mm: float
 
     def to_dict(self) -> dict:
         return {
@@ -298,9 +331,9 @@ class CalibrationResult:
 def calibrate(
     images: Sequence[tuple[str, np.ndarray]],
     *,
-    pattern: tuple[int, int] = (9, 6),
-    square_mm: float = 25.0,
-    min_views: int = 10,
+    pattern: tuple[int, int],
+    square_mm: float,
+    min_views: int,
     progress: bool = True,
 ) -> CalibrationResult:
     """Detect corners in named grey images and calibrate with OpenCV.
@@ -353,6 +386,26 @@ def calibrate_folder(folder: str | os.PathLike, **kwargs) -> CalibrationResult:
     return calibrate(read_images(folder), **kwargs)
 
 
+def corner_detection_errors(photos: Sequence[tuple[str, np.ndarray]], views: Sequence[RenderedView], *,
+                            pattern: tuple[int, int]) -> tuple[np.ndarray, dict[str, float]]:
+    """How far the detected corners lie from the true ones, on rendered photos.
+
+    photos : (name, image) as :func:`read_images` gives them, in the order of ``views``.
+    Returns (per-corner error (N,) px, {mean_px, rmse_px, p99_px}); boards not found are left out.
+    """
+    if len(photos) != len(views):
+        raise ValueError(f"{len(photos)} photos for {len(views)} rendered views")
+    errs = []
+    for (_name, img), v in zip(photos, views):
+        found = detect_corners(img, pattern)
+        if found is not None:
+            errs.append(match_corner_order(found, v.corners) - v.corners)
+    if not errs:
+        raise CalibrationError("no board was found in any rendered photo")
+    e = np.linalg.norm(np.concatenate(errs), axis=1)
+    return e, {"mean_px": float(e.mean()), "rmse_px": float(np.sqrt((e**2).mean())), "p99_px": float(np.percentile(e, 99))}
+
+
 def relative_errors(recovered: CameraModel, truth: CameraModel) -> dict[str, float]:
     """Relative error of fx, fy, cx, cy of ``recovered`` against ``truth`` (fractions)."""
     return {k: abs(getattr(recovered, k) - getattr(truth, k)) / abs(getattr(truth, k)) for k in ("fx", "fy", "cx", "cy")}
@@ -369,19 +422,25 @@ def _pattern(text: str) -> tuple[int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--images", required=True, help="folder of chessboard photos")
-    parser.add_argument("--pattern", type=_pattern, default=(9, 6), help="inner corners, COLSxROWS (default 9x6)")
-    parser.add_argument("--square-mm", type=float, default=25.0, help="side of one square in mm (default 25)")
-    parser.add_argument("--min-views", type=int, default=10, help="fewest usable photos (default 10)")
+    parser.add_argument("--pattern", type=_pattern, help="inner corners, COLSxROWS (default: params.yaml calibration.pattern)")
+    parser.add_argument("--square-mm", type=float, help="side of one square in mm (default: calibration.square_mm)")
+    parser.add_argument("--min-views", type=int, help="fewest usable photos (default: calibration.min_views)")
     parser.add_argument("--out", required=True, help="camera.json to write")
 
 
 def main(args: argparse.Namespace) -> int:
+    from .params import load_config
+
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    cfg = load_config(CalibrationConfig, None, section="calibration")
+    pattern = args.pattern or tuple(cfg.pattern)
+    square_mm = cfg.square_mm if args.square_mm is None else args.square_mm
+    min_views = cfg.min_views if args.min_views is None else args.min_views
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            result = calibrate_folder(args.images, pattern=args.pattern, square_mm=args.square_mm,
-                                      min_views=args.min_views, progress=False)
+            result = calibrate_folder(args.images, pattern=pattern, square_mm=square_mm,
+                                      min_views=min_views, progress=False)
         except CalibrationError as exc:
             for w in caught:
                 print(f"warning: {w.message}", file=sys.stderr)

@@ -14,11 +14,12 @@ coordinates to robot-base coordinates, ``X_base = R @ X_cam + t`` (P2's Eq. 4 wi
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .io import read_json, write_json
 
@@ -26,22 +27,22 @@ __all__ = [
     "CameraModel",
     "load_camera",
     "save_camera",
-    "D435I_PROFILE",
-    "d435i_camera",
+    "as_camera",
     "RigidTransform",
     "rotation_matrix",
     "pixel_to_ray",
     "project",
     "backproject_depth",
-    "backproject",
+    "backproject_mask",
+    "depth_at",
+    "stereo_depth_sd",
     "ray_plane_intersect",
     "plane_hypothesis",
 ]
 
-#: The synthetic Dataset-1 camera (an Intel RealSense D435i colour stream at 640x480),
-#: the same numbers as ``params.yaml`` ``synth.camera``; pass that section to
-#: :func:`d435i_camera` to follow params.
-D435I_PROFILE: dict = {"fx": 612.41, "fy": 610.65, "cx": 314.25, "cy": 237.78, "width": 640, "height": 480}
+#: a rotation typed by hand (YAML, 4 decimals) is accepted this far from orthonormal and
+#: then replaced by the nearest true rotation
+_ROTATION_ATOL = 1e-4
 
 #: Termination criteria for :func:`cv2.undistortPoints`: iterate to convergence instead
 #: of OpenCV's fixed 5 iterations (which leave a visible error at the image corners).
@@ -56,8 +57,8 @@ class CameraModel:
     """
 
     K: np.ndarray
-    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
-    image_size: tuple[int, int] = (640, 480)
+    dist: np.ndarray
+    image_size: tuple[int, int]
 
     def __post_init__(self):
         K = np.asarray(self.K, dtype=float)
@@ -87,11 +88,24 @@ class CameraModel:
         return float(self.K[1, 2])
 
     @classmethod
-    def from_params(cls, p: dict) -> "CameraModel":
-        """From a params dict with fx, fy, cx, cy, width, height and optional k1 k2 p1 p2 k3."""
-        K = np.array([[p["fx"], 0.0, p["cx"]], [0.0, p["fy"], p["cy"]], [0.0, 0.0, 1.0]])
-        dist = [p.get(k, 0.0) for k in ("k1", "k2", "p1", "p2", "k3")]
+    def from_params(cls, p) -> "CameraModel":
+        """From a params mapping with fx, fy, cx, cy, width, height and optional k1 k2 p1 p2 k3
+        (absent distortion terms are zero: a pinhole).
+
+        >>> CameraModel.from_params({"fx": 600, "fy": 600, "cx": 320, "cy": 240, "width": 640, "height": 480}).cx
+        320.0
+        """
+        missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in p]
+        if missing:
+            raise ValueError(f"camera: missing {', '.join(missing)} (need fx fy cx cy width height)")
+        K = np.array([[p["fx"], 0.0, p["cx"]], [0.0, p["fy"], p["cy"]], [0.0, 0.0, 1.0]], dtype=float)
+        dist = [p.get(k) or 0.0 for k in ("k1", "k2", "p1", "p2", "k3")]
         return cls(K=K, dist=np.array(dist, dtype=float), image_size=(p["width"], p["height"]))
+
+    @property
+    def is_pinhole(self) -> bool:
+        """True when every distortion term is zero."""
+        return not np.any(self.dist)
 
     def to_dict(self) -> dict:
         return {
@@ -123,14 +137,29 @@ def save_camera(path: str | os.PathLike, camera: CameraModel, **extra) -> Path:
     return write_json(path, {**camera.to_dict(), **extra})
 
 
-def d435i_camera(params: dict | None = None) -> CameraModel:
-    """The D435i colour camera: ``params`` (fx, fy, cx, cy, width, height[, k1..k3]) or
-    :data:`D435I_PROFILE` when None.
+def as_camera(spec) -> CameraModel:
+    """The one reader of intrinsics, whatever form they come in.
 
-    >>> d435i_camera().fx
-    612.41
+    spec : a :class:`CameraModel`; a path to a ``camera.json`` (str or Path); a mapping with
+    ``K``, ``dist``, ``image_size`` (a camera.json's content, e.g. in a ``_truth.json``) or
+    with ``fx fy cx cy width height [k1 k2 p1 p2 k3]`` (params.yaml).
+
+    >>> as_camera({"fx": 612.41, "fy": 610.65, "cx": 314.25, "cy": 237.78, "width": 640, "height": 480}).fy
+    610.65
     """
-    return CameraModel.from_params(D435I_PROFILE if params is None else params)
+    if isinstance(spec, CameraModel):
+        return spec
+    if isinstance(spec, (str, os.PathLike)):
+        return load_camera(spec)
+    if hasattr(spec, "keys"):
+        if "K" in spec:
+            size = spec.get("image_size") or (spec.get("width"), spec.get("height"))
+            if size is None or None in tuple(size):
+                raise ValueError("camera: a K matrix needs image_size (or width and height)")
+            return CameraModel(K=np.asarray(spec["K"], float), dist=np.asarray(spec.get("dist") or np.zeros(5), float),
+                               image_size=tuple(size))
+        return CameraModel.from_params(spec)
+    raise TypeError(f"camera: cannot read intrinsics from a {type(spec).__name__}")
 
 
 # --------------------------------------------------------------------------- transforms
@@ -142,15 +171,9 @@ def rotation_matrix(axis: str, angle_deg: float) -> np.ndarray:
     >>> np.round(rotation_matrix("z", 90) @ [1.0, 0.0, 0.0], 12).tolist()
     [0.0, 1.0, 0.0]
     """
-    a = np.deg2rad(float(angle_deg))
-    c, s = np.cos(a), np.sin(a)
-    if axis == "x":
-        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-    if axis == "y":
-        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    if axis == "z":
-        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    raise ValueError(f"axis must be 'x', 'y' or 'z', got {axis!r}")
+    if axis not in ("x", "y", "z"):
+        raise ValueError(f"axis must be 'x', 'y' or 'z', got {axis!r}")
+    return Rotation.from_euler(axis, float(angle_deg), degrees=True).as_matrix()
 
 
 @dataclass(frozen=True)
@@ -164,28 +187,38 @@ class RigidTransform:
     [0.2, 0.0, 0.0]
     """
 
-    R: np.ndarray = field(default_factory=lambda: np.eye(3))
-    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    R: np.ndarray
+    t: np.ndarray
 
     def __post_init__(self):
         R = np.asarray(self.R, dtype=float)
         t = np.asarray(self.t, dtype=float).ravel()
+        if R.shape == (3,):  # a rotation vector (axis * angle, radians)
+            R = Rotation.from_rotvec(R).as_matrix()
         if R.shape != (3, 3) or t.shape != (3,):
-            raise ValueError(f"R must be 3x3 and t 3-vector, got {R.shape} and {t.shape}")
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
-            raise ValueError("R is not a rotation matrix")
+            raise ValueError(f"R must be 3x3 (or a rotation vector of 3) and t a 3-vector, got {R.shape} and {t.shape}")
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+            raise ValueError("R or t holds NaN or infinite values")
+        if not np.allclose(R @ R.T, np.eye(3), rtol=0.0, atol=_ROTATION_ATOL) or np.linalg.det(R) < 0:
+            raise ValueError("R is not a rotation matrix (R R^T != I or det(R) < 0)")
+        if not np.allclose(R @ R.T, np.eye(3), rtol=0.0, atol=1e-12):
+            u, _, vt = np.linalg.svd(R)  # the nearest rotation (orthogonal Procrustes)
+            R = u @ vt
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", t)
 
     @classmethod
-    def from_params(cls, p: dict) -> "RigidTransform":
+    def identity(cls) -> "RigidTransform":
+        return cls(np.eye(3), np.zeros(3))
+
+    @classmethod
+    def from_params(cls, p) -> "RigidTransform":
         """From ``{rotation_deg: [rx, ry, rz], translation_mm: [x, y, z]}``.
 
-        The rotation is ``Rz @ Ry @ Rx`` (x first), in degrees; either key may be absent.
+        The rotation is ``Rz @ Ry @ Rx`` (x first, extrinsic ``xyz`` Euler angles), degrees.
         """
-        rx, ry, rz = p.get("rotation_deg", [0.0, 0.0, 0.0])
-        R = rotation_matrix("z", rz) @ rotation_matrix("y", ry) @ rotation_matrix("x", rx)
-        return cls(R, np.asarray(p.get("translation_mm", [0.0, 0.0, 0.0]), dtype=float) / 1000.0)
+        R = Rotation.from_euler("xyz", p["rotation_deg"], degrees=True).as_matrix()
+        return cls(R, np.asarray(p["translation_mm"], dtype=float) / 1000.0)
 
     def apply(self, points: np.ndarray) -> np.ndarray:
         """points : (..., 3) metres in the source frame -> (..., 3) in the target frame."""
@@ -259,13 +292,73 @@ def backproject_depth(camera: CameraModel, points, depth) -> np.ndarray:
     camera reports, not the range) -> (N, 3) metres. ``X = Z * [x', y', 1]`` with
     ``(x', y')`` the undistorted normalised coordinates.
     """
-    rays = pixel_to_ray(camera, points)
-    z = np.broadcast_to(np.asarray(depth, dtype=float), (len(rays),))
-    return rays / rays[:, 2:3] * z[:, None]
+    pts = _as_points2(points)
+    z = np.broadcast_to(np.asarray(depth, dtype=float).ravel() if np.ndim(depth) else float(depth), (len(pts),))
+    if camera.is_pinhole:
+        x = (pts[:, 0] - camera.cx) / camera.fx * z
+        y = (pts[:, 1] - camera.cy) / camera.fy * z
+        return np.stack([x, y, z.astype(float)], axis=1)
+    out = np.full((len(pts), 3), np.nan)
+    ok = np.all(np.isfinite(pts), axis=1)
+    rays = pixel_to_ray(camera, pts[ok])
+    out[ok] = rays / rays[:, 2:3] * z[ok, None]
+    return out
 
 
-#: alias of :func:`backproject_depth` (the name ``lab.robot`` looks for)
-backproject = backproject_depth
+def backproject_mask(camera: CameraModel, depth, mask, *, depth_scale: float = 0.001) -> np.ndarray:
+    """The point cloud of the masked pixels that hold depth.
+
+    depth : (H, W) array (uint16 mm for the default ``depth_scale``; 0 = hole);
+    mask : (H, W) bool -> (N, 3) metres, camera frame, in row-major pixel order.
+    """
+    depth = np.asarray(depth)
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != depth.shape[:2]:
+        raise ValueError(f"mask shape {mask.shape} differs from depth shape {depth.shape[:2]}")
+    v, u = np.nonzero(mask & (depth > 0))
+    z = depth[v, u].astype(np.float64) * depth_scale
+    return backproject_depth(camera, np.stack([u, v], axis=1).astype(float), z)
+
+
+def depth_at(depth, uv, *, half_window: int, depth_range_m=None, depth_scale: float = 0.001) -> float:
+    """Depth (m) at pixel ``uv``: the median of the valid pixels in a (2w+1)^2 window.
+
+    depth : (H, W) array (uint16 mm for the default ``depth_scale``; 0 = hole); uv : (u, v)
+    pixels. Valid: finite, > 0 and, with ``depth_range_m = (lo, hi)``, inside it. NaN when
+    no pixel is valid or ``uv`` is not finite / outside the image.
+
+    >>> d = np.zeros((10, 10), np.uint16); d[4:7, 4:7] = 500
+    >>> depth_at(d, (5, 5), half_window=2)
+    0.5
+    """
+    u, v = float(uv[0]), float(uv[1])
+    if not (np.isfinite(u) and np.isfinite(v)):
+        return float("nan")
+    h, w = depth.shape[:2]
+    iu, iv = int(round(u)), int(round(v))
+    if not (0 <= iu < w and 0 <= iv < h):
+        return float("nan")
+    k = max(int(half_window), 0)
+    patch = np.asarray(depth[max(iv - k, 0): iv + k + 1, max(iu - k, 0): iu + k + 1], dtype=float) * depth_scale
+    ok = np.isfinite(patch) & (patch > 0)
+    if depth_range_m is not None:
+        lo, hi = depth_range_m
+        ok &= (patch >= lo) & (patch <= hi)
+    return float(np.median(patch[ok])) if ok.any() else float("nan")
+
+
+def stereo_depth_sd(z, *, focal_px: float, baseline: float, subpixel: float):
+    """RMS depth error of an active stereo camera (D400 series): ``sigma_z = z^2 s / (f B)``.
+
+    z and ``baseline`` in one unit (m or mm); the result is in that unit. ``focal_px`` the
+    depth focal length in pixels, ``subpixel`` the disparity RMS in pixels (Intel, "Tuning
+    depth cameras for best performance").
+
+    >>> round(float(stereo_depth_sd(500.0, focal_px=612.41, baseline=50.0, subpixel=0.08)), 4)
+    0.6532
+    """
+    z = np.asarray(z, dtype=float)
+    return z**2 * subpixel / (focal_px * baseline)
 
 
 def ray_plane_intersect(origins, directions, plane_point, plane_normal) -> np.ndarray:

@@ -33,7 +33,9 @@ camera frame as OpenCV. Public results are in millimetres.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any, Optional
 
 import numpy as np
 import pandas as pd
@@ -43,22 +45,24 @@ from .camera import (
     CameraModel,
     RigidTransform,
     backproject_depth,
-    d435i_camera,
     load_camera,
     pixel_to_ray,
     plane_hypothesis,
     project,
     rotation_matrix,
+    stereo_depth_sd,
 )
+from .papers import P2_TABLE2_LOCALIZATION_MM, P2_TABLE4_ROBOT_MM
+from .params import MISSING
 
 __all__ = [
+    "LocalizationConfig",
     "METHODS",
     "P2_TABLE2",
     "P2_TABLE4",
     "Cameras",
     "build_cameras",
     "camera_pose",
-    "depth_noise_sd_mm",
     "plane_error_closed_form",
     "simulate",
     "error_table",
@@ -72,9 +76,89 @@ __all__ = [
 ]
 
 METHODS = ("plane_box_centre", "plane_picking_point", "rgbd_mask_median", "rgbd_picking_point")
-#: P2's Table 2 (vision only) and Table 4 (the arm moved to the target), millimetres.
-P2_TABLE2 = {"mean_mm": 4.23, "std_mm": 1.85, "max_mm": 8.42, "min_mm": 0.91, "n": 50}
-P2_TABLE4 = {"mean_mm": 4.87, "max_mm": 9.14, "n_success": 46, "n": 50, "success_rate": 46 / 50}
+#: P2's Table 2 (vision only) and Table 4 (the arm at the target), :mod:`lab.papers`, in this stage's names
+P2_TABLE2 = {"mean_mm": P2_TABLE2_LOCALIZATION_MM["mean"], "std_mm": P2_TABLE2_LOCALIZATION_MM["std"],
+             "max_mm": P2_TABLE2_LOCALIZATION_MM["max"], "min_mm": P2_TABLE2_LOCALIZATION_MM["min"],
+             "n": P2_TABLE2_LOCALIZATION_MM["n_points"]}
+_SUCCESS, _TRIALS = P2_TABLE4_ROBOT_MM["successful_trials"]
+P2_TABLE4 = {"mean_mm": P2_TABLE4_ROBOT_MM["mean_positioning_error"], "max_mm": P2_TABLE4_ROBOT_MM["max_deviation"],
+             "n_success": _SUCCESS, "n": _TRIALS, "success_rate": _SUCCESS / _TRIALS}
+
+
+@dataclass
+class ErrorSources:
+    """params.yaml ``localization.errors``: each error source on or off."""
+
+    pixel_noise: bool = MISSING
+    calibration: bool = MISSING
+    off_plane: bool = MISSING
+    depth_noise: bool = MISSING
+    extrinsics: bool = MISSING
+
+
+@dataclass
+class MountConfig:
+    """The camera centre in the robot base (mm) and an extra rotation (deg, x then y then z)."""
+
+    translation_mm: list[float] = MISSING
+    rotation_deg: list[float] = MISSING
+
+
+@dataclass
+class BerryConfig:
+    radius_mm: list[float] = MISSING
+    stem_gap_mm: float = MISSING
+    stem_above_mm: float = MISSING
+    stem_radius_mm: float = MISSING
+    background_mm: float = MISSING
+
+
+@dataclass
+class DepthConfig:
+    """The D435i reading: ``sigma_z = z^2 s / (f B)`` then quantisation; focal_px None = the colour fx."""
+
+    subpixel: float = MISSING
+    baseline_mm: float = MISSING
+    quant_mm: float = MISSING
+    focal_px: Optional[float] = MISSING
+
+
+@dataclass
+class SweepConfig:
+    repeats: int = MISSING
+    distance_mm: list[float] = MISSING
+    angle_deg: list[float] = MISSING
+    off_plane_mm: list[float] = MISSING
+
+
+@dataclass
+class LocalizationConfig:
+    """params.yaml ``localization``: the schema of the localization stage (values there)."""
+
+    seed: int = MISSING
+    camera_json: str = MISSING
+    camera_truth: Optional[dict[str, float]] = MISSING
+    metrics: str = MISSING
+    plots_dir: str = MISSING
+    n_targets: int = MISSING
+    distance_mm: list[float] = MISSING
+    angle_deg: list[float] = MISSING
+    angle_axis: str = MISSING
+    margin: float = MISSING
+    plane_camera: str = MISSING
+    rgbd_camera: dict[str, float] = MISSING
+    camera_mount: MountConfig = MISSING
+    errors: ErrorSources = MISSING
+    pixel_noise_px: float = MISSING
+    picking_point_noise_px: float = MISSING
+    off_plane_mm: dict[str, Any] = MISSING
+    berry: BerryConfig = MISSING
+    depth: DepthConfig = MISSING
+    picking_depth_window_px: int = MISSING
+    extrinsic_noise: dict[str, float] = MISSING    # hand-eye error sd: translation_mm, rotation_deg
+    robot_noise_mm: float = MISSING
+    tolerance_mm: float = MISSING
+    sweep: SweepConfig = MISSING
 
 #: median of sqrt(1 - rho^2) over a disc: the visible surface of a sphere of radius r
 #: lies, at the median mask pixel, sqrt(1/2) r in front of its centre.
@@ -97,7 +181,7 @@ class Cameras:
     rgbd: CameraModel
 
 
-def build_cameras(params: dict, *, camera_truth: dict, camera_json=None) -> Cameras:
+def build_cameras(params: LocalizationConfig, *, camera_truth: dict, camera_json=None) -> Cameras:
     """Cameras from the ``localization`` params.
 
     camera_truth : params dict of P2's true camera (``calibration.truth``);
@@ -105,12 +189,14 @@ def build_cameras(params: dict, *, camera_truth: dict, camera_json=None) -> Came
     ``errors.calibration`` is on). ``plane_camera: d435i`` runs the plane hypothesis on
     the D435i instead.
     """
-    rgbd = d435i_camera(params.get("rgbd_camera"))
-    if params.get("plane_camera", "p2") == "d435i":
+    rgbd = CameraModel.from_params(params.rgbd_camera)
+    if params.plane_camera not in ("p2", "d435i"):
+        raise ValueError(f"localization.plane_camera must be 'p2' or 'd435i', got {params.plane_camera!r}")
+    if params.plane_camera == "d435i":
         return Cameras(rgbd, rgbd, rgbd)
     truth = CameraModel.from_params(camera_truth)
     est = truth
-    if params["errors"]["calibration"]:
+    if params.errors.calibration:
         if camera_json is None:
             raise ValueError("errors.calibration is on but no camera_json was given")
         est = load_camera(camera_json)
@@ -121,23 +207,13 @@ def build_cameras(params: dict, *, camera_truth: dict, camera_json=None) -> Came
     return Cameras(truth, est, rgbd)
 
 
-def camera_pose(params: dict, angle_deg: float) -> RigidTransform:
+def camera_pose(params: LocalizationConfig, angle_deg: float) -> RigidTransform:
     """``T_base_cam`` for a camera angle: the mount (``camera_mount``: camera centre in the
     base frame, ``translation_mm``; extra ``rotation_deg``) turned by ``angle_deg`` about
     ``angle_axis``, starting from the optical axis along base +y (facing the plane)."""
-    mount = RigidTransform.from_params(params.get("camera_mount", {}))
-    turn = rotation_matrix(params.get("angle_axis", "z"), angle_deg)
+    mount = RigidTransform.from_params(dataclasses.asdict(params.camera_mount))
+    turn = rotation_matrix(params.angle_axis, angle_deg)
     return RigidTransform(turn @ mount.R @ _R_FACING, mount.t)
-
-
-def depth_noise_sd_mm(z_mm, *, focal_px: float, baseline_mm: float = 50.0, subpixel: float = 0.08):
-    """D435i depth RMS error, ``sigma_z = z^2 s / (f B)``: z in mm -> sigma in mm.
-
-    >>> round(float(depth_noise_sd_mm(500.0, focal_px=612.41)), 4)
-    0.6532
-    """
-    z = np.asarray(z_mm, dtype=float)
-    return z**2 * subpixel / (focal_px * baseline_mm)
 
 
 def plane_error_closed_form(deviation_mm, ray_base, plane_normal) -> np.ndarray:
@@ -164,9 +240,9 @@ def _draw(rng: np.random.Generator, spec, n: int) -> np.ndarray:
     if isinstance(spec, (list, tuple)):
         lo, hi = spec
         return rng.uniform(lo, hi, n)
-    kind = spec.get("dist", "normal")
+    kind = spec["dist"]
     if kind == "normal":
-        return rng.normal(spec.get("mean", 0.0), spec.get("sd", 0.0), n)
+        return rng.normal(spec["mean"], spec["sd"], n)
     if kind == "uniform":
         return rng.uniform(spec["low"], spec["high"], n)
     raise ValueError(f"unknown distribution {kind!r} (normal or uniform)")
@@ -228,15 +304,15 @@ def _depth_reading(rng, z_mm, p: dict, rgbd: CameraModel, on: bool) -> np.ndarra
     """The D435i reading of true depths z_mm (NaN kept): noise then quantisation."""
     if not on:
         return z_mm
-    d = p["depth"]
-    sd = depth_noise_sd_mm(z_mm, focal_px=d.get("focal_px") or rgbd.fx, baseline_mm=d["baseline_mm"], subpixel=d["subpixel"])
+    d = p.depth
+    sd = stereo_depth_sd(z_mm, focal_px=d.focal_px or rgbd.fx, baseline=d.baseline_mm, subpixel=d.subpixel)
     z = z_mm + rng.normal(size=np.shape(z_mm)) * sd
-    q = d["quant_mm"]
+    q = d.quant_mm
     return np.round(z / q) * q if q else z
 
 
 def simulate(
-    params: dict,
+    params: LocalizationConfig,
     cameras: Cameras,
     *,
     seed: int | list[int],
@@ -255,34 +331,33 @@ def simulate(
     robot positioning, Table 4), info (the RGB-D surface read: berry / peduncle / backdrop).
     """
     p = params
-    err = p["errors"]
+    err = p.errors
     rng = np.random.default_rng(seed)
-    n = int(n or p["n_targets"])
-    dist = _draw(rng, p["distance_mm"] if distance_mm is None else distance_mm, n)
-    ang = _draw(rng, p["angle_deg"] if angle_deg is None else angle_deg, n)
+    n = int(n or p.n_targets)
+    dist = _draw(rng, p.distance_mm if distance_mm is None else distance_mm, n)
+    ang = _draw(rng, p.angle_deg if angle_deg is None else angle_deg, n)
     if off_plane_mm is not None:
         dev = _draw(rng, off_plane_mm, n)
     else:
-        dev = _draw(rng, p["off_plane_mm"], n) if err["off_plane"] else np.zeros(n)
-    berry = p["berry"]
-    rad = _draw(rng, berry["radius_mm"], n)
+        dev = _draw(rng, p.off_plane_mm, n) if err.off_plane else np.zeros(n)
+    berry = p.berry
+    rad = _draw(rng, berry.radius_mm, n)
     # where on the plane: uniform over the part both cameras see, keeping a margin
     tx = min(_half_fov(cameras.plane_truth)[0], _half_fov(cameras.rgbd)[0])
     ty = min(_half_fov(cameras.plane_truth)[1], _half_fov(cameras.rgbd)[1])
-    m = 1.0 - p["margin"]
+    m = 1.0 - p.margin
     xn = rng.uniform(-tx * m, tx * m, n)
     yn = rng.uniform(-ty * m, ty * m, n)
     noise = {k: rng.normal(size=(n, 2)) for k in ("box_p", "pick_p", "box_d", "pick_d")}
-    robot = rng.normal(size=(len(METHODS), n, 3)) * p["robot_noise_mm"]
-    ext = p["extrinsic_noise"]
+    robot = rng.normal(size=(len(METHODS), n, 3)) * p.robot_noise_mm
+    ext = p.extrinsic_noise
     ext_t = rng.normal(size=(n, 3)) * ext["translation_mm"] / 1000.0
     ext_r = rng.normal(size=(n, 3)) * ext["rotation_deg"]
 
     f_ref = cameras.plane_truth.fx
-    px_box = p["pixel_noise_px"] if err["pixel_noise"] else 0.0
-    px_pick = p["picking_point_noise_px"] if err["pixel_noise"] else 0.0
-    mount = p.get("camera_mount", {})
-    cam_y = float(mount.get("translation_mm", [0.0, 0.0, 0.0])[1]) / 1000.0
+    px_box = p.pixel_noise_px if err.pixel_noise else 0.0
+    px_pick = p.picking_point_noise_px if err.pixel_noise else 0.0
+    cam_y = float(p.camera_mount.translation_mm[1]) / 1000.0
     normal = _TOWARDS_CAMERA
     rgbd = cameras.rgbd
     rows = []
@@ -290,7 +365,7 @@ def simulate(
     for i in it:
         T_nom = camera_pose(p, ang[i])
         T_true = T_nom
-        if err["extrinsics"]:
+        if err.extrinsics:
             e = ext_r[i]
             dR = rotation_matrix("z", e[2]) @ rotation_matrix("y", e[1]) @ rotation_matrix("x", e[0])
             T_true = T_nom @ RigidTransform(dR, ext_t[i])
@@ -303,8 +378,8 @@ def simulate(
         r = rad[i] / 1000.0
         centre = q + normal * dev[i] / 1000.0
         stem_bottom = centre[2] + r * 0.9
-        pick = centre + _UP * (r + berry["stem_gap_mm"] / 1000.0)
-        stem_top = pick[2] + berry["stem_above_mm"] / 1000.0
+        pick = centre + _UP * (r + berry.stem_gap_mm / 1000.0)
+        stem_top = pick[2] + berry.stem_above_mm / 1000.0
         T_cam_true = T_true.inverse()
         c_cam, p_cam = T_cam_true.apply(np.stack([centre, pick]))
         est = {}
@@ -321,28 +396,28 @@ def simulate(
         uvd = project(rgbd, np.stack([c_cam, p_cam]))
         uv_box = uvd[0] + noise["box_d"][i] * px_box * scale
         uv_pick = uvd[1] + noise["pick_d"][i] * px_pick * scale
-        scene = (centre, r, stem_bottom, stem_top, berry["stem_radius_mm"] / 1000.0, plane_y + berry["background_mm"] / 1000.0)
+        scene = (centre, r, stem_bottom, stem_top, berry.stem_radius_mm / 1000.0, plane_y + berry.background_mm / 1000.0)
         # (c) the berry mask: pixels whose nearest surface is the berry
         half = 1.3 * rgbd.fx * r / c_cam[2] + 3.0
         grid = _pixel_grid(uvd[0], half, rgbd.image_size)
         rays_c = pixel_to_ray(rgbd, grid)
         rng_s, what = _cast(T_true.t, T_true.apply_vector(rays_c), *scene)
         mask = what == 0
-        z = _depth_reading(rng, rng_s[mask] * rays_c[mask, 2] * 1000.0, p, rgbd, err["depth_noise"])
+        z = _depth_reading(rng, rng_s[mask] * rays_c[mask, 2] * 1000.0, p, rgbd, err.depth_noise)
         a_px = np.sqrt(mask.sum() / np.pi)
         z_c = np.median(z) / (1.0 - _MEDIAN_SURFACE * a_px / rgbd.fx) if mask.any() else np.nan
         est["rgbd_mask_median"] = T_nom.apply(backproject_depth(rgbd, uv_box, z_c / 1000.0)[0])
         info["rgbd_mask_median"] = "berry" if mask.any() else "outside"
         # (d) nearest depth in a window around the detected picking point
-        w = p["picking_depth_window_px"]
+        w = p.picking_depth_window_px
         grid = _pixel_grid(np.round(uv_pick), w, rgbd.image_size)
         rays_d = pixel_to_ray(rgbd, grid)
         rng_s, what = _cast(T_true.t, T_true.apply_vector(rays_d), *scene)
-        zd = _depth_reading(rng, rng_s * rays_d[:, 2] * 1000.0, p, rgbd, err["depth_noise"])
+        zd = _depth_reading(rng, rng_s * rays_d[:, 2] * 1000.0, p, rgbd, err.depth_noise)
         zd = np.where(what >= 0, zd, np.inf)
         if len(zd) and np.isfinite(zd.min()):
             k = int(np.argmin(zd))
-            z_p = zd[k] + (berry["stem_radius_mm"] if what[k] == 1 else 0.0)
+            z_p = zd[k] + (berry.stem_radius_mm if what[k] == 1 else 0.0)
             est["rgbd_picking_point"] = T_nom.apply(backproject_depth(rgbd, uv_pick, z_p / 1000.0)[0])
             info["rgbd_picking_point"] = ("berry", "peduncle", "backdrop")[what[k]]
         else:  # the detected picking point fell outside the depth image
@@ -400,7 +475,7 @@ def error_table(df: pd.DataFrame, *, tolerance_mm: float) -> pd.DataFrame:
 
 
 def sweep(
-    params: dict, cameras: Cameras, variable: str, values, *, seed: int, repeats: int = 1, progress: bool = False
+    params: LocalizationConfig, cameras: Cameras, variable: str, values, *, seed: int, repeats: int, progress: bool = False
 ) -> pd.DataFrame:
     """Error against one variable (``distance_mm``, ``angle_deg`` or ``off_plane_mm``),
     the others drawn from their params ranges; ``repeats`` x ``n_targets`` targets per value.
@@ -415,9 +490,9 @@ def sweep(
     values = list(values)
     it = tqdm(list(enumerate(values)), desc=f"sweep {variable}", leave=False) if progress else enumerate(values)
     for k, v in it:
-        n = int(params["n_targets"]) * int(repeats)
+        n = int(params.n_targets) * int(repeats)
         df = simulate(params, cameras, seed=[int(seed), code, k], n=n, **{variable: float(v)})
-        tab = error_table(df, tolerance_mm=params["tolerance_mm"])
+        tab = error_table(df, tolerance_mm=params.tolerance_mm)
         for meth, r in tab.iterrows():
             rows.append({"variable": variable, "value": float(v), "method": meth, **{c: float(r[c]) for c in ("mean_mm", "std_mm", "max_mm", "min_mm", "success_rate")}})
     return pd.DataFrame(rows)
@@ -451,7 +526,7 @@ def crossover(sw: pd.DataFrame, *, worse: str, better: str) -> float | None:
 SWEEP_VARIABLES = ("distance_mm", "angle_deg", "off_plane_mm")
 
 
-def run_stage(params: dict, cameras: Cameras, *, progress: bool = True) -> dict:
+def run_stage(params: LocalizationConfig, cameras: Cameras, *, progress: bool = True) -> dict:
     """Everything the stage reports, seeded by ``params['seed']``.
 
     Returns {"targets": per-target rows of the P2 scenario (``errors`` as in params),
@@ -459,21 +534,22 @@ def run_stage(params: dict, cameras: Cameras, *, progress: bool = True) -> dict:
     (``off_plane_mm`` distribution), "table": error_table of the first,
     "table_off_plane": of the second, "sweeps": {variable: sweep frame}}.
     """
-    seed = int(params["seed"])
-    tol = params["tolerance_mm"]
-    p_off = {**params, "errors": {**params["errors"], "off_plane": True}}
+    seed = int(params.seed)
+    tol = params.tolerance_mm
+    p_off = dataclasses.replace(params, errors=dataclasses.replace(params.errors, off_plane=True))
     out = {"targets": simulate(params, cameras, seed=[seed, 0, 0])}
     out["targets_off_plane"] = simulate(p_off, cameras, seed=[seed, 0, 1])
     out["table"] = error_table(out["targets"], tolerance_mm=tol)
     out["table_off_plane"] = error_table(out["targets_off_plane"], tolerance_mm=tol)
-    sw = params["sweep"]
+    sw = params.sweep
     out["sweeps"] = {
-        v: sweep(params, cameras, v, sw[v], seed=seed, repeats=sw["repeats"], progress=progress) for v in SWEEP_VARIABLES
+        v: sweep(params, cameras, v, getattr(sw, v), seed=seed, repeats=sw.repeats, progress=progress)
+        for v in SWEEP_VARIABLES
     }
     return out
 
 
-def stage_metrics(results: dict, params: dict) -> dict:
+def stage_metrics(results: dict, params: LocalizationConfig) -> dict:
     """Plain-number metrics: every Table 2 / Table 4 figure per method and scenario, P2's
     numbers, the off-plane deviation where RGB-D (c) starts to beat the plane hypothesis (a)."""
     off = results["sweeps"]["off_plane_mm"]
@@ -484,10 +560,10 @@ def stage_metrics(results: dict, params: dict) -> dict:
         "on_plane": results["table"].to_dict(orient="index"),
         "off_plane": results["table_off_plane"].to_dict(orient="index"),
         "noise": {
-            "pixel_noise_px": params["pixel_noise_px"] if params["errors"]["pixel_noise"] else 0.0,
-            "picking_point_noise_px": params["picking_point_noise_px"] if params["errors"]["pixel_noise"] else 0.0,
-            "errors": dict(params["errors"]),
-            "tolerance_mm": params["tolerance_mm"],
+            "pixel_noise_px": params.pixel_noise_px if params.errors.pixel_noise else 0.0,
+            "picking_point_noise_px": params.picking_point_noise_px if params.errors.pixel_noise else 0.0,
+            "errors": dataclasses.asdict(params.errors),
+            "tolerance_mm": params.tolerance_mm,
         },
         "crossover_off_plane_mm": {
             "rgbd_mask_median_beats_plane_box_centre": crossover(pos, worse="plane_box_centre", better="rgbd_mask_median"),

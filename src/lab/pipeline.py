@@ -2,9 +2,11 @@
 
 ``python -m lab run-notebook notebooks/01_calibration.ipynb reports/01_calibration.html
 --section calibration`` executes the notebook with papermill (kernel ``python3``) with
-the ``calibration`` section of ``params.yaml`` injected after its ``parameters`` cell,
-then renders it to HTML with nbconvert's JupyterLab template minus every CDN script.
-Nothing is written to the report path unless both steps succeed.
+the ``calibration`` section of ``params.yaml`` injected as one variable, ``params``, after
+its ``parameters`` cell (which holds ``params = None``: run by hand, the notebook reads the
+section itself, see :func:`lab.params.load_config`), then renders it to HTML with nbconvert's
+JupyterLab template minus every CDN script. ``-p key value`` overrides one key of the
+section. Nothing is written to the report path unless both steps succeed.
 """
 
 from __future__ import annotations
@@ -60,20 +62,23 @@ def run_notebook(
 ) -> Path:
     """Execute ``notebook`` with papermill and render it to ``html``.
 
-    Parameters come from ``params.yaml[section]`` updated with ``parameters``. The
+    The notebook's ``params`` is ``params.yaml[section]`` updated with ``parameters``. The
     kernel runs in the project root. ``executed`` keeps the executed ``.ipynb``.
     """
     import papermill as pm
 
     root = project_root()
     params = dict(load_params(section)) if section else {}
+    unknown = sorted(set(parameters or {}) - set(params)) if section else []
+    if unknown:
+        raise KeyError(f"params.yaml section '{section}' has no key {', '.join(map(repr, unknown))} to override")
     params.update(parameters or {})
     with tempfile.TemporaryDirectory(prefix="lab-nb-") as tmpdir:
         out = Path(tmpdir) / Path(notebook).name
         pm.execute_notebook(
             str(notebook),
             str(out),
-            parameters=params,
+            parameters={"params": params},
             kernel_name="python3",
             cwd=str(root),
             progress_bar=progress,

@@ -1,0 +1,93 @@
+"""Instance masks: polygons, RLE, bitmaps, IoU and matching -- one implementation each.
+
+Polygons are COCO/Detectron-2 ``segmentation`` lists (flat ``[x0, y0, x1, y1, ...]``, pixels);
+they are rasterised with pycocotools, exactly as Detectron-2 turns them into training masks
+and as COCOeval scores them, so a mask means the same thing in every stage.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["to_rle", "segmentation_to_mask", "mask_to_polygons", "mask_iou", "greedy_match"]
+
+
+def to_rle(segmentation, height: int, width: int) -> dict:
+    """Polygons, uncompressed RLE or compressed RLE -> one compressed RLE (a union)."""
+    from pycocotools import mask as mask_utils
+
+    if isinstance(segmentation, dict):
+        if isinstance(segmentation.get("counts"), list):
+            return mask_utils.frPyObjects(segmentation, height, width)
+        return segmentation
+    polys = [list(map(float, p)) for p in segmentation if len(p) >= 6]
+    if not polys:
+        return mask_utils.encode(np.zeros((height, width), np.uint8, order="F"))
+    return mask_utils.merge(mask_utils.frPyObjects(polys, height, width))
+
+
+def segmentation_to_mask(segmentation, height: int, width: int) -> np.ndarray:
+    """A COCO segmentation (polygons or RLE) -> (H, W) bool mask.
+
+    >>> int(segmentation_to_mask([[1, 1, 5, 1, 5, 5, 1, 5]], 8, 8).sum())
+    16
+    """
+    from pycocotools import mask as mask_utils
+
+    return mask_utils.decode(to_rle(segmentation, height, width)).astype(bool)
+
+
+def mask_to_polygons(mask, *, min_area: float = 1.0) -> list[list[float]]:
+    """(H, W) bool mask -> outer contours as COCO polygons (OpenCV, simple chain).
+
+    Contours with fewer than 3 points or less than ``min_area`` px^2 are dropped.
+    """
+    import cv2
+
+    contours, _ = cv2.findContours(np.asarray(mask, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    polys = []
+    for c in contours:
+        c = c.reshape(-1, 2)
+        if len(c) >= 3 and cv2.contourArea(c.astype(np.float32)) >= min_area:
+            polys.append([float(v) for v in c.ravel()])
+    return polys
+
+
+def mask_iou(dts: Sequence, gts: Sequence, height: int, width: int) -> np.ndarray:
+    """(len(dts), len(gts)) mask IoU of two lists of segmentations (polygons, RLE or bool masks)."""
+    from pycocotools import mask as mask_utils
+
+    if len(dts) == 0 or len(gts) == 0:
+        return np.zeros((len(dts), len(gts)))
+
+    def rle(s):
+        if isinstance(s, np.ndarray):
+            return mask_utils.encode(np.asfortranarray(s.astype(np.uint8)))
+        return to_rle(s, height, width)
+
+    return np.asarray(mask_utils.iou([rle(d) for d in dts], [rle(g) for g in gts], [0] * len(gts)), dtype=float)
+
+
+def greedy_match(ious, *, min_iou: float) -> list[tuple[int, int]]:
+    """COCO-style greedy matching: rows (detections, best score first) take in turn the
+    unmatched column (truth) of highest IoU, if that IoU is at least ``min_iou``.
+
+    ious : (D, G) array. Returns the matched ``(row, column)`` pairs in row order.
+
+    >>> greedy_match(np.array([[0.6, 0.8], [0.7, 0.1]]), min_iou=0.5)
+    [(0, 1), (1, 0)]
+    """
+    ious = np.asarray(ious, dtype=float)
+    used: set[int] = set()
+    pairs = []
+    for i in range(ious.shape[0]):
+        best, bj = min_iou, -1
+        for j in range(ious.shape[1]):
+            if j not in used and ious[i, j] >= best:
+                best, bj = ious[i, j], j
+        if bj >= 0:
+            used.add(bj)
+            pairs.append((i, bj))
+    return pairs

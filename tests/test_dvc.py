@@ -1,0 +1,112 @@
+"""dvc.yaml cannot lie: each stage depends on the code it runs, its outs come from params.yaml,
+its params are listed key by key, and every plot is declared once."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from lab import deps
+from lab.__main__ import COMMANDS
+
+ROOT = Path(__file__).resolve().parents[1]
+DVC = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
+STAGES = DVC["stages"]
+
+
+def _paths(entries) -> list[str]:
+    """deps / outs / metrics / plots entries (strings or {path: options}) -> paths."""
+    out = []
+    for e in entries or []:
+        out.extend([e] if isinstance(e, str) else list(e))
+    return out
+
+
+def _stage_code(stage: dict) -> set[str]:
+    """The src/lab files a stage's command runs."""
+    cmd = " ".join(stage["cmd"].split())
+    words = cmd.split()
+    assert words[:3] == ["python", "-m", "lab"], f"not a lab command: {cmd}"
+    if words[3] == "run-notebook":
+        files = deps.notebook_closure(ROOT / words[4], src_root=ROOT / "src")
+        files |= deps.import_closure([COMMANDS["run-notebook"][0]], src_root=ROOT / "src")
+    else:
+        files = deps.import_closure([COMMANDS[words[3]][0], "lab.__main__"], src_root=ROOT / "src")
+    return {f.relative_to(ROOT).as_posix() for f in files}
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_stage_depends_on_every_module_it_imports(name):
+    stage = STAGES[name]
+    listed = _paths(stage.get("deps"))
+    missing = sorted(f for f in _stage_code(stage) if not deps.covered(f, listed))
+    assert not missing, f"stage {name}: imports {missing} but dvc.yaml does not list them as deps"
+
+
+@pytest.mark.parametrize("name", sorted(s for s in STAGES if "run-notebook" in STAGES[s]["cmd"]))
+def test_notebook_stage_depends_on_its_runner_and_notebook(name):
+    stage = STAGES[name]
+    listed = _paths(stage.get("deps"))
+    notebook = stage["cmd"].split()[4]
+    for f in (notebook, *deps.RUNNER):
+        assert deps.covered(f, listed), f"stage {name}: {f} is not a dep"
+
+
+def test_the_closure_finds_lazy_and_relative_imports(tmp_path):
+    pkg = tmp_path / "lab"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("def f():\n    from .sub import b\n")
+    (pkg / "sub" / "__init__.py").write_text("from . import c\n")
+    (pkg / "sub" / "b.py").write_text("import numpy\n")
+    (pkg / "sub" / "c.py").write_text("")
+    (pkg / "unused.py").write_text("")
+    got = {f.relative_to(tmp_path).as_posix() for f in deps.import_closure(["lab.a"], src_root=tmp_path)}
+    assert got == {"lab/__init__.py", "lab/a.py", "lab/sub/__init__.py", "lab/sub/b.py", "lab/sub/c.py"}
+
+
+def test_covered_by_a_folder_dep():
+    assert deps.covered("src/lab/weight/features.py", ["src/lab/weight"])
+    assert not deps.covered("src/lab/weights.py", ["src/lab/weight"])
+
+
+def _leaf_keys(d: dict, prefix: str = "") -> set[str]:
+    out = set()
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        out.add(key)
+        if isinstance(v, dict):
+            out |= _leaf_keys(v, key + ".")
+    return out
+
+
+def test_params_listed_exist_and_profiles_are_listed_one_by_one():
+    known = _leaf_keys(PARAMS)
+    for name, stage in STAGES.items():
+        for p in stage.get("params", []):
+            for key in [p] if isinstance(p, str) else [k for f in p.values() for k in f]:
+                assert key in known, f"stage {name}: params key {key!r} is not in params.yaml"
+                # a whole dict of alternatives would rerun every stage when one alternative changes
+                assert key != "detection.profiles", f"stage {name}: list detection.profiles.<profile>, not all of them"
+
+
+def test_outs_that_params_name_are_templated_from_params():
+    """An out whose path is a params value must be written as ${section.key}, so that
+    `-S section.key=elsewhere` moves the declared out along with what the notebook writes."""
+    text = (ROOT / "dvc.yaml").read_text()
+    for section, values in PARAMS.items():
+        for key, value in values.items():
+            if isinstance(value, str) and ("/" in value) and (key.endswith(("out_dir", "metrics", "plots", "plots_dir"))
+                                                               or key.startswith("out_")):
+                assert not re.search(rf"^\s*- {re.escape(value)}:?\s*$", text, re.M), (
+                    f"dvc.yaml writes the literal {value!r}; use ${{{section}.{key}}}")
+                assert f"${{{section}.{key}}}" in text, f"dvc.yaml does not declare ${{{section}.{key}}} as an out"
+
+
+def test_every_plot_is_declared_once():
+    ids = [k for entry in DVC.get("plots", []) for k in (entry if isinstance(entry, dict) else {entry: None})]
+    assert len(ids) == len(set(ids)), f"plots declared more than once: {sorted(i for i in ids if ids.count(i) > 1)}"
