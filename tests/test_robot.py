@@ -1,4 +1,4 @@
-"""lab.robot: envelope, queue, XML-RPC server on loopback, picking loop from frames.
+"""lab.robot: config, envelope, queue, XML-RPC server on loopback, picking loop from frames.
 
 Every server binds 127.0.0.1 on an ephemeral port and stops by itself; each test is
 bounded by socket timeouts, so a hang fails instead of blocking CI.
@@ -20,11 +20,24 @@ import numpy as np
 import pytest
 
 from lab import robot
-from lab.camera import CameraModel
+from lab.camera import CameraModel, RigidTransform
+from lab.params import ConfigError, load_config
 
 CAM = {"fx": 612.41, "fy": 610.65, "cx": 314.25, "cy": 237.78, "width": 640, "height": 480}
-R_DEFAULT = np.array(robot.DEFAULTS["extrinsics"]["R"], dtype=float)
-T_DEFAULT = np.array(robot.DEFAULTS["extrinsics"]["T"], dtype=float)
+R_RIG = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]   # camera looking along base +x
+T_RIG = [0.05, 0.0, 0.45]                                        # 0.45 m above the base
+# a complete robot section, the fixture of every test (params.yaml's own is checked below)
+PARAMS = {
+    "host": "127.0.0.1", "port": 0, "max_request_bytes": 16384, "connection_timeout_s": 5.0,
+    "model": "annotations", "frames": "unused", "camera": CAM, "extrinsics": {"R": R_RIG, "T": T_RIG},
+    "classes": ["pluckable"], "min_score": 0.5, "require_visible": True, "depth_window_px": 2,
+    "depth_range_m": [0.10, 2.0], "approach": "berry", "approach_offset_m": 0.08, "duplicate_distance_m": 0.02,
+    "envelope": {"box_min": [0.15, -0.45, 0.05], "box_max": [0.80, 0.45, 0.85],
+                 "min_distance_m": 0.20, "max_distance_m": 0.85},
+}
+CFG = load_config(robot.RobotConfig, PARAMS, section="robot")
+R_DEFAULT = np.array(R_RIG)
+T_DEFAULT = np.array(T_RIG)
 TIMEOUT = 5.0
 
 
@@ -41,14 +54,21 @@ def _proxy(server):
     return xmlrpc.client.ServerProxy(server.url + "/RPC2", transport=_TimeoutTransport())
 
 
+def _cfg(**changes):
+    return load_config(robot.RobotConfig, {**PARAMS, **changes}, section="robot")
+
+
 def _envelope():
-    return robot.Envelope.from_params(robot.DEFAULTS["envelope"])
+    return robot.Envelope.from_config(CFG.envelope)
+
+
+def _rig():
+    return robot.camera_pose(CFG.extrinsics)
 
 
 @pytest.fixture
 def server():
-    queue = robot.TargetQueue(_envelope(), approach_offset_m=0.08, duplicate_distance_m=0.02)
-    with robot.TargetServer(queue, "127.0.0.1", 0, max_request_bytes=16384, connection_timeout_s=5) as srv:
+    with robot.TargetServer.from_config(robot.TargetQueue.from_config(CFG), CFG) as srv:
         yield srv
 
 
@@ -106,6 +126,12 @@ def _rotvec_z(pose):
     return Rotation.from_rotvec([pose["rx"], pose["ry"], pose["rz"]]).as_matrix()[:, 2]
 
 
+def _rotvec_matrix(pose6):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(pose6[3:]).as_matrix()
+
+
 def _xyz(pose):
     return np.array([pose["x"], pose["y"], pose["z"]])
 
@@ -133,14 +159,16 @@ def test_envelope_refuses_outside_nan_and_near_base():
     assert "non-finite" in env.violation([0.4, 0.0, 0.4, float("inf"), 0, 0])
     assert "beyond max_distance_m" in env.violation([0.75, 0.4, 0.6])
     assert not env.contains(list(robot.EMPTY_POSE.values()))  # the sentinel is never a target
-    near = robot.Envelope((-1, -1, -1), (1, 1, 1), 0.2)
+    near = robot.Envelope((-1, -1, -1), (1, 1, 1), 0.2, None)
     assert "closer than min_distance_m" in near.violation([0.1, 0.1, 0.0])
     with pytest.raises(ValueError):
-        robot.Envelope((0, 0, 0), (0, 1, 1), 0.1)
+        robot.Envelope((0, 0, 0), (0, 1, 1), 0.1, None)
+    with pytest.raises(ValueError, match="exceed"):
+        robot.Envelope((0, 0, 0), (1, 1, 1), 0.3, 0.2)
 
 
 def test_queue_refuses_and_logs_outside_nan_and_duplicates(caplog):
-    q = robot.TargetQueue(_envelope(), approach_offset_m=0.08, duplicate_distance_m=0.02)
+    q = robot.TargetQueue.from_config(CFG)
     assert q.offer([0.4, 0.0, 0.4], [1, 0, 0], source="a") is not None
     assert q.offer([0.95, 0.0, 0.4], [1, 0, 0], source="far") is None
     assert q.offer([0.4, 0.1, float("nan")], source="nan") is None
@@ -168,10 +196,11 @@ def test_extrinsics_yaml_matrix_rotvec_and_errors(tmp_path):
     p = tmp_path / "x.yaml"
     p.write_text("R: [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]\nT: [0.05, 0.0, 0.45]\n")
     e = robot.load_extrinsics(p)
-    assert np.allclose(e.to_base([0, 0, 0.3]), [0.35, 0.0, 0.45])
+    assert isinstance(e, RigidTransform) and np.allclose(e.apply([0, 0, 0.3]), [0.35, 0.0, 0.45])
+    assert np.allclose(robot.camera_pose(str(p)).R, e.R)   # a path in robot.extrinsics
     p.write_text("R: [0.0, 0.0, 1.5707963267948966]\nT: [0.1, 0.2, 0.3]\n")
     e = robot.load_extrinsics(p)
-    assert np.allclose(e.to_base([1, 0, 0]), [0.1, 1.2, 0.3])
+    assert np.allclose(e.apply([1, 0, 0]), [0.1, 1.2, 0.3])
     for bad, msg in (("R: [[1, 0, 0], [0, 1, 0], [0, 0, -1]]\nT: [0, 0, 0]\n", "not a rotation"),
                      ("R: [0, 0, 0]\nT: [50, 0, 450]\n", "millimetres"),
                      ("T: [0, 0, 0]\n", "R and T")):
@@ -179,32 +208,76 @@ def test_extrinsics_yaml_matrix_rotvec_and_errors(tmp_path):
         with pytest.raises(ValueError, match=msg) as exc:
             robot.load_extrinsics(p)
         assert str(p) in str(exc.value)
+    with pytest.raises(ValueError, match="millimetres"):
+        robot.camera_pose({"R": R_RIG, "T": [50.0, 0.0, 450.0]})
+    with pytest.raises(TypeError, match="extrinsics"):
+        robot.camera_pose(3)
 
 
-def test_depth_at_and_backproject():
-    depth = np.zeros((10, 10), np.uint16)
-    depth[4:7, 4:7] = 500
-    depth[5, 5] = 0
-    assert robot.depth_at(depth, (5, 5), half_window=1) == pytest.approx(0.5)
-    assert math.isnan(robot.depth_at(depth, (0, 0), half_window=1))
-    assert math.isnan(robot.depth_at(depth, (float("nan"), 3)))
-    assert math.isnan(robot.depth_at(depth, (50, 3)))
+def test_config_refuses_missing_unknown_and_bad_keys():
+    assert CFG.approach is robot.Approach.berry and CFG.envelope.max_distance_m == 0.85
+    assert _cfg(envelope={**PARAMS["envelope"], "max_distance_m": None}).envelope.max_distance_m is None
+    with pytest.raises(ConfigError, match="unknown key 'prot'"):
+        _cfg(prot=1)
+    without = {k: v for k, v in PARAMS.items() if k != "min_score"}
+    with pytest.raises(ConfigError, match="missing key 'min_score'"):
+        load_config(robot.RobotConfig, without, section="robot")
+    with pytest.raises(ConfigError, match="missing key 'envelope.box_max'"):
+        _cfg(envelope={k: v for k, v in PARAMS["envelope"].items() if k != "box_max"})
+    with pytest.raises(ConfigError, match="approach"):
+        _cfg(approach="sideways")
+    with pytest.raises(ConfigError, match="port"):
+        _cfg(port="fifty")
+
+
+def test_params_yaml_robot_section_is_valid():
+    cfg = load_config(robot.RobotConfig, None, section="robot")
+    assert 1024 <= cfg.port <= 65535 and cfg.port not in robot.RESERVED_PORTS
+    robot.Envelope.from_config(cfg.envelope)
+    robot.camera_pose(cfg.extrinsics)
+
+
+def test_fill_queue_depth_window_and_range_come_from_the_config(tmp_path):
+    # one berry at the principal point whose own pixel is a hole, 0.5 m ring around it
+    depth = np.zeros((480, 640), np.uint16)
+    u, v = 314, 238
+    depth[v - 2: v + 3, u - 2: u + 3] = 500
+    depth[v, u] = 0
+    frame = robot.Frame("f", np.zeros((480, 640, 3), np.uint8), depth, tmp_path / "f_rgb.png")
+    det = lambda f: [robot.Instance((float(u), float(v)))]  # noqa: E731
     cam = CameraModel.from_params(CAM)
-    p = robot.backproject(cam, [[CAM["cx"] + CAM["fx"], CAM["cy"]]], [2.0])
-    assert np.allclose(p, [[2.0, 0.0, 2.0]])
-    dist = CameraModel(cam.K, np.array([0.05, -0.1, 0, 0, 0]), (640, 480))
-    p0 = robot.backproject(dist, [[CAM["cx"], CAM["cy"]]], [1.0])  # principal point: no shift
-    assert np.allclose(p0, [[0.0, 0.0, 1.0]], atol=1e-9)
+
+    def run(**changes):
+        cfg = _cfg(**changes)
+        q = robot.TargetQueue.from_config(cfg)
+        return q, robot.fill_queue(q, [frame], det, cam, _rig(), cfg=cfg, progress=False)
+
+    q, counts = run(depth_window_px=1)
+    assert counts["queued"] == 1
+    z_cam = np.array([(u - CAM["cx"]) / CAM["fx"] * 0.5, (v - CAM["cy"]) / CAM["fy"] * 0.5, 0.5])
+    assert np.allclose(q.claim().position, R_DEFAULT @ z_cam + T_DEFAULT, atol=1e-12)
+    q, counts = run(depth_window_px=0)                 # only the hole: no depth
+    assert counts["rejected"] == 1 and "no valid depth" in q.rejected[0].reason
+    q, counts = run(depth_range_m=[0.6, 2.0])          # 0.5 m counts as a hole
+    assert counts["rejected"] == 1
+    q, counts = run(classes=["unpluckable"])
+    assert counts["filtered"] == 1 and counts["queued"] == 0
+    q, counts = run(min_score=1.5)
+    assert counts["filtered"] == 1
+    q, counts = run(approach="view")                   # tool z along the view ray
+    t = q.claim()
+    axis = R_DEFAULT @ (z_cam / np.linalg.norm(z_cam))
+    assert np.allclose(robot.tool_rotation(axis), _rotvec_matrix(t.picking))
 
 
 # --------------------------------------------------------------------------- the loop
 
 
 def _filled_queue(folder):
-    q = robot.TargetQueue(_envelope(), approach_offset_m=0.08, duplicate_distance_m=0.02)
-    e = robot.Extrinsics(R_DEFAULT, T_DEFAULT)
-    counts = robot.fill_queue(q, robot.iter_frames(folder), robot.AnnotationDetector(),
-                              CameraModel.from_params(CAM), e, progress=False)
+    q = robot.TargetQueue.from_config(CFG)
+    cam = CameraModel.from_params(CAM)
+    counts = robot.fill_queue(q, robot.iter_frames(folder, camera=cam), robot.AnnotationDetector(),
+                              cam, _rig(), cfg=CFG, progress=False)
     return q, counts
 
 
@@ -218,7 +291,7 @@ def test_fill_queue_from_dataset1_frames(tmp_path):
 def test_controller_client_drains_queue_in_order_in_metres(tmp_path):
     q, _ = _filled_queue(_write_frames(tmp_path / "frames"))
     env = _envelope()
-    with robot.TargetServer(q, "127.0.0.1", 0) as srv:
+    with robot.TargetServer.from_config(q, CFG) as srv:
         c = _proxy(srv)
         assert c.targets_pending() == len(EXPECTED)
         got = []
@@ -322,10 +395,12 @@ def test_gzip_bomb_is_refused(server):
 
 
 def test_reserved_ports_refused():
-    q = robot.TargetQueue(_envelope())
+    q = robot.TargetQueue.from_config(CFG)
     for port in (29999, 30001, 30002, 30003, 30004):
         with pytest.raises(ValueError, match="controller"):
-            robot.TargetServer(q, "127.0.0.1", port)
+            robot.TargetServer.from_config(q, _cfg(port=port))
+    with pytest.raises(ValueError, match="max_request_bytes"):
+        robot.TargetServer.from_config(q, _cfg(max_request_bytes=10))
 
 
 def test_burst_2000_calls_8_threads_loses_and_duplicates_nothing(server):
@@ -402,9 +477,8 @@ def test_model_detector_adapts_lab_detection_output(monkeypatch, tmp_path):
     assert b.class_name == "unpluckable" and b.approach_axis == (0.0, 0.0, 1.0) and b.point_cam is None
     assert c.picking_point == (7.0, 8.0) and c.score == 1.0
     # the detector's 3-D point and axis are used as given (no depth needed)
-    q = robot.TargetQueue(_envelope())
-    e = robot.Extrinsics(R_DEFAULT, T_DEFAULT)
-    counts = robot.fill_queue(q, [frame], lambda f: [a], cam, e, progress=False)
+    q = robot.TargetQueue.from_config(CFG)
+    counts = robot.fill_queue(q, [frame], lambda f: [a], cam, _rig(), cfg=CFG, progress=False)
     assert counts["queued"] == 1
     t = q.claim()
     assert np.allclose(t.position, R_DEFAULT @ np.array(a.point_cam) + T_DEFAULT)
@@ -419,18 +493,36 @@ def test_model_detector_adapts_lab_detection_output(monkeypatch, tmp_path):
 def test_annotation_detector_names_missing_file(tmp_path):
     folder = _write_frames(tmp_path / "frames")
     (folder / "s001.json").unlink()
+    cam = CameraModel.from_params(CAM)
     with pytest.raises(FileNotFoundError, match="s001.json"):
-        list(robot.fill_queue(robot.TargetQueue(_envelope()), robot.iter_frames(folder),
-                              robot.AnnotationDetector(), CameraModel.from_params(CAM),
-                              robot.Extrinsics(R_DEFAULT, T_DEFAULT), progress=False))
+        robot.fill_queue(robot.TargetQueue.from_config(CFG), robot.iter_frames(folder, camera=cam),
+                         robot.AnnotationDetector(), cam, _rig(), cfg=CFG, progress=False)
+
+
+def test_dataset1_frames_come_from_the_datasets_reader(tmp_path):
+    folder = _write_frames(tmp_path / "frames")
+    frames = list(robot.iter_frames(folder, camera=CameraModel.from_params(CAM)))
+    assert [f.stem for f in frames] == ["s000", "s001", "s002"]
+    f = frames[0]
+    assert f.rgb.shape == (480, 640, 3) and f.rgb[0, 0].tolist() == [60, 60, 60]
+    assert f.depth.dtype == np.uint16 and f.depth[200, 300] == 300 and f.path == folder / "s000_rgb.png"
+    assert [a["berry_id"] for a in f.annotations] == [0, 1, 2]
+    # a folder of pictures: RGB only, no annotations for the annotations detector
+    pics = tmp_path / "pics"
+    pics.mkdir()
+    cv2.imwrite(str(pics / "b.jpg"), np.zeros((4, 5, 3), np.uint8))
+    cv2.imwrite(str(pics / "a.png"), np.zeros((4, 5, 3), np.uint8))
+    got = list(robot.iter_frames(pics, camera=None))
+    assert [g.stem for g in got] == ["a", "b"] and got[0].depth is None and got[0].annotations is None
+    with pytest.raises(ValueError, match="Dataset-1"):
+        robot.AnnotationDetector()(got[0])
 
 
 def _params_file(tmp_path, frames):
     import yaml
 
     p = tmp_path / "params.yaml"
-    p.write_text(yaml.safe_dump({"robot": {"frames": str(frames), "model": "annotations", "camera": CAM,
-                                           "host": "127.0.0.1", "port": 0}}))
+    p.write_text(yaml.safe_dump({"robot": {**PARAMS, "frames": str(frames)}}))
     return p
 
 
@@ -444,19 +536,29 @@ def test_cli_dry_run_prints_targets(tmp_path, capsys):
     assert np.allclose(_xyz(lines[0]["picking"]), _expected_position(0)[0])
 
 
-def test_robot_config_merges_and_refuses_unknown_keys():
-    cfg = robot.robot_config({"port": 50001, "envelope": {"min_distance_m": 0.3}}, host="0.0.0.0")
-    assert cfg["port"] == 50001 and cfg["host"] == "0.0.0.0"
-    assert cfg["envelope"]["min_distance_m"] == 0.3 and cfg["envelope"]["box_min"] == [0.15, -0.45, 0.05]
-    with pytest.raises(ValueError, match="prot"):
-        robot.robot_config({"prot": 1})
+def test_cli_flags_override_keys_of_the_typed_config(tmp_path):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    robot.add_arguments(parser)
+    params = _params_file(tmp_path, tmp_path / "frames")
+    cfg = robot.config_from_args(parser.parse_args(["--params", str(params), "--port", "50001",
+                                                    "--host", "0.0.0.0", "--frames", "camera:1"]))
+    assert isinstance(cfg, robot.RobotConfig)
+    assert (cfg.port, cfg.host, cfg.frames) == (50001, "0.0.0.0", "camera:1")
+    assert cfg.min_score == PARAMS["min_score"] and cfg.camera == CAM   # the rest from the file
+    cfg = robot.config_from_args(parser.parse_args(["--params", str(params)]))
+    assert cfg.frames == str(tmp_path / "frames") and cfg.port == 0
+    params.write_text(params.read_text() + "  prot: 1\n")
+    with pytest.raises(ConfigError, match=f"{params} section 'robot': unknown key 'prot'"):
+        robot.config_from_args(parser.parse_args(["--params", str(params)]))
 
 
 def test_serve_end_to_end_with_extrinsics_file(tmp_path):
     frames = _write_frames(tmp_path / "frames")
     extr = tmp_path / "extr.yaml"
     extr.write_text("R: [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]\nT: [0.05, 0.0, 0.45]\n")
-    cfg = robot.robot_config({"frames": str(frames), "camera": CAM, "port": 0}, extrinsics=str(extr))
+    cfg = _cfg(frames=str(frames), extrinsics=str(extr))
     ready = threading.Event()
     box = {}
 
@@ -543,5 +645,5 @@ def test_camera_that_cannot_open_is_a_clear_error():
 
 def test_frame_source_tells_cameras_from_folders(tmp_path):
     with pytest.raises(FileNotFoundError, match="frames folder not found"):
-        list(robot.frame_source(tmp_path / "nope"))
-    assert robot.frame_source("camera:3").__name__ == "iter_camera_frames"
+        list(robot.frame_source(tmp_path / "nope", camera=None))
+    assert robot.frame_source("camera:3", camera=None).__name__ == "iter_camera_frames"

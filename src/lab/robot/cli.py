@@ -1,0 +1,64 @@
+"""``python -m lab serve``: the ``robot`` section of params.yaml, overridden by the flags."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from ..params import load_config
+from .config import RobotConfig
+from .loop import build_loop, serve
+
+__all__ = ["add_arguments", "main", "config_from_args"]
+
+log = logging.getLogger(__name__)
+
+#: flag (argparse dest) -> the robot key it overrides
+_OVERRIDES = ("model", "frames", "camera", "extrinsics", "host", "port")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", default=None,
+                        help="trained model folder (lab.detection), or 'annotations' to replay <stem>.json "
+                             "(overrides robot.model)")
+    parser.add_argument("--frames", default=None,
+                        help="Dataset-1 folder, folder of pictures, or camera:N for OpenCV camera N "
+                             "(overrides robot.frames)")
+    parser.add_argument("--camera", default=None, help="camera.json (overrides robot.camera)")
+    parser.add_argument("--extrinsics", default=None,
+                        help="YAML with R (3x3 or rotation vector) and T (m): camera pose in the base frame "
+                             "(overrides robot.extrinsics)")
+    parser.add_argument("--host", default=None, help="listen address (overrides robot.host)")
+    parser.add_argument("--port", type=int, default=None, help="listen port (overrides robot.port)")
+    parser.add_argument("--params", default=None, help="params.yaml to read section 'robot' from")
+    parser.add_argument("--exit-when-done", action="store_true",
+                        help="stop once every queued target has been served and reported")
+    parser.add_argument("--max-seconds", type=float, default=None, help="stop after this many seconds")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="run the picking loop and print the targets as JSON lines; no server")
+
+
+def config_from_args(args: argparse.Namespace) -> RobotConfig:
+    """The ``robot`` section of ``args.params`` (None: params.yaml) with every flag given
+    replacing its key, validated as a whole by :func:`lab.params.load_config`."""
+    from ..config import load_params
+
+    params = dict(load_params("robot", path=args.params))
+    params.update({k: getattr(args, k) for k in _OVERRIDES if getattr(args, k) is not None})
+    return load_config(RobotConfig, params, section="robot", path=args.params)
+
+
+def main(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = config_from_args(args)
+    if args.dry_run:
+        queue, fill = build_loop(cfg)
+        counts = fill(True)
+        while (t := queue.claim()) is not None:
+            print(json.dumps(t.to_struct()))
+        log.info("dry run: %s", counts)
+        return 0
+    out = serve(cfg, exit_when_done=args.exit_when_done, max_seconds=args.max_seconds)
+    log.info("served %d target(s); results %s", len(out["served"]), out["results"])
+    return 0

@@ -1,0 +1,60 @@
+"""Schema of the ``robot`` section of ``params.yaml`` (``python -m lab serve``).
+
+Types only, no values: every value lives in ``params.yaml`` and is validated by
+:func:`lab.params.load_config`, so a missing, unknown or mistyped key is an error naming it.
+
+>>> from lab.params import load_config
+>>> cfg = load_config(RobotConfig, None, section="robot")
+>>> cfg.approach.value, cfg.envelope.min_distance_m > 0
+('berry', True)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any, Optional
+
+from ..params import MISSING
+
+__all__ = ["Approach", "EnvelopeConfig", "RobotConfig"]
+
+
+class Approach(str, Enum):
+    """Tool z axis: the detector's approach axis (else the view ray), or always the view ray."""
+
+    berry = "berry"
+    view = "view"
+
+
+@dataclass
+class EnvelopeConfig:
+    """``robot.envelope``: workspace safety envelope, base frame, metres."""
+
+    box_min: list[float] = MISSING          # (3,) lower corner of the axis-aligned box
+    box_max: list[float] = MISSING          # (3,) upper corner
+    min_distance_m: float = MISSING         # from the base origin (rules out the all-zero sentinel)
+    max_distance_m: Optional[float] = MISSING   # reach; null disables
+
+
+@dataclass
+class RobotConfig:
+    """``robot``: the XML-RPC target server and its picking loop."""
+
+    host: str = MISSING                     # listen address
+    port: int = MISSING                     # never one of the controller's own ports
+    max_request_bytes: int = MISSING        # larger request bodies get HTTP 413
+    connection_timeout_s: float = MISSING   # idle keep-alive connections are closed after this
+    model: str = MISSING                    # a trained model folder (lab.detection) or "annotations"
+    frames: str = MISSING                   # a frames folder, or "camera:N" (OpenCV device N)
+    camera: Any = MISSING                   # camera.json path or {fx fy cx cy width height [k1..k3]}
+    extrinsics: Any = MISSING               # {R, T} (camera pose in the base frame) or a YAML/JSON file
+    classes: list[str] = MISSING            # only these classes become targets
+    min_score: float = MISSING
+    require_visible: bool = MISSING         # skip berries whose picking point is occluded
+    depth_window_px: int = MISSING          # half window of the depth median at the picking point
+    depth_range_m: list[float] = MISSING    # [lo, hi]: depth outside counts as a hole
+    approach: Approach = MISSING
+    approach_offset_m: float = MISSING      # approach pose = picking point - offset * axis
+    duplicate_distance_m: float = MISSING   # a target this close to an accepted one is skipped
+    envelope: EnvelopeConfig = MISSING
