@@ -110,3 +110,33 @@ def test_outs_that_params_name_are_templated_from_params():
 def test_every_plot_is_declared_once():
     ids = [k for entry in DVC.get("plots", []) for k in (entry if isinstance(entry, dict) else {entry: None})]
     assert len(ids) == len(set(ids)), f"plots declared more than once: {sorted(i for i in ids if ids.count(i) > 1)}"
+
+
+def _resolve(text: str) -> str:
+    """${section.key} -> its params.yaml value (the way DVC interpolates dvc.yaml)."""
+    def value(m):
+        v = PARAMS
+        for part in m.group(1).split("."):
+            v = v[part]
+        return str(v)
+    return re.sub(r"\$\{([\w.]+)\}", value, text)
+
+
+@pytest.mark.parametrize("name", sorted(s for s in STAGES if "--section" in STAGES[s]["cmd"]))
+def test_every_key_a_notebook_receives_is_tracked(name):
+    """The notebook gets its whole section: a key it receives but dvc.yaml does not list would
+    change a result without rerunning the stage."""
+    stage = STAGES[name]
+    section = stage["cmd"].split("--section")[1].split()[0]
+    if "part summary" in " ".join(stage["cmd"].split()):
+        return  # the summary reads the per-model metrics files, which are its deps
+    listed = {_resolve(p) for p in stage.get("params", []) if isinstance(p, str)}
+    for key, value in PARAMS[section].items():
+        full = f"{section}.{key}"
+        if full in listed:
+            continue
+        if isinstance(value, dict):  # listed key by key below it, e.g. detection.profiles.cpu
+            chosen = PARAMS[section].get("profile") if key == "profiles" else None
+            assert f"{full}.{chosen}" in listed, f"stage {name}: {full} (or the part it reads) is not in its params"
+        else:
+            pytest.fail(f"stage {name}: receives {full} but dvc.yaml does not list it")

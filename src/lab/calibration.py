@@ -74,6 +74,8 @@ class RenderConfig:
     noise_sigma: float = MISSING           # sensor noise, grey levels
     gain: list[float] = MISSING            # global exposure [min, max], drawn per view
     vignetting: float = MISSING            # brightness fall-off at the image corners
+    texture_px_per_square: int = MISSING   # resolution of the board texture the rays sample
+    margin_squares: float = MISSING        # white border around the printed board, in squares
 
 
 @dataclass
@@ -199,7 +201,7 @@ def render_view(
     rays = np.concatenate([grid, ones], axis=2) @ Hinv.T
     bx, by = rays[..., 0] / rays[..., 2], rays[..., 1] / rays[..., 2]
     # texture in board metres -> texture pixels
-    px_per_square, margin = 64, 1.0
+    px_per_square, margin = render.texture_px_per_square, render.margin_squares
     tex = _board_texture(pattern, px_per_square, margin)
     scale = px_per_square / square
     off = margin * px_per_square + px_per_square  # first inner corner sits one square in

@@ -272,7 +272,7 @@ def pixel_to_ray(camera: CameraModel, points) -> np.ndarray:
 
 
 def project(camera: CameraModel, points_cam) -> np.ndarray:
-    """Project camera-frame points with distortion (:func:`cv2.projectPoints`).
+    """Project camera-frame points (:func:`cv2.projectPoints` with distortion, ``K X / Z`` without).
 
     points_cam : (N, 3) metres, z > 0 -> (N, 2) pixels.
     """
@@ -281,6 +281,9 @@ def project(camera: CameraModel, points_cam) -> np.ndarray:
         return np.zeros((0, 2))
     if np.any(pts[:, 2] <= 0):
         raise ValueError("project: every point must lie in front of the camera (z > 0)")
+    if camera.is_pinhole:  # K X / Z: exact, and what the Dataset-1 renderer has always used
+        uv = (camera.K @ pts.T).T
+        return uv[:, :2] / uv[:, 2:3]
     uv, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.dist)
     return uv.reshape(-1, 2)
 

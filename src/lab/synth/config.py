@@ -1,0 +1,133 @@
+"""The schema of ``params.yaml``'s ``synth`` section (values live in params.yaml only).
+
+Field order follows the section, so :func:`lab.params.to_dict` of a config lists the keys
+as ``index.json`` has always recorded them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Optional
+
+from ..camera import CameraModel
+from ..params import MISSING
+
+__all__ = [
+    "CameraConfig",
+    "DensityConfig",
+    "BerryConfig",
+    "RipenessConfig",
+    "LeavesConfig",
+    "DepthNoiseConfig",
+    "SynthConfig",
+    "camera_model",
+    "depth_focal_px",
+]
+
+
+@dataclass
+class CameraConfig:
+    """Pinhole colour intrinsics (depth is aligned to colour), pixels."""
+
+    fx: float = MISSING
+    fy: float = MISSING
+    cx: float = MISSING
+    cy: float = MISSING
+    width: int = MISSING
+    height: int = MISSING
+
+
+@dataclass
+class DensityConfig:
+    """Truncated normal of the flesh density, g/cm^3."""
+
+    mean: float = MISSING
+    sd: float = MISSING
+    min: float = MISSING
+    max: float = MISSING
+
+
+@dataclass
+class BerryConfig:
+    length_mm: list[float] = MISSING
+    width_ratio: list[float] = MISSING
+    shape_a: list[float] = MISSING
+    shape_b: list[float] = MISSING
+    density_g_cm3: DensityConfig = MISSING
+    picking_point_mm: list[float] = MISSING
+    peduncle_radius_mm: list[float] = MISSING
+
+
+@dataclass
+class RipenessConfig:
+    """Probability of each ripeness stage (normalised when drawn)."""
+
+    unripe: float = MISSING
+    semi_ripe: float = MISSING
+    nearly_ripe: float = MISSING
+    ripe: float = MISSING
+    over_ripe: float = MISSING
+
+
+@dataclass
+class LeavesConfig:
+    front: list[int] = MISSING
+    back: list[int] = MISSING
+    background_m: list[float] = MISSING
+
+
+@dataclass
+class DepthNoiseConfig:
+    """D435i depth model (see :mod:`lab.synth.depth`); ``focal_px`` None: the colour fx."""
+
+    subpixel: float = MISSING
+    baseline_m: float = MISSING
+    focal_px: Optional[float] = MISSING
+    unit_mm: Optional[float] = MISSING
+    min_range_m: float = MISSING
+    max_range_m: float = MISSING
+    stereo_shadow: bool = MISSING
+    edge_jump_m: float = MISSING
+    edge_hole_p: float = MISSING
+    specular_threshold: float = MISSING
+    specular_hole_p: float = MISSING
+    dropout_p: float = MISSING
+
+
+@dataclass
+class SynthConfig:
+    """``params.yaml`` section ``synth``: load it with
+    ``lab.params.load_config(SynthConfig, params, section="synth")``."""
+
+    seed: int = MISSING
+    n_images: int = MISSING
+    camera: CameraConfig = MISSING
+    berries_per_image: list[int] = MISSING
+    clusters_per_image: list[int] = MISSING
+    distance_m: list[float] = MISSING
+    pitch_deg: list[float] = MISSING
+    berry: BerryConfig = MISSING
+    ripeness_p: RipenessConfig = MISSING
+    leaves: LeavesConfig = MISSING
+    depth_noise: DepthNoiseConfig = MISSING
+    min_visible_px: int = MISSING
+    min_visible_fraction: float = MISSING
+    clip_m: float = MISSING
+    odepth_range_m: list[float] = MISSING
+    pc_stride: int = MISSING
+    rgb_noise: float = MISSING
+    pcw_thresholds: list[float] = MISSING
+    out_dir: str = MISSING
+    metrics: str = MISSING
+
+
+def camera_model(cfg: SynthConfig) -> CameraModel:
+    """The (pinhole) :class:`~lab.camera.CameraModel` of ``cfg.camera``."""
+    return CameraModel.from_params(dataclasses.asdict(cfg.camera))
+
+
+def depth_focal_px(cfg: SynthConfig) -> float:
+    """Focal length of the depth model: ``depth_noise.focal_px``, or the colour fx when null
+    (depth aligned to colour, as params.yaml documents)."""
+    return float(cfg.depth_noise.focal_px or cfg.camera.fx)
