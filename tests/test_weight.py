@@ -1,4 +1,4 @@
-"""Tests of lab.weight: geometry, features, metric, splits, skips, punnets, loaders.
+"""Tests of lab.weight: geometry, features, metric, splits, skips, punnets, ablation, config.
 
 A private fixture renders ellipsoid "berries" into a depth map in the Dataset-1
 layout (so these tests do not depend on lab.synth).
@@ -6,16 +6,33 @@ layout (so these tests do not depend on lab.synth).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
 import cv2
 import numpy as np
+import pandas as pd
 import pytest
 
 from lab import weight as W
+from lab.camera import CameraModel
+from lab.masks import segmentation_to_mask
+from lab.papers import P1_PCW_TOLERANCES
+from lab.params import ConfigError, load_config
 
-INTR = W.Intrinsics(612.41, 610.65, 314.25, 237.78)
+INTR = CameraModel.from_params({"fx": 612.41, "fy": 610.65, "cx": 314.25, "cy": 237.78, "width": 640, "height": 480})
+#: the weight section of params.yaml (the values the stage runs with)
+CFG = load_config(W.WeightConfig, None, section="weight")
+FEAT = CFG.features
+
+
+def _cfg(data_dir, **over) -> W.WeightConfig:
+    """The stage's config on a test folder; ``over`` replaces top-level keys, ``rf={...}`` etc.
+    replace keys of a nested section."""
+    nested = {k: dataclasses.replace(getattr(CFG, k), **over.pop(k)) for k in list(over)
+              if isinstance(over[k], dict) and dataclasses.is_dataclass(getattr(CFG, k))}
+    return dataclasses.replace(CFG, **{"data_dir": str(data_dir), "n_jobs": 1, "limit_images": 0, **nested, **over})
 
 
 # --------------------------------------------------------------------------- fixture
@@ -110,42 +127,15 @@ def test_mirrored_shell_recovers_sphere_volume():
     r, rng = 0.015, np.random.default_rng(2)
     p = _sphere(4000, r, rng)
     front = p[p[:, 2] <= 0] + [0, 0, 0.4]
-    closed = W.closed_shell(front, rim_quantile=1.0)
+    closed = W.closed_shell(front, rim_z=None, rim_quantile=1.0)
     vol = W.hull_volume(*W.convex_hull(closed))
     assert vol == pytest.approx(4 / 3 * math.pi * r**3, rel=0.05)
-
-
-def test_principal_axis_along_long_axis():
-    rng = np.random.default_rng(3)
-    p = rng.normal(size=(2000, 3)) * [0.004, 0.02, 0.006]
-    axis = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
-    # rotate the body so that its long (y) axis points along `axis`
-    b = np.cross([0, 1.0, 0], axis)
-    s, c = np.linalg.norm(b), np.dot([0, 1.0, 0], axis)
-    kx = np.array([[0, -b[2], b[1]], [b[2], 0, -b[0]], [-b[1], b[0], 0]])
-    R = np.eye(3) + kx + kx @ kx * ((1 - c) / s**2)
-    d, sd = W.principal_axis(p @ R.T)
-    assert abs(np.dot(d, axis)) > 0.99
-    assert d[1] >= 0
-    assert sd == pytest.approx(0.02, rel=0.1)
-
-
-def test_backproject_drops_holes_and_is_metric():
-    depth = np.zeros((480, 640), np.uint16)
-    depth[237:240, 314:317] = 500
-    depth[238, 315] = 0
-    mask = np.zeros_like(depth, bool)
-    mask[230:250, 300:330] = True
-    p = W.backproject(depth, mask, INTR)
-    assert p.shape == (8, 3)
-    assert np.allclose(p[:, 2], 0.5)
-    assert np.all(np.abs(p[:, 0]) < 0.5 * 3 / INTR.fx + 1e-9)
 
 
 def test_berry_features_on_rendered_ellipsoid():
     c, r = np.array([0.0, 0.0, 0.4]), np.array([0.015, 0.02, 0.015])
     depth, ids = _render_ellipsoids([(c, r)])
-    f = W.berry_features(depth, ids == 0, INTR)
+    f = W.berry_features(depth, ids == 0, INTR, cfg=FEAT, seed=0)
     assert set(c for g in W.FEATURE_GROUPS.values() for c in g) <= set(f)
     vol_true = 4 / 3 * math.pi * np.prod(r) * 1e6
     # the visible part of a near ellipsoid is a little less than half and the steep
@@ -164,7 +154,7 @@ def test_bad_berry_raises_skip(case):
         mask[100:150, 100:150] = True
         depth[:] = 0
     with pytest.raises(W.SkipBerry) as e:
-        W.berry_features(depth, mask, INTR)
+        W.berry_features(depth, mask, INTR, cfg=FEAT, seed=0)
     assert e.value.reason == ("empty_mask" if case == "empty" else "no_depth")
 
 
@@ -199,12 +189,12 @@ def test_splits_never_share_an_image():
 
 def test_punnet_sorting_hand_made():
     true = np.full(9, 100.0)
-    r = W.sort_punnets(true, true, label_g=250)
+    r = W.sort_punnets(true, true, label_g=250, margin=0.0)
     assert r["n_punnets"] == 3 and r["berries_per_punnet"] == 3
     assert r["underweight_share"] == 0 and r["giveaway_g"] == 50 and r["leftover_berries"] == 0
-    over = W.sort_punnets(true * 2, true, label_g=250)  # estimates twice the truth
+    over = W.sort_punnets(true * 2, true, label_g=250, margin=0.0)  # estimates twice the truth
     assert over["n_punnets"] == 4 and over["underweight_share"] == 100 and over["leftover_berries"] == 1
-    cmp = W.punnet_comparison(true, true, mean_weight_g=125.0, label_g=250, n_stream=100)
+    cmp = W.punnet_comparison(true, true, mean_weight_g=125.0, label_g=250, margin=0.0, n_stream=100, seed=0)
     assert cmp["true"]["underweight_share"] == 0
     assert cmp["blind"]["underweight_share"] == 100  # assumes 125 g: 2 berries = 200 g
 
@@ -223,7 +213,7 @@ def test_extract_dataset_counts_skips(dataset, tmp_path):
     depth = np.load(d / "s001_rdepth.npy")
     depth[:] = 0  # all-zero depth: 4 berries without points
     np.save(d / "s001_rdepth.npy", depth)
-    data = W.extract_dataset(d, n_jobs=1, progress=False)
+    data = W.extract_dataset(_cfg(d), progress=False)
     assert data.skipped == {"empty_mask": 1, "no_depth": 4}
     assert len(data.table) == 6 * 4 - 5
     assert data.clouds.shape == (19, 256, 3)
@@ -231,7 +221,7 @@ def test_extract_dataset_counts_skips(dataset, tmp_path):
 
 
 def test_features_track_truth_and_ablation_runs(dataset):
-    data = W.extract_dataset(dataset, n_jobs=2, progress=False)
+    data = W.extract_dataset(_cfg(dataset, n_jobs=2), progress=False)
     t = data.table
     assert len(t) == 24 and not data.skipped
     # mirrored hull volume follows the true volume
@@ -239,60 +229,147 @@ def test_features_track_truth_and_ablation_runs(dataset):
     assert 0.7 < ratio.median() < 1.1
     assert np.corrcoef(t["hull_volume_cm3"], t["volume_cm3"])[0, 1] > 0.9
     assert np.corrcoef(t["distance_m"], t["true_distance_m"])[0, 1] > 0.95
-    params = {
-        "seeds": [0, 1], "test_size": 0.34,
-        "methods": ["rf_p1_pca", "svr_p1", "rf_p1_pca_volume", "pointnet", "cnn", "oracle"],
-        "rf": {"n_estimators": 20, "n_jobs": 1}, "svr": {"C": 10.0},
-        "pointnet": {"epochs": 1, "width": 8, "batch_size": 8},
-        "cnn": {"epochs": 1, "width": 4, "batch_size": 8},
-    }
-    res = W.run_ablation(data, params, progress=False)
+    cfg = _cfg(dataset, seeds=[0, 1], test_size=0.34, deep_seeds=None,
+               methods=["rf_p1_pca", "rf_p1", "svr_p1", "rf_p1_pca_volume", "pointnet", "cnn", "oracle"],
+               rf={"n_estimators": 20, "n_jobs": 1},
+               pointnet={"epochs": 1, "width": 8, "batch_size": 8}, cnn={"epochs": 1, "width": 4, "batch_size": 8})
+    res = W.run_ablation(data, cfg, progress=False)
     s = W.summarise(res["predictions"])
-    assert set(s) == set(params["methods"])
+    assert set(s) == set(cfg.methods)
     assert s["oracle"]["pcw@0.10"]["mean"] == 100.0  # density spread 3 %
-    assert set(res["importances"]["feature"]) == set(W._columns("p1_pca"))
+    assert set(res["importances"]["feature"]) == set(W.feature_columns("p1_pca"))
     for m in s.values():
         assert 0 <= m["pcw@0.05"]["mean"] <= m["pcw@0.30"]["mean"] <= 100
+    eff = W.pca_effect(res["predictions"])
+    assert eff["n_seeds"] == 2
+    assert eff["mean"] == pytest.approx(s["rf_p1_pca"]["pcw@0.20"]["mean"] - s["rf_p1"]["pcw@0.20"]["mean"])
+    pun = W.compare_punnets(res["predictions"], cfg.methods, mean_weight_g=float(t["weight_g"].mean()),
+                            label_g=250.0, margin=0.0, n_stream=200, seed=0)
+    assert set(pun) == set(cfg.methods) | {"true_weight", "weight_blind"}
+    assert pun["true_weight"]["underweight_share"] == 0.0
 
 
 def test_predicted_masks(dataset, tmp_path):
     with pytest.raises(FileNotFoundError, match="predicted-instance file not found"):
-        W.extract_dataset(dataset, masks="pred", predictions=tmp_path / "nope.json", n_jobs=1, progress=False)
+        W.extract_dataset(_cfg(dataset, masks="pred", predictions=str(tmp_path / "nope.json"),
+                               predictions_images=None), progress=False)
     preds = {}
     for k in range(2):
         j = json.loads((dataset / f"s{k:03d}.json").read_text())
         preds[f"s{k:03d}_rgb.png"] = [{"segmentation": a["segmentation"], "score": 0.9} for a in j["annotations"][:3]]
     p = tmp_path / "pred.json"
     p.write_text(json.dumps(preds))
-    data = W.extract_dataset(dataset, masks="pred", predictions=p, n_jobs=1, progress=False)
+    pred_cfg = _cfg(dataset, masks="pred", predictions=str(p), predictions_images=None)
+    data = W.extract_dataset(pred_cfg, progress=False)
     assert len(data.table) == 6
     assert data.skipped["gt_missed"] == 4 * 6 - 6
     # COCO results layout (one entry per instance, RLE masks, keyed by image_id)
     from pycocotools import mask as mask_utils
 
     j = json.loads((dataset / "s002.json").read_text())
-    m = W.polygon_mask(j["annotations"][1]["segmentation"], 480, 640)
+    m = segmentation_to_mask(j["annotations"][1]["segmentation"], 480, 640)
     rle = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
     rle["counts"] = rle["counts"].decode()
     p.write_text(json.dumps([{"image_id": 2, "category_id": 1, "score": 0.8, "segmentation": rle}]))
-    data = W.extract_dataset(dataset, masks="pred", predictions=p, n_jobs=1, progress=False)
+    data = W.extract_dataset(pred_cfg, progress=False)
     assert data.table[["stem", "berry_id"]].values.tolist() == [["s002", 21]]
     # as the detection stage writes them: image ids of the converted COCO split, not of the
     # Dataset-1 JSONs; the COCO images file maps them back to the samples
     coco = tmp_path / "test.json"
     coco.write_text(json.dumps({"images": [{"id": 77, "file_name": "data/synthetic/dataset1/s002_rgb.png"}]}))
     p.write_text(json.dumps([{"image_id": 77, "category_id": 1, "score": 0.8, "segmentation": rle}]))
-    data = W.extract_dataset(dataset, masks="pred", predictions=p, predictions_images=coco, n_jobs=1, progress=False)
+    coco_cfg = dataclasses.replace(pred_cfg, predictions_images=str(coco))
+    data = W.extract_dataset(coco_cfg, progress=False)
     assert data.table[["stem", "berry_id"]].values.tolist() == [["s002", 21]]
     assert data.skipped.get("gt_missed") == 3  # only the predicted image is read: its 4 berries, 1 found
     p.write_text(json.dumps([{"image_id": 5, "category_id": 1, "score": 0.8, "segmentation": rle}]))
     with pytest.raises(ValueError, match="image_id 5 is not an image of"):
-        W.extract_dataset(dataset, masks="pred", predictions=p, predictions_images=coco, n_jobs=1, progress=False)
+        W.extract_dataset(coco_cfg, progress=False)
 
 
-def test_loader_errors_name_the_file(tmp_path):
-    with pytest.raises(FileNotFoundError, match="no such data folder"):
-        W.list_stems(tmp_path / "missing")
-    np.save(tmp_path / "x_rdepth.npy", np.zeros((4, 4), np.float32))
-    with pytest.raises(ValueError, match="x_rdepth.npy.*uint16"):
-        W.load_sample(tmp_path, "x")
+def test_berry_masks_match_best_score_first(dataset):
+    """Two predictions overlap one berry: the higher score takes it, whatever the file order."""
+    from lab.datasets import read_dataset1_sample
+
+    smp = read_dataset1_sample(dataset, "s003", rgb=False)
+    a0, a1 = smp.annotations[0], smp.annotations[1]
+    low = {"segmentation": a0["segmentation"], "score": 0.6}
+    high = {"segmentation": a0["segmentation"], "score": 0.95}
+    other = {"segmentation": a1["segmentation"], "score": 0.7}
+    weak = {"segmentation": a1["segmentation"], "score": 0.1}  # below score_min
+    masks, counts = W.berry_masks(smp, instances=[low, other, high, weak], match_iou=0.5, score_min=0.5)
+    assert [bid for bid, _ in masks] == [a0["berry_id"], a1["berry_id"]]
+    assert counts == {"pred_unmatched": 1, "gt_missed": len(smp.annotations) - 2}
+    gt, none = W.berry_masks(smp, instances=None, match_iou=0.5, score_min=0.5)
+    assert none == {} and len(gt) == len(smp.annotations)
+    assert np.array_equal(gt[0][1], segmentation_to_mask(a0["segmentation"], smp.height, smp.width))
+
+
+def test_cropped_cloud_equals_full_image_backprojection():
+    """The features back-project the mask's box with a shifted principal point: the same
+    points as lab.camera.backproject_mask on the whole image."""
+    from lab.camera import backproject_mask
+    from lab.weight.features import _crop_camera
+
+    depth, ids = _render_ellipsoids([(np.array([0.03, -0.02, 0.4]), np.array([0.015, 0.02, 0.015]))])
+    mask = ids == 0
+    ys, xs = np.nonzero(mask)
+    y0, x0, y1, x1 = ys.min(), xs.min(), ys.max() + 1, xs.max() + 1
+    sub = backproject_mask(_crop_camera(INTR, x0, y0, x1 - x0, y1 - y0), depth[y0:y1, x0:x1], mask[y0:y1, x0:x1])
+    assert np.allclose(sub, backproject_mask(INTR, depth, mask), atol=1e-12)
+
+
+# --------------------------------------------------------------------------- reports
+
+
+def test_pca_effect_is_paired_by_seed():
+    rows = []
+    for seed, (hit_a, hit_b) in enumerate([(3, 1), (2, 2), (4, 1)]):  # berries within 20 % of 4
+        for m, hits in (("rf_p1_pca", hit_a), ("rf_p1", hit_b)):
+            pred = [10.0] * hits + [20.0] * (4 - hits)
+            rows += [{"seed": seed, "method": m, "pred": p, "true": 10.0} for p in pred]
+    eff = W.pca_effect(pd.DataFrame(rows))
+    assert eff["per_seed"] == {0: 50.0, 1: 0.0, 2: 75.0}
+    assert eff["mean"] == pytest.approx(125 / 3)
+    assert eff["std"] == pytest.approx(np.std([50, 0, 75], ddof=1))
+    with pytest.raises(ValueError, match="no seed has both"):
+        W.pca_effect(pd.DataFrame(rows), without="svr_p1")
+
+
+def test_pcw_curves_and_p1_table(tmp_path):
+    summary = {m: {f"pcw@{t:.2f}": {"mean": 10.0 * i + t, "std": 1.0} for i, t in enumerate(P1_PCW_TOLERANCES)}
+               for m in ("rf_p1_pca", "oracle")}
+    curves = W.pcw_curves(summary)
+    assert list(curves.columns) == ["tolerance", "rf_p1_pca", "oracle"]
+    assert curves["oracle"].tolist() == pytest.approx([10.0 * i + t for i, t in enumerate(P1_PCW_TOLERANCES)])
+    paths = W.write_pcw_curves(curves, tmp_path / "plots")
+    assert sorted(p.name for p in paths) == ["pcw_curves.csv", "pcw_curves.json"]
+    assert pd.read_csv(paths[0]).shape == (6, 3)
+    assert json.loads(paths[1].read_text())[0]["tolerance"] == 0.05
+    table = W.p1_comparison(summary)
+    assert table.loc["rf_p1_pca", "P1 pcw@0.20"] == 81.99  # lab.papers, P1 Fig. 3
+    assert "(P1 only) pointnet++" in table.index
+
+
+# --------------------------------------------------------------------------- config
+
+
+def test_config_matches_params_yaml_and_names_bad_keys():
+    assert CFG.features.rim in ("edge", "all") and CFG.masks in ("gt", "pred")
+    from lab.config import load_params
+    from lab.params import to_dict
+
+    section = load_params("weight")
+    assert to_dict(CFG) == section
+    missing = {k: v for k, v in section.items() if k != "test_size"}
+    with pytest.raises(ConfigError, match="missing key 'test_size'"):
+        load_config(W.WeightConfig, missing, section="weight")
+    with pytest.raises(ConfigError, match="unknown key 'typo'"):
+        load_config(W.WeightConfig, {**section, "typo": 1}, section="weight")
+    with pytest.raises(ConfigError, match="rf.n_trees"):
+        load_config(W.WeightConfig, {**section, "rf": {**section["rf"], "n_trees": 3}}, section="weight")
+
+
+def test_bad_masks_mode_is_an_error(dataset):
+    with pytest.raises(ValueError, match="weight.masks must be 'gt' or 'pred'"):
+        W.extract_dataset(_cfg(dataset, masks="predicted"), progress=False)

@@ -11,6 +11,9 @@ from typing import Sequence
 
 import numpy as np
 
+#: contours are traced on the mask upsampled this many times (see :func:`mask_to_polygons`)
+_TRACE_UPSAMPLE = 4
+
 __all__ = ["to_rle", "segmentation_to_mask", "mask_to_polygons", "mask_iou", "greedy_match"]
 
 
@@ -40,16 +43,27 @@ def segmentation_to_mask(segmentation, height: int, width: int) -> np.ndarray:
 
 
 def mask_to_polygons(mask, *, min_area: float = 1.0) -> list[list[float]]:
-    """(H, W) bool mask -> outer contours as COCO polygons (OpenCV, simple chain).
+    """(H, W) bool mask -> outer contours as COCO polygons that rasterise back to the mask.
 
-    Contours with fewer than 3 points or less than ``min_area`` px^2 are dropped.
+    OpenCV's contours run through the centres of the edge pixels; under the COCO convention
+    (pixel (x, y) is the square [x, x+1) x [y, y+1), inside when its centre is) such a polygon
+    loses about half of the edge pixels. So the contour is traced on the mask upsampled 4x
+    (nearest) and mapped back, which puts it 1/8 px inside the pixel edges: pycocotools then
+    gives back exactly the mask (holes aside: outer contours only). Contours of less than
+    ``min_area`` px^2 are dropped.
+
+    >>> m = np.zeros((8, 8), bool); m[2:5, 3:7] = True
+    >>> bool((segmentation_to_mask(mask_to_polygons(m), 8, 8) == m).all())
+    True
     """
     import cv2
 
-    contours, _ = cv2.findContours(np.asarray(mask, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    up = cv2.resize(np.asarray(mask, np.uint8), None, fx=_TRACE_UPSAMPLE, fy=_TRACE_UPSAMPLE,
+                    interpolation=cv2.INTER_NEAREST)
+    contours, _ = cv2.findContours(up, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     polys = []
     for c in contours:
-        c = c.reshape(-1, 2)
+        c = (c.reshape(-1, 2).astype(np.float64) + 0.5) / _TRACE_UPSAMPLE
         if len(c) >= 3 and cv2.contourArea(c.astype(np.float32)) >= min_area:
             polys.append([float(v) for v in c.ravel()])
     return polys

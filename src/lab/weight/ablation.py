@@ -1,0 +1,150 @@
+"""The ablation: every method on every seed's image split, its summary over seeds, the
+paired PCA effect (P1's headline), the PCW curves and the comparison with P1's figures."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from ..io import atomic_path, write_json
+from ..papers import P1_PCW_TOLERANCES, P1_WEIGHT_PCW
+from .config import WeightConfig
+from .data import WeightData
+from .deep import train_predict_cnn, train_predict_pointnet
+from .features import FEATURE_SETS, feature_columns
+from .protocol import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
+
+__all__ = ["DEEP_METHODS", "run_ablation", "summarise", "pca_effect", "pcw_curves", "write_pcw_curves",
+           "p1_comparison"]
+
+#: the methods that train a network (run on the first ``deep_seeds`` splits only)
+DEEP_METHODS = ("pointnet", "cnn")
+
+
+def _tol_key(t: float) -> str:
+    return f"pcw@{t:.2f}"
+
+
+def run_ablation(data: WeightData, cfg: WeightConfig, *, progress: bool) -> dict:
+    """Every method of ``cfg.methods`` on every seed's image split (``cfg.seeds``, ``cfg.test_size``).
+
+    Methods: ``rf_<set>`` / ``svr_<set>`` with <set> in :data:`~lab.weight.FEATURE_SETS`,
+    ``pointnet``, ``cnn`` (on the first ``cfg.deep_seeds`` splits; null: all), ``oracle``.
+    Returns {"predictions": DataFrame (seed, method, row, pred, true), "importances":
+    DataFrame (seed, feature, importance) of rf_p1_pca, "seconds": {method: s}}.
+    """
+    import pandas as pd
+    from tqdm.auto import tqdm
+
+    df = data.table
+    y = df["weight_g"].to_numpy(float)
+    splits = image_splits(df["stem"].to_numpy(), seeds=cfg.seeds, test_size=cfg.test_size)
+    recs, imps, secs = [], [], {}
+    n_deep = len(splits) if cfg.deep_seeds is None else cfg.deep_seeds
+    for i, (seed, (tr, te)) in enumerate(tqdm(list(zip(cfg.seeds, splits)), disable=not progress, desc="seeds")):
+        for m in cfg.methods:
+            if m in DEEP_METHODS and i >= n_deep:
+                continue
+            t0 = time.perf_counter()
+            if m == "oracle":
+                pred = oracle_predict(df["volume_cm3"].to_numpy(float)[te], df["density_g_cm3"].to_numpy(float)[tr])
+            elif m == "pointnet":
+                pred = train_predict_pointnet(data.clouds[tr], y[tr], data.clouds[te], hp=cfg.pointnet, seed=seed)
+            elif m == "cnn":
+                if data.crops is None:
+                    raise ValueError("method 'cnn' needs crops (extracted when 'cnn' is in weight.methods)")
+                pred = train_predict_cnn(data.crops[tr], y[tr], data.crops[te], hp=cfg.cnn, seed=seed)
+            else:
+                kind, _, fset = m.partition("_")
+                if kind not in ("rf", "svr") or fset not in FEATURE_SETS:
+                    raise ValueError(f"unknown method {m!r}")
+                cols = feature_columns(fset)
+                X = df[cols].to_numpy(float)
+                pred, model = fit_predict_tabular(kind, X[tr], y[tr], X[te], hp=getattr(cfg, kind), seed=seed)
+                if m == "rf_p1_pca":
+                    imps += [{"seed": seed, "feature": c, "importance": v} for c, v in zip(cols, model.feature_importances_)]
+            secs[m] = secs.get(m, 0.0) + time.perf_counter() - t0
+            recs.append(pd.DataFrame({"seed": seed, "method": m, "row": te, "pred": pred, "true": y[te]}))
+    return {"predictions": pd.concat(recs, ignore_index=True), "importances": pd.DataFrame(imps), "seconds": secs}
+
+
+def summarise(predictions, tolerances: Iterable[float] = P1_PCW_TOLERANCES) -> dict[str, dict]:
+    """{method: {"pcw@t": {mean, std}, ..., "mae_g": {mean, std}}} over seeds (std: ddof 1)."""
+    out: dict[str, dict] = {}
+    tols = list(tolerances)
+    for m, g in predictions.groupby("method", sort=False):
+        per = []
+        for _, s in g.groupby("seed"):
+            r = pcw(s["pred"].to_numpy(), s["true"].to_numpy(), tols)
+            per.append([r[t] for t in tols] + [mae(s["pred"], s["true"])])
+        a = np.asarray(per)
+        sd = a.std(axis=0, ddof=1) if len(a) > 1 else np.zeros(a.shape[1])
+        keys = [_tol_key(t) for t in tols] + ["mae_g"]
+        out[m] = {k: {"mean": float(mu), "std": float(s)} for k, mu, s in zip(keys, a.mean(axis=0), sd)}
+    return out
+
+
+def pca_effect(predictions, *, with_pca: str = "rf_p1_pca", without: str = "rf_p1", tolerance: float = 0.20) -> dict:
+    """P1's ablation, paired by split: PCW@``tolerance`` of ``with_pca`` minus that of ``without``
+    on each seed's test set -> {"mean", "std" (ddof 1; NaN with one seed), "n_seeds", "per_seed"
+    {seed: points}}. Both methods share every split, so the pairing removes the split's luck.
+
+    >>> import pandas as pd
+    >>> p = pd.DataFrame({"seed": [0, 0, 1, 1], "method": ["a", "b"] * 2,
+    ...                   "pred": [1.0, 2.0, 1.0, 1.0], "true": [1.0, 1.0, 1.0, 1.0]})
+    >>> pca_effect(p, with_pca="a", without="b")["mean"]
+    50.0
+    """
+    per = {}
+    for seed, g in predictions.groupby("seed"):
+        a, b = g[g["method"] == with_pca], g[g["method"] == without]
+        if len(a) and len(b):
+            per[int(seed)] = (pcw(a["pred"].to_numpy(), a["true"].to_numpy(), [tolerance])[tolerance]
+                              - pcw(b["pred"].to_numpy(), b["true"].to_numpy(), [tolerance])[tolerance])
+    if not per:
+        raise ValueError(f"no seed has both {with_pca!r} and {without!r}")
+    d = np.asarray(list(per.values()))
+    return {"mean": float(d.mean()), "std": float(d.std(ddof=1)) if len(d) > 1 else float("nan"),
+            "n_seeds": len(d), "per_seed": per}
+
+
+def pcw_curves(summary: dict[str, dict], tolerances: Iterable[float] = P1_PCW_TOLERANCES):
+    """The PCW curves (P1 Fig. 3): DataFrame, one row per tolerance, a mean-PCW column per method."""
+    import pandas as pd
+
+    tols = list(tolerances)
+    wide = {"tolerance": tols}
+    for m, s in summary.items():
+        wide[m] = [s[_tol_key(t)]["mean"] for t in tols]
+    return pd.DataFrame(wide)
+
+
+def write_pcw_curves(curves, plots_dir: str | Path) -> list[Path]:
+    """Write ``pcw_curves.csv`` (the DVC plot) and ``pcw_curves.json`` (records) into ``plots_dir``."""
+    plots_dir = Path(plots_dir)
+    plots_dir.mkdir(parents=True, exist_ok=True)
+    csv = plots_dir / "pcw_curves.csv"
+    with atomic_path(csv) as tmp:
+        curves.to_csv(tmp, index=False)
+    js = write_json(plots_dir / "pcw_curves.json", curves.to_dict(orient="records"))
+    return [csv, Path(js)]
+
+
+def p1_comparison(summary: dict[str, dict]):
+    """The lab's PCW (mean ± std over seeds) beside P1's (:data:`lab.papers.P1_WEIGHT_PCW`):
+    DataFrame indexed by method; P1's methods the lab does not run are ``(P1 only) <name>`` rows."""
+    import pandas as pd
+
+    p1_tols = sorted({t for v in P1_WEIGHT_PCW.values() for t in v})
+    rows = []
+    for m, s in summary.items():
+        r = {"method": m, **{k: f"{v['mean']:.2f} ± {v['std']:.2f}" for k, v in s.items()}}
+        r.update({f"P1 {_tol_key(t)}": P1_WEIGHT_PCW.get(m, {}).get(t, "") for t in p1_tols})
+        rows.append(r)
+    for name, v in P1_WEIGHT_PCW.items():
+        if name not in summary:
+            rows.append({"method": f"(P1 only) {name}", **{f"P1 {_tol_key(t)}": v.get(t, "") for t in p1_tols}})
+    return pd.DataFrame(rows).set_index("method").fillna("")

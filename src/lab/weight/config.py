@@ -1,0 +1,131 @@
+"""Schema of the ``weight`` section of ``params.yaml`` (types only: the values live there).
+
+>>> from lab.params import load_config
+>>> cfg = load_config(WeightConfig, None, section="weight")
+>>> cfg.features.rim in ("edge", "all")
+True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Optional
+
+from ..params import MISSING
+
+__all__ = [
+    "CameraParams",
+    "FeaturesConfig",
+    "RFConfig",
+    "SVRConfig",
+    "PointNetConfig",
+    "CNNConfig",
+    "PunnetConfig",
+    "WeightConfig",
+]
+
+
+@dataclass
+class CameraParams:
+    """Fallback pinhole intrinsics (pixels) for samples whose ``_truth.json`` has none."""
+
+    fx: float = MISSING
+    fy: float = MISSING
+    cx: float = MISSING
+    cy: float = MISSING
+    width: int = MISSING
+    height: int = MISSING
+
+
+@dataclass
+class FeaturesConfig:
+    """Per-berry cloud cleaning, shell closing and the deep baselines' inputs."""
+
+    gate_k: float = MISSING          # depth gate: |z - median| <= max(k * 1.4826 MAD, gate_min_m)
+    gate_min_m: float = MISSING
+    max_points: int = MISSING        # subsample before SOR / hull (0: keep all)
+    sor_neighbors: int = MISSING     # Open3D statistical outlier removal (0: off)
+    sor_std: float = MISSING
+    min_points: int = MISSING        # fewer valid points: the berry is skipped
+    rim: str = MISSING               # "edge" (silhouette depths) or "all"
+    rim_quantile: float = MISSING
+    hist_range: Any = MISSING        # "berry" or [lo_mm, hi_mm]
+    pn_points: int = MISSING         # points per cloud for PointNet
+    crop_px: int = MISSING           # CNN window, pixels
+    cnn_px: int = MISSING            # CNN input side after resizing
+
+
+@dataclass
+class RFConfig:
+    n_estimators: int = MISSING
+    max_depth: Optional[int] = MISSING
+    min_samples_leaf: int = MISSING
+    max_features: Any = MISSING      # a fraction or "sqrt" / "log2"
+    n_jobs: int = MISSING
+
+
+@dataclass
+class SVRConfig:
+    C: float = MISSING
+    epsilon: float = MISSING
+    gamma: Any = MISSING             # "scale", "auto" or a float
+
+
+@dataclass
+class PointNetConfig:
+    epochs: int = MISSING
+    width: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    weight_decay: float = MISSING
+    scale_m: float = MISSING         # fixed normalisation scale (keeps the berry's size)
+    translate: float = MISSING       # augmentation: translation perpendicular to the depth axis
+    rotate: bool = MISSING           # augmentation: rotation about the depth axis
+    threads: int = MISSING
+
+
+@dataclass
+class CNNConfig:
+    epochs: int = MISSING
+    width: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    weight_decay: float = MISSING
+    threads: int = MISSING
+
+
+@dataclass
+class PunnetConfig:
+    label_g: float = MISSING
+    margin: float = MISSING
+    n_stream: int = MISSING
+
+
+@dataclass
+class WeightConfig:
+    """The whole ``weight`` section."""
+
+    seed: int = MISSING
+    data_dir: str = MISSING
+    camera: CameraParams = MISSING
+    masks: str = MISSING                       # "gt" or "pred"
+    predictions: str = MISSING
+    predictions_images: Optional[str] = MISSING  # the COCO file whose image ids the predictions use (null: Dataset-1 ids)
+    match_iou: float = MISSING
+    score_min: float = MISSING
+    limit_images: int = MISSING                # 0: all images
+    n_jobs: int = MISSING
+    features: FeaturesConfig = MISSING
+    seeds: list[int] = MISSING
+    test_size: float = MISSING
+    methods: list[str] = MISSING
+    rf: RFConfig = MISSING
+    svr: SVRConfig = MISSING
+    deep_seeds: Optional[int] = MISSING        # null: every split
+    pointnet: PointNetConfig = MISSING
+    cnn: CNNConfig = MISSING
+    punnet: PunnetConfig = MISSING
+    benchmark_berries: int = MISSING
+    fig2_berries: int = MISSING
+    metrics: str = MISSING
+    plots: str = MISSING
