@@ -14,12 +14,16 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _tiny_coco import make_tiny_coco  # noqa: E402
 
 from lab import detection as D  # noqa: E402
+from lab.camera import CameraModel  # noqa: E402
 from lab.config import load_params  # noqa: E402
+from lab.params import ConfigError  # noqa: E402
 
 #: the test profile: 128 px, a handful of ROIs, a two-key-point-conv head, 2 iterations
 TINY = {
     "max_iter": {"tiny": 2},
+    "iter_factor": {"R50-FPN": 1.0, "X101": 1.0, "X101-FPN": 1.0},
     "steps": [],
+    "backbone_opts": {},
     "base_lr": {"R50-FPN": 1e-3, "X101": 2.5e-4, "X101-FPN": 2.5e-4},
     "opts": {
         "INPUT.MIN_SIZE_TRAIN": [128], "INPUT.MAX_SIZE_TRAIN": 160,
@@ -34,6 +38,19 @@ TINY = {
         "MODEL.ROI_KEYPOINT_HEAD.POOLER_SAMPLING_RATIO": 2, "SOLVER.WARMUP_ITERS": 1,
     },
 }
+
+#: params.yaml's detection section: every model config below is built from it
+PARAMS = load_params("detection")
+CFG = D.load_detection_config(PARAMS)
+
+
+def _tiny_cfg(root: Path) -> D.DetectionConfig:
+    """params.yaml's section with the tiny profile and the tiny set under ``root``."""
+    p = copy.deepcopy(PARAMS)
+    p.update(backbone="R50-FPN", dataset="tiny", profile="test", profiles={"test": TINY}, seed=1, bench_images=1,
+             eval_max_images=0, coco_root=str(root / "coco"), models_dir=str(root / "models"),
+             metrics_dir=str(root / "metrics"))
+    return D.load_detection_config(p)
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +69,13 @@ def tiny(tmp_path_factory):
 def trained(tiny):
     """The foundation smoke test through the stage runner: R50-FPN Mask R-CNN + 5 key-points,
     two training steps, inference + COCOEvaluator(use_fast_impl=False) on CPU images."""
-    out = tiny / "models" / "R50-FPN_tiny"
-    metrics = D.train_and_evaluate("R50-FPN", "tiny", profile=TINY, profile_name="test", out_dir=out,
-                                   metrics_path=tiny / "metrics.json", coco_root=tiny / "coco",
-                                   bench_images=1, seed=1)
-    return out, metrics
+    cfg = _tiny_cfg(tiny)
+    metrics = D.train_and_evaluate(cfg)
+    return D.model_dir(cfg), metrics
 
 
 def _coco(js):
-    return D._load_coco(js)
+    return D.load_coco(js)
 
 
 # --------------------------------------------------------------------------- configs
@@ -81,7 +96,7 @@ def test_every_config_file_loads_on_its_zoo_base():
 
 @pytest.mark.parametrize("backbone", list(D.BACKBONES))
 def test_build_config_schema_and_scratch(backbone):
-    cfg = D.build_config(backbone, dataset="dataset1")
+    cfg = D.build_config(backbone, CFG, dataset="dataset1")
     assert cfg.MODEL.ROI_HEADS.NUM_CLASSES == 2 and cfg.MODEL.ROI_KEYPOINT_HEAD.NUM_KEYPOINTS == 5
     assert len(cfg.TEST.KEYPOINT_OKS_SIGMAS) == 5 and cfg.MODEL.WEIGHTS == ""
     assert cfg.MODEL.MASK_ON and cfg.MODEL.KEYPOINT_ON and cfg.MODEL.RESNETS.NORM == "GN"
@@ -91,25 +106,60 @@ def test_build_config_schema_and_scratch(backbone):
         assert not cfg.MODEL.RESNETS.STRIDE_IN_1X1
     assert ("fpn" in cfg.MODEL.BACKBONE.NAME) == backbone.endswith("FPN")
     assert cfg.is_frozen()
+    # the lab keys come from params.yaml, not from code defaults
+    assert cfg.STRAWBERRY.BRIGHTNESS == tuple(PARAMS["augment"]["brightness"])
+    assert cfg.STRAWBERRY.KEYPOINT_VISIBLE_THRESH == PARAMS["picking"]["keypoint_visible_thresh"]
+    assert cfg.STRAWBERRY.DEPTH_HALF_WINDOW == PARAMS["picking"]["depth_half_window_px"]
+    assert cfg.SEED == PARAMS["seed"] and cfg.STRAWBERRY.PROFILE == PARAMS["profile"]
 
 
 def test_unknown_backbone():
     with pytest.raises(ValueError, match="unknown backbone"):
-        D.build_config("R18")
+        D.build_config("R18", CFG, dataset=None)
 
 
 @pytest.mark.parametrize("profile", ["cpu", "paper"])
 def test_params_profiles_build(profile):
-    p = load_params("detection")
-    prof = p["profiles"][profile]
+    prof = PARAMS["profiles"][profile]
+    cfg_p = D.load_detection_config({**PARAMS, "profile": profile})
     for bb in D.BACKBONES:
         for ds in D.DATASETS:
-            cfg = D.build_config(bb, dataset=ds, profile=prof, profile_name=profile)
-            assert cfg.SOLVER.MAX_ITER == round(prof["max_iter"][ds] * prof.get("iter_factor", {}).get(bb, 1.0))
+            cfg = D.build_config(bb, cfg_p, dataset=ds)
+            assert cfg.SOLVER.MAX_ITER == round(prof["max_iter"][ds] * prof["iter_factor"][bb])
+            assert cfg.STRAWBERRY.PROFILE == profile
     if profile == "paper":
         assert prof["max_iter"] == {"dataset1": 2200, "dataset2": 20000}
-        cfg = D.build_config("R50-FPN", dataset="dataset1", profile=prof)
+        cfg = D.build_config("R50-FPN", cfg_p, dataset="dataset1")
         assert cfg.MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS == (512,) * 8  # full head
+
+
+def test_config_schema_names_missing_unknown_and_mistyped_keys():
+    p = copy.deepcopy(PARAMS)
+    del p["match_iou"]
+    with pytest.raises(ConfigError, match="missing key 'match_iou'"):
+        D.load_detection_config(p)
+    with pytest.raises(ConfigError, match="unknown key 'scor_thresh'"):
+        D.load_detection_config({**PARAMS, "scor_thresh": 0.5})
+    p = copy.deepcopy(PARAMS)
+    del p["profiles"]["cpu"]["iter_factor"]
+    with pytest.raises(ConfigError, match="iter_factor"):
+        D.load_detection_config(p)
+    with pytest.raises(ConfigError, match="num_gpus"):
+        D.load_detection_config({**PARAMS, "num_gpus": "two"})
+    with pytest.raises(ValueError, match="profile 'gpu'"):
+        D.load_detection_config({**PARAMS, "profile": "gpu"})
+    with pytest.raises(ValueError, match="part must be"):
+        D.load_detection_config({**PARAMS, "part": "both"})
+
+
+def test_profiles_are_separate_params_keys():
+    """DVC tracks detection.profiles.cpu and detection.profiles.paper as separate keys: a stage
+    reads only its own profile, so editing ``paper`` leaves a cpu model's config unchanged."""
+    cpu = D.build_config("R50-FPN", CFG, dataset="dataset1").dump()
+    p = copy.deepcopy(PARAMS)
+    p["profiles"]["paper"]["max_iter"]["dataset1"] = 1
+    p["profiles"]["paper"]["opts"]["SOLVER.IMS_PER_BATCH"] = 64
+    assert D.build_config("R50-FPN", D.load_detection_config(p), dataset="dataset1").dump() == cpu
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -124,7 +174,7 @@ def _gt_as_results(coco):
 def test_table3_ground_truth_is_100_jitter_lower(tiny):
     coco = _coco(tiny / "coco" / "tiny" / "test.json")
     res = _gt_as_results(coco)
-    t = D.table3_metrics(coco, res)
+    t = D.table3_metrics(coco, res, iou_thrs=CFG.iou_thrs, kpt_sigmas_avg=CFG.kpt_sigmas_avg)
     for task in ("segm", "keypoints"):
         for cls in ("pluckable", "unpluckable"):
             assert t[task][cls] == {"AP50": 100.0, "AP70": 100.0, "AP90": 100.0}
@@ -134,22 +184,23 @@ def test_table3_ground_truth_is_100_jitter_lower(tiny):
         k = np.asarray(r["keypoints"]).reshape(-1, 3)
         k[:, :2] += rng.normal(0, 4.0, size=(5, 2))
         r["keypoints"] = k.ravel().tolist()
-    tj = D.table3_metrics(coco, jit)
+    tj = D.table3_metrics(coco, jit, iou_thrs=CFG.iou_thrs, kpt_sigmas_avg=CFG.kpt_sigmas_avg)
     assert tj["segm"] == t["segm"]
     assert tj["keypoints"]["pluckable"]["AP90"] < 100
     assert tj["keypoints"]["pluckable"]["AP90"] <= tj["keypoints"]["pluckable"]["AP50"]
-    assert D.table3_metrics(coco, [])["keypoints"]["pluckable"]["AP50"] == 0.0
+    empty = D.table3_metrics(coco, [], iou_thrs=CFG.iou_thrs, kpt_sigmas_avg=CFG.kpt_sigmas_avg)
+    assert empty["keypoints"]["pluckable"]["AP50"] == 0.0
 
 
 def test_detector_view_and_illumination(tiny):
     coco = _coco(tiny / "coco" / "tiny" / "test.json")
     res = _gt_as_results(coco)
-    m = D.detector_metrics(coco, res, score_thresh=0.5)
+    m = D.detector_metrics(coco, res, score_thresh=0.5, match_iou=0.5)
     assert m["all"]["pluckable_precision"] == 1.0 and m["all"]["pluckable_recall"] == 1.0
     assert m["all"]["map50"] == pytest.approx(100.0)
     assert set(m["illumination"]) == {"normal", "low", "high"}
     low = [r for r in res if r["image_id"] != 2]  # drop the "low" image's predictions
-    m2 = D.detector_metrics(coco, low, score_thresh=0.5)
+    m2 = D.detector_metrics(coco, low, score_thresh=0.5, match_iou=0.5)
     assert m2["illumination"]["low"]["pluckable_recall"] == 0.0
     assert m2["illumination"]["normal"]["pluckable_recall"] == 1.0
 
@@ -157,14 +208,14 @@ def test_detector_view_and_illumination(tiny):
 def test_picking_errors_zero_for_truth_and_known_shift(tiny):
     coco = _coco(tiny / "coco" / "tiny" / "test.json")
     res = _gt_as_results(coco)
-    s = D.picking_errors(coco, res)["summary"]
+    s = D.picking_errors(coco, res, match_iou=0.5, half_window=2)["summary"]
     assert s["all"]["n"] == 6 and s["all"]["pick_err_px_median"] == 0.0 and s["all"]["orient_err_deg_median"] == 0.0
     for r in res:
         r["keypoints"][0] += 3.0
         r["keypoints"][1] += 4.0
     depth = np.full((128, 128), 500, np.uint16)
-    K = np.array([[500.0, 0, 64], [0, 500.0, 64], [0, 0, 1]])
-    s = D.picking_errors(coco, res, depth_lookup=lambda im: (depth, K))["summary"]
+    cam = CameraModel(K=np.array([[500.0, 0, 64], [0, 500.0, 64], [0, 0, 1]]), dist=np.zeros(5), image_size=(128, 128))
+    s = D.picking_errors(coco, res, match_iou=0.5, half_window=2, depth_lookup=lambda im: (depth, cam))["summary"]
     assert s["pluckable"]["pick_err_px_median"] == pytest.approx(5.0)
     assert s["visible"]["pick_err_mm_median"] == pytest.approx(5.0)  # 5 px at 0.5 m, f = 500 px
 
@@ -175,7 +226,7 @@ def test_stage_runner_trains_evaluates_and_writes(trained, tiny):
     for name in ("model_final.pth", "config.yaml", "metrics.json", "loss_history.json", "losses.csv"):
         assert (out / name).is_file(), name
     assert (out / "inference" / "coco_instances_results.json").is_file()
-    saved = json.loads((tiny / "metrics.json").read_text())
+    saved = json.loads(D.metrics_path(_tiny_cfg(tiny)).read_text())
     assert saved["backbone"] == "R50-FPN" and saved["max_iter"] == 2
     assert set(saved["table3"]) == {"segm", "keypoints"}
     assert saved["benchmark"]["train_s_per_iter"] > 0 and saved["benchmark"]["infer_ms_per_image"] > 0
@@ -190,11 +241,13 @@ def test_backbone_trains_two_iterations(backbone, tiny, tmp_path):
     from detectron2.data import MetadataCatalog
 
     js = tiny / "coco" / "tiny" / "train.json"
-    name = D.register_coco_split("tiny_slow_train", js, "/")
+    from lab.datasets import register_coco_split
+
+    name = register_coco_split("tiny_slow_train", js, "/")
     assert MetadataCatalog.get(name).keypoint_flip_map == [("left_grasp", "right_grasp")]
-    cfg = D.build_config(backbone, dataset=None, profile=TINY, overrides={"DATASETS.TRAIN": (name,)},
+    cfg = D.build_config(backbone, _tiny_cfg(tiny), dataset=None, overrides={"DATASETS.TRAIN": (name,)},
                          output_dir=tmp_path)
-    D.train(cfg, registrations=[(name, str(js), "/")])
+    D.train(cfg, registrations=[(name, str(js), "/")], num_gpus=1)
     hist = json.loads((tmp_path / "loss_history.json").read_text())
     assert len(hist["total_loss"]) == 2 and all(np.isfinite(v) for _, v in hist["total_loss"])
     assert "loss_keypoint" in hist and "loss_mask" in hist
@@ -203,12 +256,19 @@ def test_backbone_trains_two_iterations(backbone, tiny, tmp_path):
 # --------------------------------------------------------------------------- inference + CLI
 def test_predict_instances(trained, tiny):
     predictor = D.load_predictor(trained[0])
-    rgb = D._read_rgb(tiny / "imgs" / "0000_normal.png")
-    inst = D.predict_instances(predictor, rgb, depth=np.full(rgb.shape[:2], 400, np.uint16), K=np.eye(3) * [100, 100, 1])
+    rgb = D.read_rgb(tiny / "imgs" / "0000_normal.png")
+    depth = np.full(rgb.shape[:2], 400, np.uint16)
+    inst = D.predict_instances(predictor, rgb, depth=depth, K=np.eye(3) * [100, 100, 1])
+    cam = CameraModel(K=np.eye(3) * [100, 100, 1], dist=np.zeros(5), image_size=(128, 128))
+    assert D.predict_instances(predictor, rgb, depth=depth, camera=cam) == inst  # K: the same pinhole
+    assert predictor.cfg.STRAWBERRY.KEYPOINT_VISIBLE_THRESH == PARAMS["picking"]["keypoint_visible_thresh"]
     for i in inst:
         assert i["class"] in ("pluckable", "unpluckable") and 0 <= i["score"] <= 1
         assert set(i["keypoints"]) == {"picking_point", "top", "bottom", "left_grasp", "right_grasp"}
         assert len(i["picking_px"]) == 2 and isinstance(i["picking_visible"], bool)
+    overlay = D.draw_predictions(rgb, inst, kpt_thresh=0.0)
+    assert overlay.shape == rgb.shape and overlay.dtype == np.uint8
+    assert (not inst) or (overlay != rgb).any()
     with pytest.raises(ValueError, match="depth size"):
         D.predict_instances(predictor, rgb, depth=np.zeros((10, 10), np.uint16), K=np.eye(3))
 
@@ -264,21 +324,102 @@ def test_cli_errors_write_nothing(trained, tiny, tmp_path, capsys):
         assert not out.exists() and not (tmp_path / "o.png").exists()
 
 
-def test_depth_for_image_from_coco_fields_and_names(tmp_path):
+def test_image_depth_through_the_dataset1_reader(tmp_path):
     np.save(tmp_path / "00001_rdepth.npy", np.full((4, 6), 500, np.uint16))
-    (tmp_path / "00001_truth.json").write_text(json.dumps({"camera": {"fx": 600.0, "fy": 610.0, "cx": 3.0, "cy": 2.0}}))
+    cam = {"fx": 600.0, "fy": 610.0, "cx": 3.0, "cy": 2.0, "width": 6, "height": 4}
+    (tmp_path / "00001_truth.json").write_text(json.dumps({"camera": cam}))
+    (tmp_path / "00001.json").write_text(json.dumps({"file_name": "00001_rgb.png", "height": 4, "width": 6,
+                                                      "annotations": []}))
     image = {"file_name": "00001_rgb.png", "depth_file": "00001_rdepth.npy", "truth_file": "00001_truth.json"}
-    depth, K = D.depth_for_image(image, root=tmp_path)
-    assert depth.shape == (4, 6) and K[0, 0] == 600.0 and K[1, 2] == 2.0
-    depth, K = D.depth_for_image({"file_name": "00001_rgb.png"}, root=tmp_path)  # by name
-    assert K[1, 1] == 610.0
-    assert D.depth_for_image({"file_name": "img/0001_low.png"}, root=tmp_path) is None
+    depth, camera = D.image_depth(image, root=tmp_path)
+    assert depth.shape == (4, 6) and camera.fx == 600.0 and camera.cy == 2.0
+    depth, camera = D.image_depth({"file_name": "00001_rgb.png"}, root=tmp_path)  # by name
+    assert camera.fy == 610.0
+    assert D.image_depth({"file_name": "img/0001_low.png"}, root=tmp_path) is None
+    (tmp_path / "00001_truth.json").unlink()
+    assert D.image_depth(image, root=tmp_path) is None  # no intrinsics: no mm error
+
+
+def test_match_image_greedy_by_score_and_class(tiny):
+    coco = _coco(tiny / "coco" / "tiny" / "test.json")
+    gt = coco.imgToAnns[1]
+    good = {"image_id": 1, "category_id": gt[0]["category_id"], "segmentation": gt[0]["segmentation"], "score": 0.9}
+    worse = {**good, "score": 0.8}
+    pairs, fps, fns = D.match_image(coco, [worse, good], 1, min_iou=0.5)
+    assert [d["score"] for d, _ in pairs] == [0.9] and fps == [worse] and len(fns) == 1
+    pairs, fps, fns = D.match_image(coco, [good], 1, min_iou=0.5, score_thresh=0.95)
+    assert pairs == [] and fps == [] and len(fns) == 2
+
+
+def test_summary_metrics_and_tables():
+    t3 = {"segm": {"pluckable": {"AP50": 10.0, "AP70": 5.0, "AP90": 1.0}},
+          "keypoints": {"pluckable": {"AP50": 20.0, "AP70": 8.0, "AP90": 2.0}}}
+    m = {"backbone": "X101", "dataset": "dataset1", "profile": "cpu", "max_iter": 27, "input_min_size_train": [320],
+         "table3": t3, "coco": {"bbox": {"AP": 1.0, "AP50": 2.0, "AP75": 0.5}},
+         "p2": {"all": {"n_images": 4, "pluckable_precision": 0.5, "pluckable_recall": 0.25, "map50": 3.0,
+                        "map50_95": 1.0}, "illumination": {}},
+         "picking": {"all": {"n": 2, "pick_err_px_median": 4.0}},
+         "benchmark": {"train_s_per_iter": 2.0, "infer_ms_per_image": 100.0, "device": "cpu"}}
+    s = D.summary_metrics([m])
+    assert s == {"models": {"X101_dataset1": {"profile": "cpu", "table3": t3, "map50": 3.0, "pluckable_kpt_AP50": 20.0,
+                                              "train_s_per_iter": 2.0, "infer_ms_per_image": 100.0, "device": "cpu"}}}
+    piv = D.table3_pivot([m])
+    assert piv.loc[("dataset1", "X101"), ("keypoints", "pluckable", "AP70")] == 8.0
+    paper = D.paper_table3([m])
+    row = paper.loc[("dataset1", "X101", "kp", "pluckable")]
+    assert row["lab AP50"] == 20.0 and row["P1 AP50"] == 92.71  # lab.papers.P1_TABLE3
+    assert D.p2_table([m]).loc[("dataset1", "X101", "all"), "pluckable_recall"] == 0.25
+    assert D.picking_table([m]).loc[("dataset1", "X101", "all"), "n"] == 2
+    assert D.benchmark_table([m]).loc[("dataset1", "X101"), "iterations"] == 27
+    assert D.coco_table([m]).loc[("dataset1", "X101"), "bbox AP50"] == 2.0
+
+
+def test_paths_follow_params(tmp_path):
+    cfg = _tiny_cfg(tmp_path)
+    assert D.model_dir(cfg) == tmp_path / "models" / "R50-FPN_tiny"
+    assert D.metrics_path(cfg) == tmp_path / "metrics" / "03_detectron2_R50-FPN_tiny.json"
+    assert D.summary_path(cfg).name == "03_detectron2_backbones.json"
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "metrics" / "03_detectron2_backbones.json").write_text("{}")
+    (tmp_path / "metrics" / "03_detectron2_X101_dataset1.json").write_text('{"backbone": "X101"}')
+    assert D.collect_models(cfg) == [{"backbone": "X101"}]
+
+
+def test_write_loss_csv(tmp_path):
+    D.write_loss_csv(tmp_path / "l.csv", {"total_loss": [[0, 2.0], [1, 1.5]], "loss_mask": [[1, 0.25]], "lr": [[0, 1]]})
+    assert (tmp_path / "l.csv").read_text().splitlines() == ["iteration,loss_mask,total_loss", "0,nan,2", "1,0.25,1.5"]
+
+
+def _profile(**kw) -> D.Profile:
+    base = {"max_iter": {"dataset1": 2}, "iter_factor": {"R50-FPN": 1.0, "X101": 1.0}, "steps": [0.8], "base_lr": {},
+            "opts": {}, "backbone_opts": {}}
+    return D.Profile(**{**base, **kw})
 
 
 def test_short_schedules_drop_milestones_outside_the_schedule():
     from lab.detection import profile_opts
 
-    opts = dict(zip(*[iter(profile_opts({"max_iter": {"dataset1": 2}, "steps": [0.8]}, backbone="R50-FPN", dataset="dataset1"))] * 2))
+    opts = dict(zip(*[iter(profile_opts(_profile(), backbone="R50-FPN", dataset="dataset1"))] * 2))
     assert opts["SOLVER.MAX_ITER"] == 2 and opts["SOLVER.STEPS"] == ()
-    opts = dict(zip(*[iter(profile_opts({"max_iter": {"dataset1": 90}, "steps": [0.8]}, backbone="X101", dataset="dataset1"))] * 2))
+    opts = dict(zip(*[iter(profile_opts(_profile(max_iter={"dataset1": 90}), backbone="X101", dataset="dataset1"))] * 2))
     assert opts["SOLVER.STEPS"] == (72,)
+
+
+def test_profile_iter_factor_and_backbone_opts():
+    p = _profile(max_iter={"dataset1": 90, "dataset2": 40}, iter_factor={"X101": 0.3}, steps=[],
+                 backbone_opts={"X101": {"MODEL.RPN.POST_NMS_TOPK_TEST": 50}}, opts={"INPUT.MIN_SIZE_TRAIN": [320]})
+    opts = D.profile_opts(p, backbone="X101", dataset="dataset2")
+    assert opts == ["SOLVER.MAX_ITER", 12, "SOLVER.STEPS", (), "INPUT.MIN_SIZE_TRAIN", (320,),
+                    "MODEL.RPN.POST_NMS_TOPK_TEST", 50]
+    assert D.profile_opts(p, backbone="X101", dataset=None)[1] == 27  # no data set: the longest schedule
+    with pytest.raises(ValueError, match="iter_factor has no entry for backbone 'R50-FPN'"):
+        D.profile_opts(p, backbone="R50-FPN", dataset="dataset1")
+
+
+def test_package_exports_are_real_and_import_light():
+    import subprocess
+
+    assert all(hasattr(D, n) for n in D.__all__) and not hasattr(D, "__getattr__")
+    code = "import sys, lab.detection; print(sorted(m for m in ('torch', 'detectron2') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"  # python -m lab --help and the robot import it without torch

@@ -309,13 +309,12 @@ def test_cropped_cloud_equals_full_image_backprojection():
     """The features back-project the mask's box with a shifted principal point: the same
     points as lab.camera.backproject_mask on the whole image."""
     from lab.camera import backproject_mask
-    from lab.weight.features import _crop_camera
 
     depth, ids = _render_ellipsoids([(np.array([0.03, -0.02, 0.4]), np.array([0.015, 0.02, 0.015]))])
     mask = ids == 0
     ys, xs = np.nonzero(mask)
     y0, x0, y1, x1 = ys.min(), xs.min(), ys.max() + 1, xs.max() + 1
-    sub = backproject_mask(_crop_camera(INTR, x0, y0, x1 - x0, y1 - y0), depth[y0:y1, x0:x1], mask[y0:y1, x0:x1])
+    sub = backproject_mask(INTR.crop(x0, y0, x1 - x0, y1 - y0), depth[y0:y1, x0:x1], mask[y0:y1, x0:x1])
     assert np.allclose(sub, backproject_mask(INTR, depth, mask), atol=1e-12)
 
 

@@ -102,6 +102,17 @@ class CameraModel:
         dist = [p.get(k) or 0.0 for k in ("k1", "k2", "p1", "p2", "k3")]
         return cls(K=K, dist=np.array(dist, dtype=float), image_size=(p["width"], p["height"]))
 
+    def crop(self, x0: int, y0: int, width: int, height: int) -> "CameraModel":
+        """The camera of the window ``image[y0:y0+height, x0:x0+width]``: principal point shifted.
+
+        >>> CameraModel.from_params({"fx": 600, "fy": 600, "cx": 320, "cy": 240, "width": 640, "height": 480}).crop(20, 40, 100, 80).cx
+        300.0
+        """
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return CameraModel(K=K, dist=self.dist, image_size=(width, height))
+
     @property
     def is_pinhole(self) -> bool:
         """True when every distortion term is zero."""
@@ -156,7 +167,7 @@ def as_camera(spec) -> CameraModel:
             size = spec.get("image_size") or (spec.get("width"), spec.get("height"))
             if size is None or None in tuple(size):
                 raise ValueError("camera: a K matrix needs image_size (or width and height)")
-            return CameraModel(K=np.asarray(spec["K"], float), dist=np.asarray(spec.get("dist") or np.zeros(5), float),
+            return CameraModel(K=np.asarray(spec["K"], float), dist=np.asarray(spec["dist"] if spec.get("dist") is not None else np.zeros(5), float),
                                image_size=tuple(size))
         return CameraModel.from_params(spec)
     raise TypeError(f"camera: cannot read intrinsics from a {type(spec).__name__}")

@@ -2,8 +2,10 @@
 
 Pure functions on a predicted instance -- its five key-points (order of
 :data:`lab.schema.KEYPOINT_NAMES`: picking_point, top, bottom, left_grasp, right_grasp),
-optionally its mask -- and an aligned depth map with pinhole intrinsics. Everything 3-D
-is in the camera frame (x right, y down, z forward), metres.
+optionally its mask -- and an aligned depth map with its camera. Everything 3-D is in the
+camera frame (x right, y down, z forward), metres. Back-projection, depth sampling and the
+PCA axis are the lab's one implementation each (:func:`lab.camera.backproject_depth`,
+:func:`lab.camera.backproject_mask`, :func:`lab.camera.depth_at`, :func:`lab.geometry.principal_axis`).
 
 The picking point lies on the thin peduncle, where depth sensors often return a hole;
 its depth then comes from the berry (mask median, else the top key-point). When the
@@ -12,24 +14,25 @@ estimated from the top key-point and the approach axis, and the result says so
 (``picking_visible`` False, ``picking_estimated`` True).
 
 >>> import numpy as np
->>> K = np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]])
->>> depth = np.full((100, 100), 400, dtype=np.uint16)       # 0.4 m everywhere
->>> backproject(np.array([[50.0, 50.0]]), np.array([0.4]), K).round(3).tolist()
-[[0.0, 0.0, 0.4]]
+>>> from lab.camera import CameraModel
+>>> cam = CameraModel(K=np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]]), dist=np.zeros(5), image_size=(100, 100))
+>>> kp = np.array([[50, 20, 1.0], [50, 30, 1.0], [50, 70, 1.0], [40, 50, 1.0], [60, 50, 1.0]])
+>>> g = picking_geometry(kp, depth=np.full((100, 100), 400, np.uint16), camera=cam,
+...                      score_thresh=0.05, half_window=2, offset_ratio=0.25)
+>>> np.round(g["picking_xyz"], 3).tolist(), g["axis_xyz"]
+([0.0, -0.024, 0.4], [0.0, 1.0, 0.0])
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .camera import CameraModel, backproject_depth, backproject_mask, depth_at
+from .geometry import principal_axis, unit
 from .schema import KEYPOINT_NAMES
 
 __all__ = [
-    "backproject",
-    "depth_at",
-    "mask_point_cloud",
     "axis_from_keypoints",
-    "axis_from_points",
     "estimate_picking_pixel",
     "picking_geometry",
     "angle_between_deg",
@@ -39,90 +42,20 @@ _IDX = {name: i for i, name in enumerate(KEYPOINT_NAMES)}
 _PICK, _TOP, _BOTTOM, _LEFT, _RIGHT = (_IDX[n] for n in KEYPOINT_NAMES)
 
 
-def backproject(pixels: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixels + depth -> 3-D camera-frame points.
-
-    pixels : (N, 2) array, pixels (u, v); z : (N,) array, metres; K : (3, 3) intrinsics.
-    Returns (N, 3) array, metres (NaN rows where z is NaN).
-    """
-    pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
-    z = np.asarray(z, dtype=float).reshape(-1)
-    K = np.asarray(K, dtype=float)
-    x = (pixels[:, 0] - K[0, 2]) / K[0, 0] * z
-    y = (pixels[:, 1] - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], axis=1)
-
-
-def depth_at(depth: np.ndarray, u: float, v: float, *, window: int = 5, depth_scale: float = 0.001) -> float:
-    """Median of the valid (non-zero, finite) depth in a ``window`` x ``window`` box around (u, v).
-
-    depth : (H, W) array (uint16 mm when ``depth_scale`` is 0.001); returns metres, NaN
-    when the window holds no valid depth or (u, v) lies outside the image.
-
-    >>> d = np.zeros((10, 10), np.uint16); d[4:7, 4:7] = 500
-    >>> depth_at(d, 5, 5)
-    0.5
-    """
-    h, w = depth.shape[:2]
-    iu, iv = int(round(u)), int(round(v))
-    if not (0 <= iu < w and 0 <= iv < h):
-        return float("nan")
-    r = max(int(window) // 2, 0)
-    patch = np.asarray(depth[max(iv - r, 0) : iv + r + 1, max(iu - r, 0) : iu + r + 1], dtype=float)
-    valid = patch[np.isfinite(patch) & (patch > 0)]
-    return float(np.median(valid) * depth_scale) if valid.size else float("nan")
-
-
-def mask_point_cloud(mask: np.ndarray, depth: np.ndarray, K: np.ndarray, *, depth_scale: float = 0.001) -> np.ndarray:
-    """Point cloud of the masked pixels with valid depth.
-
-    mask : (H, W) bool; depth : (H, W) array (mm for the default scale); returns (N, 3) metres.
-    """
-    mask = np.asarray(mask, dtype=bool)
-    if mask.shape != depth.shape[:2]:
-        raise ValueError(f"mask shape {mask.shape} differs from depth shape {depth.shape[:2]}")
-    vs, us = np.nonzero(mask & (np.asarray(depth) > 0))
-    z = np.asarray(depth, dtype=float)[vs, us] * depth_scale
-    return backproject(np.stack([us, vs], axis=1), z, K)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v / n if n > 0 else np.full_like(v, np.nan, dtype=float)
-
-
 def axis_from_keypoints(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
     """Unit approach axis pointing from ``top`` to ``bottom`` (2-D pixels or 3-D metres).
 
     >>> axis_from_keypoints(np.array([0.0, 0.0]), np.array([0.0, 2.0])).tolist()
     [0.0, 1.0]
     """
-    return _unit(np.asarray(bottom, dtype=float) - np.asarray(top, dtype=float))
+    return unit(np.asarray(bottom, dtype=float) - np.asarray(top, dtype=float))
 
 
-def axis_from_points(points: np.ndarray, *, towards: np.ndarray | None = None) -> np.ndarray:
-    """Principal axis (PCA, largest variance) of a point cloud, as a unit vector.
-
-    points : (N, D) array. The sign is chosen so the axis has a positive dot product
-    with ``towards`` (e.g. a rough top->bottom direction), else with +y (down in the
-    camera frame: a hanging berry's top->bottom direction).
-    """
-    points = np.asarray(points, dtype=float)
-    points = points[np.all(np.isfinite(points), axis=1)]
-    if len(points) < 3:
-        raise ValueError(f"need at least 3 points for a PCA axis, got {len(points)}")
-    centred = points - points.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    axis = vt[0]
-    ref = np.asarray(towards, dtype=float) if towards is not None else np.eye(points.shape[1])[1]
-    return axis if float(axis @ ref) >= 0 else -axis
-
-
-def estimate_picking_pixel(top: np.ndarray, axis: np.ndarray, *, length_px: float, offset_ratio: float = 0.25) -> np.ndarray:
+def estimate_picking_pixel(top: np.ndarray, axis: np.ndarray, *, length_px: float, offset_ratio: float) -> np.ndarray:
     """Picking point estimated on the peduncle: ``offset_ratio * length_px`` above ``top``
     against the top->bottom ``axis`` (pixels).
 
-    >>> estimate_picking_pixel(np.array([10.0, 20.0]), np.array([0.0, 1.0]), length_px=40).tolist()
+    >>> estimate_picking_pixel(np.array([10.0, 20.0]), np.array([0.0, 1.0]), length_px=40, offset_ratio=0.25).tolist()
     [10.0, 10.0]
     """
     return np.asarray(top, dtype=float) - offset_ratio * float(length_px) * np.asarray(axis, dtype=float)
@@ -134,10 +67,15 @@ def angle_between_deg(a: np.ndarray, b: np.ndarray) -> float:
     >>> round(angle_between_deg(np.array([1.0, 0]), np.array([0, 1.0])), 6)
     90.0
     """
-    a, b = _unit(np.asarray(a, dtype=float)), _unit(np.asarray(b, dtype=float))
+    a, b = unit(np.asarray(a, dtype=float)), unit(np.asarray(b, dtype=float))
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         return float("nan")
     return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
+
+
+def _mask_pixels(mask: np.ndarray) -> np.ndarray:
+    vs, us = np.nonzero(mask)
+    return np.stack([us, vs], axis=1).astype(float)
 
 
 def picking_geometry(
@@ -145,20 +83,21 @@ def picking_geometry(
     *,
     mask: np.ndarray | None = None,
     depth: np.ndarray | None = None,
-    K: np.ndarray | None = None,
-    score_thresh: float = 0.05,
-    window: int = 5,
-    depth_scale: float = 0.001,
-    offset_ratio: float = 0.25,
+    camera: CameraModel | None = None,
+    score_thresh: float,
+    half_window: int,
+    offset_ratio: float,
 ) -> dict:
     """Picking point, approach axis and grasp points of one instance.
 
     keypoints : (5, 3) array (x, y, score-or-visibility) in the order of
     ``lab.schema.KEYPOINT_NAMES``; a key-point counts as seen when its third value is
     > ``score_thresh`` (for ground truth use v: 0 unseen, 1 occluded, 2 visible).
-    mask : (H, W) bool (optional); depth : (H, W) aligned depth (uint16 mm for the
-    default ``depth_scale``); K : (3, 3) intrinsics. Without depth/K only the 2-D part
-    is filled and the 3-D fields are None.
+    mask : (H, W) bool (optional); depth : (H, W) aligned depth, uint16 mm; camera : its
+    :class:`~lab.camera.CameraModel`. Without depth/camera only the 2-D part is filled and the
+    3-D fields are None. half_window : depth of a key-point is the median of a
+    (2 half_window + 1)^2 window (:func:`lab.camera.depth_at`); offset_ratio : see
+    :func:`estimate_picking_pixel`.
 
     Returns a dict of plain values:
     ``picking_px`` [u, v]; ``picking_visible`` (bool); ``picking_estimated`` (bool: the
@@ -179,9 +118,8 @@ def picking_geometry(
         axis_source = "keypoints"
         length_px = float(np.linalg.norm(xy[_BOTTOM] - xy[_TOP]))
     elif mask is not None and np.count_nonzero(mask) >= 3:
-        vs, us = np.nonzero(mask)
-        pts = np.stack([us, vs], axis=1).astype(float)
-        axis_px = axis_from_points(pts)
+        pts = _mask_pixels(mask)
+        axis_px, _ = principal_axis(pts)
         axis_source = "pca"
         proj = (pts - pts.mean(axis=0)) @ axis_px
         length_px = float(proj.max() - proj.min())
@@ -197,8 +135,7 @@ def picking_geometry(
         if seen[_TOP]:
             top = xy[_TOP]
         else:  # the mask point furthest against the axis
-            vs, us = np.nonzero(mask)
-            pts = np.stack([us, vs], axis=1).astype(float)
+            pts = _mask_pixels(mask)
             top = pts[np.argmin(pts @ axis_px)]
         picking_px = estimate_picking_pixel(top, axis_px, length_px=length_px, offset_ratio=offset_ratio)
         picking_estimated = True
@@ -215,39 +152,40 @@ def picking_geometry(
         "axis_xyz": None,
         "grasp_xyz": None,
     }
-    if depth is None or K is None:
+    if depth is None or camera is None:
         return out
 
     depth = np.asarray(depth)
-    if mask is not None and np.asarray(mask).shape != depth.shape[:2]:
-        raise ValueError(f"mask shape {np.asarray(mask).shape} differs from depth shape {depth.shape[:2]}")
+
+    def z_at(uv) -> float:
+        return depth_at(depth, uv, half_window=half_window)
+
+    def xyz(uv, z) -> list:
+        return backproject_depth(camera, np.asarray(uv, dtype=float)[None], np.array([z]))[0].tolist()
 
     # --- depth of the picking point: its own window, else the berry (mask median), else top
-    z = depth_at(depth, *picking_px, window=window, depth_scale=depth_scale) if picking_visible else float("nan")
+    z = z_at(picking_px) if picking_visible else float("nan")
     source = "picking_point" if np.isfinite(z) else None
-    cloud = None
-    if mask is not None:
-        cloud = mask_point_cloud(mask, depth, K, depth_scale=depth_scale)
+    cloud = backproject_mask(camera, depth, mask) if mask is not None else None
     if not np.isfinite(z) and cloud is not None and len(cloud):
         z, source = float(np.median(cloud[:, 2])), "mask"
     if not np.isfinite(z) and seen[_TOP]:
-        z = depth_at(depth, *xy[_TOP], window=window, depth_scale=depth_scale)
+        z = z_at(xy[_TOP])
         source = "top" if np.isfinite(z) else None
     if np.isfinite(z):
-        out["picking_xyz"] = backproject(np.asarray(picking_px)[None], np.array([z]), K)[0].tolist()
+        out["picking_xyz"] = xyz(picking_px, z)
         out["depth_source"] = source
 
     # --- 3-D axis: back-projected top/bottom, else PCA of the berry's point cloud
     axis_xyz = None
     if axis_source == "keypoints":
-        zt = depth_at(depth, *xy[_TOP], window=window, depth_scale=depth_scale)
-        zb = depth_at(depth, *xy[_BOTTOM], window=window, depth_scale=depth_scale)
+        zt, zb = z_at(xy[_TOP]), z_at(xy[_BOTTOM])
         if np.isfinite(zt) and np.isfinite(zb):
-            tb = backproject(xy[[_TOP, _BOTTOM]], np.array([zt, zb]), K)
+            tb = backproject_depth(camera, xy[[_TOP, _BOTTOM]], np.array([zt, zb]))
             axis_xyz = axis_from_keypoints(tb[0], tb[1])
     if axis_xyz is None and cloud is not None and len(cloud) >= 3:
         towards = np.r_[axis_px, 0.0] if axis_px is not None else None
-        axis_xyz = axis_from_points(cloud, towards=towards)
+        axis_xyz, _ = principal_axis(cloud, towards=towards)
     if axis_xyz is not None and np.all(np.isfinite(axis_xyz)):
         out["axis_xyz"] = axis_xyz.tolist()
 
@@ -255,8 +193,8 @@ def picking_geometry(
     z_berry = float(np.median(cloud[:, 2])) if cloud is not None and len(cloud) else float("nan")
     grasp = []
     for i in (_LEFT, _RIGHT):
-        zi = depth_at(depth, *xy[i], window=window, depth_scale=depth_scale)
+        zi = z_at(xy[i])
         zi = zi if np.isfinite(zi) else z_berry
-        grasp.append(backproject(xy[i][None], np.array([zi]), K)[0].tolist() if np.isfinite(zi) else None)
+        grasp.append(xyz(xy[i], zi) if np.isfinite(zi) else None)
     out["grasp_xyz"] = grasp
     return out

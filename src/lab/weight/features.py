@@ -173,14 +173,6 @@ def hull_volume(vertices: np.ndarray, triangles: np.ndarray) -> float:
     return float(abs(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
 
 
-def _crop_camera(camera: CameraModel, x0: int, y0: int, w: int, h: int) -> CameraModel:
-    """The camera of the window ``[y0:y0+h, x0:x0+w]`` (principal point shifted)."""
-    K = camera.K.copy()
-    K[0, 2] -= x0
-    K[1, 2] -= y0
-    return CameraModel(K=K, dist=camera.dist, image_size=(w, h))
-
-
 def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng):
     """Shared per-berry work: cloud, hull, PCA, features (dict) and timings (dict, s)."""
     import cv2
@@ -196,7 +188,7 @@ def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng):
     eroded = cv2.erode(sub.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     edge = sub & ~eroded.astype(bool)
     valid = sub & (dsub > 0)
-    raw = backproject_mask(_crop_camera(camera, x0, y0, bw, bh), dsub, sub)
+    raw = backproject_mask(camera.crop(x0, y0, bw, bh), dsub, sub)
     if len(raw) == 0:
         raise SkipBerry("no_depth")
     pts, is_edge = clean_cloud(raw, cfg=cfg, edge=edge[valid], rng=rng)

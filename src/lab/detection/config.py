@@ -1,0 +1,273 @@
+"""Schema of the ``detection`` section of ``params.yaml`` and the Detectron-2 config of one model.
+
+Config order (:func:`build_config`): ``get_cfg()`` + :func:`add_strawberry_config`, the zoo
+file, ``configs/Base-Strawberry.yaml``, the backbone's lab file, the schema (classes,
+key-points, OKS sigmas), the lab keys from params (``augment``, ``picking``), the params
+profile, overrides; frozen.
+
+Three backbones as in P1, each a zoo YAML + a small lab YAML in ``configs/``:
+
+========== ================================================================ ==========================================
+name       zoo base                                                          lab file
+========== ================================================================ ==========================================
+R50-FPN    COCO-Keypoints/keypoint_rcnn_R_50_FPN_3x.yaml                     keypoint_rcnn_R_50_FPN_strawberry.yaml
+X101       COCO-InstanceSegmentation/mask_rcnn_R_101_C4_3x.yaml (ResNeXt)    keypoint_rcnn_X_101_32x8d_C4_strawberry.yaml
+X101-FPN   COCO-Keypoints/keypoint_rcnn_X_101_32x8d_FPN_3x.yaml              keypoint_rcnn_X_101_32x8d_FPN_strawberry.yaml
+========== ================================================================ ==========================================
+
+>>> cfg = load_detection_config(None)
+>>> cfg.profile in cfg.profiles
+True
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Optional
+
+from ..params import MISSING, load_config
+from ..schema import CLASSES, KEYPOINT_NAMES, OKS_SIGMAS
+
+__all__ = [
+    "BACKBONES",
+    "DATASETS",
+    "CONFIG_DIR",
+    "BASE_CONFIG",
+    "Profile",
+    "AugmentConfig",
+    "PickingConfig",
+    "DetectionConfig",
+    "load_detection_config",
+    "add_strawberry_config",
+    "check_strawberry_config",
+    "profile_opts",
+    "dataset_name",
+    "build_config",
+]
+
+#: lab backbone name -> (model-zoo base config, lab config file in configs/)
+BACKBONES: dict[str, tuple[str, str]] = {
+    "R50-FPN": ("COCO-Keypoints/keypoint_rcnn_R_50_FPN_3x.yaml", "keypoint_rcnn_R_50_FPN_strawberry.yaml"),
+    "X101": ("COCO-InstanceSegmentation/mask_rcnn_R_101_C4_3x.yaml", "keypoint_rcnn_X_101_32x8d_C4_strawberry.yaml"),
+    "X101-FPN": ("COCO-Keypoints/keypoint_rcnn_X_101_32x8d_FPN_3x.yaml", "keypoint_rcnn_X_101_32x8d_FPN_strawberry.yaml"),
+}
+#: the data-set keys of the conversion stage the detector trains on
+DATASETS: tuple[str, ...] = ("dataset1", "dataset2")
+CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs"
+BASE_CONFIG = "Base-Strawberry.yaml"
+
+
+# --------------------------------------------------------------------------- params schema
+@dataclass
+class Profile:
+    """One training schedule (``detection.profiles.<name>``; DVC lists each profile as its own key)."""
+
+    max_iter: dict[str, int] = MISSING            # {dataset: iterations}
+    iter_factor: dict[str, float] = MISSING       # {backbone: factor on max_iter}
+    steps: list[float] = MISSING                  # fractions of max_iter where the LR drops x0.1
+    base_lr: dict[str, float] = MISSING           # {backbone: lr}
+    opts: dict[str, Any] = MISSING                # {Detectron-2 KEY: value} for every model
+    backbone_opts: dict[str, dict[str, Any]] = MISSING   # {backbone: {KEY: value}}
+
+
+@dataclass
+class AugmentConfig:
+    """Training photometric augmentation (illumination robustness, P2 Table 5)."""
+
+    brightness: list[float] = MISSING   # RandomBrightness [lo, hi]; [] turns it off
+    contrast: list[float] = MISSING     # RandomContrast [lo, hi]; [] turns it off
+
+
+@dataclass
+class PickingConfig:
+    """Picking geometry of a predicted berry (:func:`lab.picking.picking_geometry`)."""
+
+    keypoint_visible_thresh: float = MISSING   # a key-point counts as seen above this heat-map score
+    offset_ratio: float = MISSING              # estimated picking point: this x top->bottom above the top
+    depth_half_window_px: int = MISSING        # depth: median of a (2w+1)^2 window
+
+
+@dataclass
+class DetectionConfig:
+    """The ``detection`` section of ``params.yaml``."""
+
+    seed: int = MISSING
+    backbone: str = MISSING          # a key of BACKBONES
+    dataset: str = MISSING           # a key of DATASETS
+    part: str = MISSING              # train | summary
+    profile: str = MISSING           # a key of profiles
+    num_gpus: int = MISSING
+    coco_root: str = MISSING
+    models_dir: str = MISSING
+    metrics_dir: str = MISSING
+    train_split: str = MISSING
+    eval_split: str = MISSING
+    eval_max_images: int = MISSING   # 0: the whole eval split
+    bench_images: int = MISSING
+    score_thresh: float = MISSING
+    match_iou: float = MISSING       # mask IoU for a prediction to match a berry (P2 view, picking errors)
+    iou_thrs: list[float] = MISSING
+    kpt_sigmas_avg: list[float] = MISSING
+    augment: AugmentConfig = MISSING
+    picking: PickingConfig = MISSING
+    profiles: dict[str, Profile] = MISSING
+
+
+def load_detection_config(params: Optional[dict]) -> DetectionConfig:
+    """Validate the injected ``detection`` section (None: read it from params.yaml)."""
+    cfg = load_config(DetectionConfig, params, section="detection")
+    if cfg.profile not in cfg.profiles:
+        raise ValueError(f"params.yaml section 'detection': profile '{cfg.profile}' is not a key of profiles "
+                         f"({', '.join(cfg.profiles)})")
+    if cfg.part not in ("train", "summary"):
+        raise ValueError(f"params.yaml section 'detection': part must be train or summary, got '{cfg.part}'")
+    return cfg
+
+
+# --------------------------------------------------------------------------- Detectron-2 config
+def add_strawberry_config(cfg) -> None:
+    """Add the lab's keys (``cfg.STRAWBERRY``) to a Detectron-2 config, in place.
+
+    The values are None here: :func:`build_config` sets them from ``params.yaml``, and a
+    trained model's ``config.yaml`` carries them to inference.
+    """
+    from detectron2.config import CfgNode as CN
+
+    cfg.STRAWBERRY = CN()
+    # lab backbone name the config was built for (a key of lab.detection.BACKBONES)
+    cfg.STRAWBERRY.BACKBONE = ""
+    # data set key (dataset1 / dataset2); "" for a config not tied to one
+    cfg.STRAWBERRY.DATASET = ""
+    # params profile the config came from (cpu / paper / a test profile)
+    cfg.STRAWBERRY.PROFILE = ""
+    # training photometric augmentation (detection.augment): RandomBrightness /
+    # RandomContrast ranges; an empty tuple turns one off
+    cfg.STRAWBERRY.BRIGHTNESS = None
+    cfg.STRAWBERRY.CONTRAST = None
+    # a predicted key-point counts as seen when its heat-map score exceeds this
+    # (detection.picking.keypoint_visible_thresh)
+    cfg.STRAWBERRY.KEYPOINT_VISIBLE_THRESH = None
+    # an unseen picking point: this fraction of top->bottom above the top key-point
+    # (detection.picking.offset_ratio)
+    cfg.STRAWBERRY.PICKING_OFFSET_RATIO = None
+    # depth of a key-point: median of a (2w+1)^2 window (detection.picking.depth_half_window_px)
+    cfg.STRAWBERRY.DEPTH_HALF_WINDOW = None
+
+
+def check_strawberry_config(cfg, *, source: str) -> None:
+    """Raise ValueError naming ``source`` when a lab key was never set."""
+    unset = [k for k, v in cfg.STRAWBERRY.items() if v is None]
+    if unset:
+        raise ValueError(f"{source}: STRAWBERRY.{', STRAWBERRY.'.join(unset)} not set (a config built before "
+                         "these keys came from params.yaml: retrain the model)")
+
+
+def _as_opts(overrides: dict | Iterable | None) -> list:
+    if not overrides:
+        return []
+    if isinstance(overrides, dict):
+        out: list = []
+        for k, v in overrides.items():
+            out += [k, tuple(v) if isinstance(v, list) else v]
+        return out
+    return list(overrides)
+
+
+def profile_opts(profile: Profile, *, backbone: str, dataset: str | None) -> list:
+    """Flatten a params profile into a Detectron-2 ``opts`` list for one model.
+
+    ``max_iter[dataset]`` (the largest with no data set) times ``iter_factor[backbone]``;
+    ``steps`` as fractions of it (a milestone must fall strictly inside the schedule);
+    ``base_lr[backbone]``; ``opts``; ``backbone_opts[backbone]``.
+
+    >>> p = Profile(max_iter={"dataset1": 10}, iter_factor={"R50-FPN": 1.0}, steps=[0.5],
+    ...             base_lr={"R50-FPN": 0.01}, opts={}, backbone_opts={})
+    >>> profile_opts(p, backbone="R50-FPN", dataset="dataset1")
+    ['SOLVER.MAX_ITER', 10, 'SOLVER.STEPS', (5,), 'SOLVER.BASE_LR', 0.01]
+    """
+    opts: list = []
+    max_iter = profile.max_iter.get(dataset) if dataset else None
+    if max_iter is None and profile.max_iter:
+        max_iter = max(profile.max_iter.values())
+    if max_iter is not None:
+        if backbone not in profile.iter_factor:
+            raise ValueError(f"profile: iter_factor has no entry for backbone '{backbone}'")
+        max_iter = max(int(round(max_iter * profile.iter_factor[backbone])), 1)
+        opts += ["SOLVER.MAX_ITER", int(max_iter)]
+        # fvcore refuses a step >= MAX_ITER, so very short schedules (tests, smoke runs)
+        # keep a constant learning rate
+        steps = tuple(s for s in (int(round(f * max_iter)) for f in profile.steps) if 0 < s < max_iter)
+        opts += ["SOLVER.STEPS", steps]
+    lr = profile.base_lr.get(backbone)
+    if lr is not None:
+        opts += ["SOLVER.BASE_LR", float(lr)]
+    opts += _as_opts(profile.opts)
+    opts += _as_opts(profile.backbone_opts.get(backbone))
+    return opts
+
+
+def dataset_name(dataset: str, split: str) -> str:
+    """Detectron-2 catalog name of one COCO split: ``strawberry_<dataset>_<split>``.
+
+    >>> dataset_name("dataset1", "train")
+    'strawberry_dataset1_train'
+    """
+    return f"strawberry_{dataset}_{split}"
+
+
+def build_config(
+    backbone: str,
+    params: DetectionConfig,
+    *,
+    dataset: str | None,
+    overrides: dict | list | None = None,
+    output_dir: str | os.PathLike | None = None,
+):
+    """The frozen Detectron-2 config of one lab model.
+
+    backbone : a key of :data:`BACKBONES`; params : the ``detection`` section (its
+    ``profile``, splits, seed, ``augment`` and ``picking`` are used); dataset : data-set
+    key naming the catalog entries ``strawberry_<dataset>_<split>`` (None: no data sets;
+    registration is separate); overrides : {KEY: value} or an opts list, merged last.
+    """
+    import torch
+    from detectron2 import model_zoo
+    from detectron2.config import get_cfg
+
+    if backbone not in BACKBONES:
+        raise ValueError(f"unknown backbone '{backbone}' (choose from {', '.join(BACKBONES)})")
+    zoo, lab_file = BACKBONES[backbone]
+    cfg = get_cfg()
+    add_strawberry_config(cfg)
+    cfg.merge_from_file(model_zoo.get_config_file(zoo))
+    cfg.merge_from_file(str(CONFIG_DIR / BASE_CONFIG))
+    cfg.merge_from_file(str(CONFIG_DIR / lab_file))
+    # the schema is the one source of classes, key-points and OKS sigmas
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = len(CLASSES)
+    cfg.MODEL.RETINANET.NUM_CLASSES = len(CLASSES)
+    cfg.MODEL.ROI_KEYPOINT_HEAD.NUM_KEYPOINTS = len(KEYPOINT_NAMES)
+    cfg.TEST.KEYPOINT_OKS_SIGMAS = list(OKS_SIGMAS)
+    st = cfg.STRAWBERRY
+    st.BACKBONE, st.PROFILE = backbone, params.profile
+    st.BRIGHTNESS, st.CONTRAST = tuple(params.augment.brightness), tuple(params.augment.contrast)
+    st.KEYPOINT_VISIBLE_THRESH = float(params.picking.keypoint_visible_thresh)
+    st.PICKING_OFFSET_RATIO = float(params.picking.offset_ratio)
+    st.DEPTH_HALF_WINDOW = int(params.picking.depth_half_window_px)
+    if dataset:
+        st.DATASET = dataset
+        cfg.DATASETS.TRAIN = (dataset_name(dataset, params.train_split),)
+        cfg.DATASETS.TEST = (dataset_name(dataset, params.eval_split),)
+    else:
+        cfg.DATASETS.TRAIN, cfg.DATASETS.TEST = (), ()
+    if params.profile not in params.profiles:
+        raise ValueError(f"unknown profile '{params.profile}' (choose from {', '.join(params.profiles)})")
+    cfg.merge_from_list(profile_opts(params.profiles[params.profile], backbone=backbone, dataset=dataset))
+    cfg.merge_from_list(_as_opts(overrides))
+    if output_dir is not None:
+        cfg.OUTPUT_DIR = str(output_dir)
+    cfg.SEED = int(params.seed)
+    cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+    cfg.freeze()
+    return cfg

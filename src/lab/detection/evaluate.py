@@ -1,0 +1,282 @@
+"""Evaluation on a pycocotools ground truth + a COCO results list (testable without a model).
+
+- :func:`table3_metrics`: P1's Table III (mask AP and key-point AP per class at IoU/OKS thresholds);
+- :func:`standard_coco`: COCO AP / AP50 / AP75 for boxes, masks and key-points;
+- :func:`detector_metrics`: P2's view (pluckable precision / recall, box mAP, per illumination);
+- :func:`picking_errors`: picking-point (px, mm) and orientation (deg) errors of matched berries.
+
+Matching is :func:`lab.masks.mask_iou` + :func:`lab.masks.greedy_match`; depth and intrinsics of a
+Dataset-1 image come from :func:`lab.datasets.read_dataset1_sample` (:func:`image_depth`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .. import picking
+from ..camera import backproject_depth, depth_at
+from ..masks import greedy_match, mask_iou, to_rle
+from ..schema import CLASSES, KEYPOINT_NAMES, PLUCKABLE
+
+__all__ = [
+    "load_coco",
+    "table3_metrics",
+    "standard_coco",
+    "match_image",
+    "illumination_of",
+    "detector_metrics",
+    "image_depth",
+    "picking_errors",
+]
+
+_LIGHTS = ("normal", "low", "high")
+_LIGHT_RE = re.compile(r"_(normal|low|high)\.[A-Za-z]+$")
+
+
+def load_coco(json_file: str | os.PathLike):
+    """A pycocotools ``COCO`` of ``json_file``, quietly."""
+    from pycocotools.coco import COCO
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        return COCO(str(json_file))
+
+
+def _cocoeval(coco_gt, dts: list, iou_type: str, *, iou_thrs=None, sigmas=None, img_ids=None):
+    """Run pycocotools COCOeval; None when there is nothing to evaluate."""
+    from pycocotools.cocoeval import COCOeval
+
+    dts = copy.deepcopy(dts)
+    if iou_type == "segm":
+        for d in dts:
+            d.pop("bbox", None)  # mask area, not box area (as Detectron-2 does)
+            im = coco_gt.imgs[d["image_id"]]
+            d["segmentation"] = to_rle(d["segmentation"], im["height"], im["width"])
+    if iou_type == "keypoints":
+        dts = [d for d in dts if "keypoints" in d]
+    if img_ids is not None:
+        ids = set(img_ids)
+        dts = [d for d in dts if d["image_id"] in ids]
+    if not dts:
+        return None
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco_dt = coco_gt.loadRes(dts)
+        ev = COCOeval(coco_gt, coco_dt, iou_type)
+        if iou_thrs is not None:
+            ev.params.iouThrs = np.asarray(iou_thrs, dtype=float)
+        if sigmas is not None:
+            ev.params.kpt_oks_sigmas = np.asarray(sigmas, dtype=float)
+        if img_ids is not None:
+            ev.params.imgIds = sorted(img_ids)
+        ev.evaluate()
+        ev.accumulate()
+        if iou_thrs is None:
+            ev.summarize()
+    return ev
+
+
+def _ap_per_class(ev, n_thr: int, cat_ids: list) -> np.ndarray:
+    """(n_cat, n_thr) AP in % from a COCOeval's precision array (area all, max dets); NaN where no gt."""
+    out = np.full((len(cat_ids), n_thr), np.nan)
+    if ev is None:
+        return out
+    prec = ev.eval["precision"]  # [T, R, K, A, M]
+    for k, cid in enumerate(cat_ids):
+        if cid not in ev.params.catIds:
+            continue
+        kk = ev.params.catIds.index(cid)
+        for t in range(n_thr):
+            p = prec[t, :, kk, 0, -1]
+            out[k, t] = float(np.mean(p[p > -1])) * 100 if np.any(p > -1) else np.nan
+    return out
+
+
+def _cat_ids(coco_gt) -> list[int]:
+    return [c["id"] for c in sorted(coco_gt.loadCats(coco_gt.getCatIds()), key=lambda c: c["id"])]
+
+
+def table3_metrics(coco_gt, results: list, *, iou_thrs, kpt_sigmas_avg) -> dict:
+    """P1's Table III for one model: AP (%) at IoU ``iou_thrs`` per class for the masks,
+    and key-point AP at the same OKS thresholds averaged over OKS computed with every
+    key-point's sigma set to each value of ``kpt_sigmas_avg`` (P1: 0.5, 0.3, 0.1).
+
+    coco_gt : pycocotools COCO; results : COCO results (bbox, segmentation, keypoints, score).
+    Returns {"segm": {class: {"AP50": .., "AP70": .., "AP90": ..}}, "keypoints": {...}};
+    a class without ground truth gives NaN (None in JSON); no prediction gives 0.
+    """
+    cats = _cat_ids(coco_gt)
+    names = {c["id"]: c["name"] for c in coco_gt.loadCats(cats)}
+    n = len(iou_thrs)
+    labels = [f"AP{int(round(t * 100))}" for t in iou_thrs]
+
+    def _zero_if_gt(ap):
+        # no predictions at all: AP 0 for classes that do have ground truth
+        for k, cid in enumerate(cats):
+            if coco_gt.getAnnIds(catIds=[cid]) and np.all(np.isnan(ap[k])):
+                ap[k] = 0.0
+        return ap
+
+    seg = _zero_if_gt(_ap_per_class(_cocoeval(coco_gt, results, "segm", iou_thrs=iou_thrs), n, cats))
+    kps = []
+    for s in kpt_sigmas_avg:
+        ev = _cocoeval(coco_gt, results, "keypoints", iou_thrs=iou_thrs, sigmas=[s] * len(KEYPOINT_NAMES))
+        kps.append(_zero_if_gt(_ap_per_class(ev, n, cats)))
+    kp = np.mean(kps, axis=0)
+    out: dict = {}
+    for task, arr in (("segm", seg), ("keypoints", kp)):
+        out[task] = {names[cid]: {lab: (None if np.isnan(v) else round(float(v), 3)) for lab, v in zip(labels, arr[k])}
+                     for k, cid in enumerate(cats)}
+    return out
+
+
+def standard_coco(coco_gt, results: list, *, oks_sigmas) -> dict:
+    """COCO AP / AP50 / AP75 (%) for bbox, segm and key-points (``oks_sigmas``: the schema's)."""
+    out = {}
+    for task in ("bbox", "segm", "keypoints"):
+        ev = _cocoeval(coco_gt, results, task, sigmas=list(oks_sigmas) if task == "keypoints" else None)
+        s = ev.stats if ev is not None else np.zeros(3)
+        out[task] = {"AP": float(s[0]) * 100, "AP50": float(s[1]) * 100, "AP75": float(s[2]) * 100}
+    return out
+
+
+def match_image(coco_gt, results: list, img_id: int, *, min_iou: float, score_thresh: float = 0.0,
+                cat_id: int | None = None):
+    """Greedy (by score) mask-IoU matching in one image -> (pairs [(dt, gt)], unmatched dts, unmatched gts).
+
+    Predictions below ``score_thresh`` and, with ``cat_id``, of another class (both sides) are left out.
+    """
+    img = coco_gt.imgs[img_id]
+    gts = [a for a in coco_gt.imgToAnns.get(img_id, []) if cat_id is None or a["category_id"] == cat_id]
+    dts = sorted((r for r in results if r["image_id"] == img_id and r["score"] >= score_thresh
+                  and (cat_id is None or r["category_id"] == cat_id)), key=lambda r: -r["score"])
+    ious = mask_iou([d["segmentation"] for d in dts], [g["segmentation"] for g in gts], img["height"], img["width"])
+    pairs = greedy_match(ious, min_iou=min_iou)
+    used_d, used_g = {i for i, _ in pairs}, {j for _, j in pairs}
+    return ([(dts[i], gts[j]) for i, j in pairs], [d for i, d in enumerate(dts) if i not in used_d],
+            [g for j, g in enumerate(gts) if j not in used_g])
+
+
+def illumination_of(image: dict) -> str | None:
+    """An image's illumination: its ``illumination`` field, else ``<id>_<light>.png``.
+
+    >>> illumination_of({"file_name": "data/synthetic/dataset2/img/0007_low.png"})
+    'low'
+    """
+    if image.get("illumination"):
+        return str(image["illumination"])
+    m = _LIGHT_RE.search(str(image.get("file_name", "")))
+    return m.group(1) if m else None
+
+
+def _pr(coco_gt, results, img_ids, *, score_thresh, cat_id, min_iou):
+    tp = fp = fn = 0
+    for i in img_ids:
+        pairs, fps, fns = match_image(coco_gt, results, i, min_iou=min_iou, score_thresh=score_thresh, cat_id=cat_id)
+        tp, fp, fn = tp + len(pairs), fp + len(fps), fn + len(fns)
+    prec = tp / (tp + fp) if tp + fp else float("nan")
+    rec = tp / (tp + fn) if tp + fn else float("nan")
+    return {"precision": prec, "recall": rec, "tp": tp, "fp": fp, "fn": fn}
+
+
+def detector_metrics(coco_gt, results: list, *, score_thresh: float, match_iou: float) -> dict:
+    """P2's detector view: pluckable precision / recall at ``score_thresh`` (mask IoU >= ``match_iou``),
+    box mAP@0.5 and mAP@0.5:0.95 (%, both classes), and the same per illumination
+    (normal / low / high) where images carry one."""
+    cid_pluck = _cat_ids(coco_gt)[PLUCKABLE]
+
+    def one(img_ids):
+        ev = _cocoeval(coco_gt, results, "bbox", img_ids=img_ids)
+        m = {"map50": float(ev.stats[1]) * 100 if ev else 0.0, "map50_95": float(ev.stats[0]) * 100 if ev else 0.0}
+        m["n_images"] = len(img_ids)
+        pr = _pr(coco_gt, results, img_ids, score_thresh=score_thresh, cat_id=cid_pluck, min_iou=match_iou)
+        m.update({f"pluckable_{k}": v for k, v in pr.items()})
+        return m
+
+    all_ids = sorted(coco_gt.getImgIds())
+    out = {"score_thresh": score_thresh, "all": one(all_ids), "illumination": {}}
+    groups: dict = {}
+    for i in all_ids:
+        light = illumination_of(coco_gt.imgs[i])
+        if light:
+            groups.setdefault(light, []).append(i)
+    for light in [x for x in _LIGHTS if x in groups] + sorted(set(groups) - set(_LIGHTS)):
+        out["illumination"][light] = one(groups[light])
+    return out
+
+
+def image_depth(image: dict, *, root: str | os.PathLike):
+    """(depth (H, W) uint16 mm, :class:`~lab.camera.CameraModel`) of a Dataset-1 COCO image entry,
+    read by :func:`lab.datasets.read_dataset1_sample`; None for an image of another layout or
+    without ``_truth.json`` intrinsics.
+
+    The sample is ``<stem>`` of its ``depth_file`` field (``<stem>_rdepth.npy``), else of the
+    ``<stem>_rgb.png`` file name; paths relative to ``root``.
+    """
+    from ..datasets import read_dataset1_sample
+
+    root = Path(root)
+    if image.get("depth_file"):
+        p, suffix = root / str(image["depth_file"]), "_rdepth.npy"
+    else:
+        p, suffix = root / str(image.get("file_name", "")), "_rgb.png"
+    if not p.name.endswith(suffix):
+        return None
+    stem = p.name[: -len(suffix)]
+    if not ((p.parent / f"{stem}_rdepth.npy").is_file() and (p.parent / f"{stem}_truth.json").is_file()):
+        return None
+    s = read_dataset1_sample(p.parent, stem, rgb=False)
+    return s.depth, s.camera
+
+
+def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int, depth_lookup=None) -> dict:
+    """Picking-point error (px; mm where ``depth_lookup(image) -> (depth, camera)`` gives depth)
+    and orientation error (deg, top->bottom axis) of predictions matched to the ground
+    truth by mask IoU >= ``match_iou`` (any class), per gt class and per picking-point visibility
+    (v = 2 visible, 1 occluded). Depth: median of a (2 half_window + 1)^2 window at each point.
+    Returns {"rows": [...per matched berry...], "summary": {...}}."""
+    names = {c["id"]: c["name"] for c in coco_gt.loadCats(coco_gt.getCatIds())}
+    rows = []
+    for img_id in sorted(coco_gt.getImgIds()):
+        pairs, _, _ = match_image(coco_gt, results, img_id, min_iou=match_iou)
+        dk = depth_lookup(coco_gt.imgs[img_id]) if depth_lookup and pairs else None
+        for d, g in pairs:
+            gk = np.asarray(g["keypoints"], dtype=float).reshape(-1, 3)
+            pk = np.asarray(d["keypoints"], dtype=float).reshape(-1, 3)
+            if gk[0, 2] <= 0:
+                continue
+            row = {"image_id": img_id, "class": names[g["category_id"]],
+                   "visibility": "visible" if gk[0, 2] >= 2 else "occluded",
+                   "pick_err_px": float(np.linalg.norm(pk[0, :2] - gk[0, :2])),
+                   "orient_err_deg": picking.angle_between_deg(pk[2, :2] - pk[1, :2], gk[2, :2] - gk[1, :2])
+                   if gk[1, 2] > 0 and gk[2, 2] > 0 else float("nan"),
+                   "pick_err_mm": float("nan")}
+            if dk is not None:
+                depth, camera = dk
+                zs = [depth_at(depth, pk[0, :2], half_window=half_window),
+                      depth_at(depth, gk[0, :2], half_window=half_window)]
+                if all(np.isfinite(zs)):
+                    xyz = backproject_depth(camera, np.stack([pk[0, :2], gk[0, :2]]), np.array(zs))
+                    row["pick_err_mm"] = float(np.linalg.norm(xyz[0] - xyz[1]) * 1000)
+            rows.append(row)
+
+    def stats(sel):
+        out = {"n": len(sel)}
+        for key in ("pick_err_px", "pick_err_mm", "orient_err_deg"):
+            v = np.array([r[key] for r in sel], dtype=float)
+            v = v[np.isfinite(v)]
+            out[f"{key}_median"] = float(np.median(v)) if v.size else float("nan")
+            out[f"{key}_mean"] = float(np.mean(v)) if v.size else float("nan")
+        return out
+
+    summary = {"all": stats(rows)}
+    for c in CLASSES:
+        summary[c] = stats([r for r in rows if r["class"] == c])
+    for vis in ("visible", "occluded"):
+        summary[vis] = stats([r for r in rows if r["visibility"] == vis])
+    return {"rows": rows, "summary": summary}

@@ -1,0 +1,143 @@
+"""Inference with a trained lab model: the predictor, per-berry results with picking geometry, overlays."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .. import picking
+from ..camera import CameraModel, as_camera
+from ..masks import mask_to_polygons
+from ..schema import CLASSES, KEYPOINT_NAMES
+from .config import add_strawberry_config, check_strawberry_config
+from .heads import register_c4_keypoint_heads
+
+__all__ = ["read_rgb", "load_predictor", "predict_instances", "drawable_instances", "draw_predictions"]
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """An image file as (H, W, 3) uint8 RGB; ValueError naming the file when it cannot be read."""
+    import cv2
+
+    path = Path(path)
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
+    if img is None:
+        raise ValueError(f"{path}: cannot read the image (missing or not an image file)")
+    return img[:, :, ::-1].copy()
+
+
+def load_predictor(model_dir: str | os.PathLike):
+    """A Detectron-2 ``DefaultPredictor`` for a trained lab model directory
+    (config.yaml + model_final.pth). Raises FileNotFoundError / ValueError naming the
+    file when the directory is missing or corrupt."""
+    import torch
+    from detectron2.config import get_cfg
+    from detectron2.engine import DefaultPredictor
+
+    model_dir = Path(model_dir)
+    if not model_dir.is_dir():
+        raise FileNotFoundError(f"{model_dir}: model directory not found")
+    cfg_file, weights = model_dir / "config.yaml", model_dir / "model_final.pth"
+    for p in (cfg_file, weights):
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: missing from the model directory")
+    register_c4_keypoint_heads()
+    cfg = get_cfg()
+    add_strawberry_config(cfg)
+    try:
+        cfg.merge_from_file(str(cfg_file))
+    except Exception as exc:
+        raise ValueError(f"{cfg_file}: not a valid lab model config ({exc})") from exc
+    check_strawberry_config(cfg, source=str(cfg_file))
+    cfg.MODEL.WEIGHTS = str(weights)
+    cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+    cfg.DATASETS.TEST = ()
+    cfg.freeze()
+    try:
+        with open(weights, "rb") as fh:
+            torch.load(fh, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise ValueError(f"{weights}: corrupt checkpoint ({type(exc).__name__}: {exc})") from exc
+    try:
+        predictor = DefaultPredictor(cfg)
+    except Exception as exc:
+        raise ValueError(f"{model_dir}: cannot build the model from config.yaml + model_final.pth ({exc})") from exc
+    return predictor
+
+
+def _camera_of(camera, K, size: tuple[int, int]) -> CameraModel | None:
+    if camera is not None and K is not None:
+        raise ValueError("give camera or K, not both")
+    if K is not None:  # a bare (3, 3) matrix: a pinhole camera of this image's size
+        return CameraModel(K=np.asarray(K, dtype=float), dist=np.zeros(5), image_size=size)
+    return None if camera is None else as_camera(camera)
+
+
+def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = None, camera=None,
+                      K: np.ndarray | None = None) -> list[dict]:
+    """Run ``predictor`` on one image; one dict per detected berry.
+
+    rgb : (H, W, 3) uint8 RGB; depth : (H, W) aligned depth, uint16 mm (optional, same
+    size); camera : the intrinsics (anything :func:`lab.camera.as_camera` reads), or K :
+    a (3, 3) pinhole matrix; needed with depth. Each dict: class, class_id, score,
+    bbox [x0, y0, x1, y1], mask_polygon [[x, y, ...], ...], keypoints {name: [x, y, score]},
+    and the picking geometry of :func:`lab.picking.picking_geometry` (thresholds, offset and
+    depth window from the model's ``cfg.STRAWBERRY``).
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb must be (H, W, 3), got shape {rgb.shape}")
+    if depth is not None and depth.shape[:2] != rgb.shape[:2]:
+        raise ValueError(f"depth size {depth.shape[1]}x{depth.shape[0]} differs from image size {rgb.shape[1]}x{rgb.shape[0]}")
+    cam = _camera_of(camera, K, (rgb.shape[1], rgb.shape[0]))
+    out = predictor(np.ascontiguousarray(rgb[:, :, ::-1]))["instances"].to("cpu")
+    st = predictor.cfg.STRAWBERRY
+    res = []
+    for i in range(len(out)):
+        cid = int(out.pred_classes[i])
+        mask = out.pred_masks[i].numpy() if out.has("pred_masks") else None
+        kp = out.pred_keypoints[i].numpy() if out.has("pred_keypoints") else np.zeros((len(KEYPOINT_NAMES), 3))
+        geo = picking.picking_geometry(kp, mask=mask, depth=depth, camera=cam,
+                                       score_thresh=float(st.KEYPOINT_VISIBLE_THRESH),
+                                       half_window=int(st.DEPTH_HALF_WINDOW),
+                                       offset_ratio=float(st.PICKING_OFFSET_RATIO))
+        res.append({
+            "class": CLASSES[cid], "class_id": cid, "score": float(out.scores[i]),
+            "bbox": out.pred_boxes.tensor[i].tolist(),
+            "mask_polygon": mask_to_polygons(mask) if mask is not None else [],
+            "keypoints": {n: kp[j].tolist() for j, n in enumerate(KEYPOINT_NAMES)},
+            **geo,
+        })
+    return res
+
+
+def drawable_instances(instances: list[dict]) -> list[dict]:
+    """:func:`predict_instances` results -> instances for :func:`lab.draw.draw_instances`
+    (``segmentation`` polygons, ``bbox`` XYWH, flat ``keypoints``, picking point).
+
+    >>> d = drawable_instances([{"class_id": 0, "score": 0.9, "bbox": [1, 2, 5, 8], "mask_polygon": [],
+    ...                          "keypoints": {"picking_point": [3, 1, 0.5]}, "picking_px": [3, 1],
+    ...                          "picking_estimated": False}])[0]
+    >>> d["bbox"], d["keypoints"]
+    ([1.0, 2.0, 4.0, 6.0], [3, 1, 0.5])
+    """
+    out = []
+    for inst in instances:
+        x0, y0, x1, y1 = (float(v) for v in inst["bbox"])
+        out.append({
+            "segmentation": inst["mask_polygon"], "bbox": [x0, y0, x1 - x0, y1 - y0],
+            "keypoints": [v for n in KEYPOINT_NAMES if n in inst["keypoints"] for v in inst["keypoints"][n]],
+            "class_id": inst["class_id"], "score": inst["score"],
+            "picking_px": inst["picking_px"], "picking_estimated": inst["picking_estimated"],
+        })
+    return out
+
+
+def draw_predictions(rgb: np.ndarray, instances: list[dict], *, kpt_thresh: float) -> np.ndarray:
+    """Overlay (RGB uint8) of :func:`predict_instances` results through :func:`lab.draw.draw_instances`:
+    mask outline, box, key-points above ``kpt_thresh``, picking point (dot seen, cross estimated)."""
+    from ..draw import draw_instances
+
+    return draw_instances(rgb, drawable_instances(instances), kpt_thresh=kpt_thresh)

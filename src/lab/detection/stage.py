@@ -1,0 +1,248 @@
+"""The stage runner: train and evaluate one (backbone, data set) model, and the summary across models.
+
+Paths follow the ``detection`` params: ``<models_dir>/<backbone>_<dataset>/`` (:func:`model_dir`),
+``<metrics_dir>/03_detectron2_<backbone>_<dataset>.json`` (:func:`metrics_path`) and
+``<metrics_dir>/03_detectron2_backbones.json`` (:func:`summary_path`, :func:`summary_metrics`).
+The tables the notebook shows are built here (:func:`summary_table` and the ``*_table`` functions).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..io import read_json, write_json
+from ..report import machine_info, machine_line
+from .config import DetectionConfig, build_config, dataset_name
+from .evaluate import detector_metrics, image_depth, load_coco, picking_errors, standard_coco, table3_metrics
+from .inference import load_predictor, read_rgb
+from .train import train
+
+__all__ = [
+    "model_dir",
+    "metrics_path",
+    "summary_path",
+    "train_and_evaluate",
+    "collect_models",
+    "summary_metrics",
+    "summary_table",
+    "table3_pivot",
+    "paper_table3",
+    "coco_table",
+    "p2_table",
+    "picking_table",
+    "benchmark_table",
+]
+
+_SUMMARY = "03_detectron2_backbones.json"
+
+
+def model_dir(cfg: DetectionConfig) -> Path:
+    """``<models_dir>/<backbone>_<dataset>``: the trained model of ``cfg.backbone`` on ``cfg.dataset``."""
+    return Path(cfg.models_dir) / f"{cfg.backbone}_{cfg.dataset}"
+
+
+def metrics_path(cfg: DetectionConfig) -> Path:
+    """``<metrics_dir>/03_detectron2_<backbone>_<dataset>.json``: one model's metrics."""
+    return Path(cfg.metrics_dir) / f"03_detectron2_{cfg.backbone}_{cfg.dataset}.json"
+
+
+def summary_path(cfg: DetectionConfig) -> Path:
+    """``<metrics_dir>/03_detectron2_backbones.json``: the summary across models."""
+    return Path(cfg.metrics_dir) / _SUMMARY
+
+
+def _filtered_gt(json_file: Path, out: Path, max_images: int) -> Path:
+    d = read_json(json_file)
+    keep = {im["id"] for im in sorted(d["images"], key=lambda im: im["id"])[:max_images]}
+    d["images"] = [im for im in d["images"] if im["id"] in keep]
+    d["annotations"] = [a for a in d["annotations"] if a["image_id"] in keep]
+    write_json(out, d)
+    return out
+
+
+def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | None = None,
+                       overrides: dict | None = None) -> dict:
+    """Train ``cfg.backbone`` on ``cfg.dataset`` with ``cfg.profile``, evaluate it, write its products.
+
+    Writes :func:`model_dir` (model_final.pth, config.yaml, metrics.json with Detectron-2's
+    losses, loss_history.json, losses.csv, picking_errors.json, inference/coco_instances_results.json)
+    and :func:`metrics_path` (plain numbers: Table III, COCO AP, P2's view, picking errors,
+    benchmark). COCO ``file_name`` is relative to ``image_root`` (None: the project root).
+    Returns the metrics dict.
+    """
+    from ..config import project_root
+
+    backbone, dataset = cfg.backbone, cfg.dataset
+    coco_root = Path(cfg.coco_root)
+    out_dir = model_dir(cfg)
+    jsons = {s: coco_root / dataset / f"{s}.json" for s in (cfg.train_split, cfg.eval_split)}
+    for s, p in jsons.items():
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: COCO {s} split of {dataset} not found (run the conversion stage)")
+    image_root = Path(image_root) if image_root else project_root()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    eval_json = jsons[cfg.eval_split]
+    eval_name = dataset_name(dataset, cfg.eval_split)
+    if cfg.eval_max_images:
+        eval_json = _filtered_gt(eval_json, out_dir / f"eval_gt_{cfg.eval_split}.json", int(cfg.eval_max_images))
+        eval_name = f"{eval_name}_first{int(cfg.eval_max_images)}"
+    # the conversion stage's sets (with meta.json) through lab.datasets.register_datasets;
+    # anything else (a hand-made set, the eval subset) through lab.datasets.register_coco_split
+    lab_sets = str(coco_root) if (coco_root / dataset / "meta.json").is_file() else None
+    regs = [] if lab_sets else [(dataset_name(dataset, cfg.train_split), str(jsons[cfg.train_split]), str(image_root))]
+    if cfg.eval_max_images or not lab_sets:
+        regs.append((eval_name, str(eval_json), str(image_root)))
+    over = dict(overrides or {})
+    over["DATASETS.TEST"] = (eval_name,)
+    d2cfg = build_config(backbone, cfg, dataset=dataset, overrides=over, output_dir=out_dir)
+    t0 = time.perf_counter()
+    train(d2cfg, registrations=regs, coco_root=lab_sets, num_gpus=cfg.num_gpus)
+    wall = time.perf_counter() - t0  # includes the final evaluation
+
+    coco_gt = load_coco(eval_json)
+    res_file = out_dir / "inference" / "coco_instances_results.json"
+    results = read_json(res_file) if res_file.is_file() else []
+    hist = read_json(out_dir / "loss_history.json")
+    times = [v for _, v in hist.get("time", [])]
+
+    # inference benchmark with the predictor the robot uses
+    predictor = load_predictor(out_dir)
+    imgs = sorted(coco_gt.imgs.values(), key=lambda im: im["id"])[: max(int(cfg.bench_images), 0)]
+    ms = []
+    for im in imgs:
+        rgb = read_rgb(image_root / im["file_name"])
+        t = time.perf_counter()
+        predictor(rgb[:, :, ::-1])
+        ms.append((time.perf_counter() - t) * 1000)
+
+    pick = picking_errors(coco_gt, results, match_iou=cfg.match_iou, half_window=cfg.picking.depth_half_window_px,
+                          depth_lookup=lambda im: image_depth(im, root=image_root))
+    metrics = {
+        "backbone": backbone,
+        "dataset": dataset,
+        "profile": cfg.profile,
+        "max_iter": d2cfg.SOLVER.MAX_ITER,
+        "input_min_size_train": list(d2cfg.INPUT.MIN_SIZE_TRAIN),
+        "n_eval_images": len(coco_gt.imgs),
+        "table3": table3_metrics(coco_gt, results, iou_thrs=cfg.iou_thrs, kpt_sigmas_avg=cfg.kpt_sigmas_avg),
+        "coco": standard_coco(coco_gt, results, oks_sigmas=d2cfg.TEST.KEYPOINT_OKS_SIGMAS),
+        "p2": detector_metrics(coco_gt, results, score_thresh=cfg.score_thresh, match_iou=cfg.match_iou),
+        "picking": pick["summary"],
+        "benchmark": {
+            # Detectron-2's IterationTimer skips the first 3 iterations; shorter runs: wall / iterations
+            "train_s_per_iter": float(np.median(times)) if times else wall / max(d2cfg.SOLVER.MAX_ITER, 1),
+            "train_s_per_iter_source": "median iteration time" if times else "training wall time / iterations",
+            "train_wall_s": wall,
+            "infer_ms_per_image": float(np.median(ms)) if ms else float("nan"),
+            "device": machine_line(),
+        },
+        "final_total_loss": hist["total_loss"][-1][1] if hist.get("total_loss") else float("nan"),
+        "machine": machine_info(),
+    }
+    write_json(out_dir / "picking_errors.json", pick["rows"])
+    write_json(metrics_path(cfg), metrics)
+    return metrics
+
+
+# --------------------------------------------------------------------------- summary across models
+def collect_models(cfg: DetectionConfig) -> list[dict]:
+    """Every model's metrics in ``cfg.metrics_dir`` (``03_detectron2_<backbone>_<dataset>.json``), sorted by name."""
+    return [read_json(p) for p in sorted(Path(cfg.metrics_dir).glob("03_detectron2_*_*.json")) if p.name != _SUMMARY]
+
+
+def summary_metrics(models: list[dict]) -> dict:
+    """The content of ``03_detectron2_backbones.json``: per ``<backbone>_<dataset>`` the profile,
+    Table III, box mAP@0.5, pluckable key-point AP50 and the benchmark.
+
+    >>> m = {"backbone": "X101", "dataset": "dataset1", "profile": "cpu", "p2": {"all": {"map50": 1.0}},
+    ...      "table3": {"keypoints": {"pluckable": {"AP50": 2.0}}}, "benchmark": {"train_wall_s": 3.0}}
+    >>> summary_metrics([m])["models"]["X101_dataset1"]["pluckable_kpt_AP50"]
+    2.0
+    """
+    return {"models": {f'{x["backbone"]}_{x["dataset"]}': {
+        "profile": x["profile"], "table3": x["table3"], "map50": x["p2"]["all"]["map50"],
+        "pluckable_kpt_AP50": x["table3"]["keypoints"]["pluckable"]["AP50"],
+        **x["benchmark"]} for x in models}}
+
+
+def summary_table(metrics: list[dict]):
+    """Table III across models (pandas DataFrame): one row per (backbone, data set, task, class)
+    with AP50 / AP70 / AP90 (%)."""
+    import pandas as pd
+
+    rows = []
+    for m in metrics:
+        for task, per in m["table3"].items():
+            for cls, aps in per.items():
+                rows.append({"dataset": m["dataset"], "backbone": m["backbone"], "task": task, "class": cls, **aps})
+    return pd.DataFrame(rows)
+
+
+def table3_pivot(metrics: list[dict]):
+    """Table III in P1's layout: rows (dataset, backbone), columns (task, class, AP@)."""
+    t3 = summary_table(metrics)
+    table = t3.pivot_table(index=["dataset", "backbone"], columns=["task", "class"], values=["AP50", "AP70", "AP90"])
+    return table.reorder_levels([1, 2, 0], axis=1).sort_index(axis=1)
+
+
+def paper_table3(metrics: list[dict]):
+    """P1's published Table III (:data:`lab.papers.P1_TABLE3`) beside the lab's, per (dataset, backbone,
+    task, class): columns ``lab AP50`` ... and ``P1 AP50`` ... (NaN where P1 has no such row)."""
+    import pandas as pd
+
+    from ..papers import table3_rows
+
+    lab = summary_table(metrics)
+    if lab.empty:
+        return lab
+    lab = lab.assign(task=lab["task"].replace({"keypoints": "kp"}))
+    p1 = pd.DataFrame([{"dataset": ds, **r} for ds in sorted(set(lab["dataset"])) for r in table3_rows(ds)])
+    keys = ["dataset", "backbone", "task", "class"]
+    aps = ["AP50", "AP70", "AP90"]
+    out = lab.set_index(keys)[aps].add_prefix("lab ")
+    if not p1.empty:
+        out = out.join(p1.set_index(keys)[aps].add_prefix("P1 "), how="left")
+    return out
+
+
+def coco_table(metrics: list[dict]):
+    """Standard COCO AP / AP50 / AP75 (%) per model and task, rows (dataset, backbone)."""
+    import pandas as pd
+
+    return pd.DataFrame([{"dataset": x["dataset"], "backbone": x["backbone"],
+                          **{f"{task} {k}": v for task, d in x["coco"].items() for k, v in d.items()}}
+                         for x in metrics]).set_index(["dataset", "backbone"])
+
+
+def p2_table(metrics: list[dict]):
+    """P2's detector view per model and illumination (all, normal, low, high)."""
+    import pandas as pd
+
+    rows = []
+    for x in metrics:
+        for light, d in [("all", x["p2"]["all"]), *x["p2"]["illumination"].items()]:
+            rows.append({"dataset": x["dataset"], "backbone": x["backbone"], "illumination": light,
+                         **{k: d[k] for k in ("n_images", "pluckable_precision", "pluckable_recall", "map50", "map50_95")}})
+    return pd.DataFrame(rows).set_index(["dataset", "backbone", "illumination"])
+
+
+def picking_table(metrics: list[dict]):
+    """Picking-point and orientation errors per model and group (all, class, visibility)."""
+    import pandas as pd
+
+    rows = [{"dataset": x["dataset"], "backbone": x["backbone"], "group": g, **d}
+            for x in metrics for g, d in x["picking"].items()]
+    return pd.DataFrame(rows).set_index(["dataset", "backbone", "group"])
+
+
+def benchmark_table(metrics: list[dict]):
+    """Schedule and timings per model (the machine named)."""
+    import pandas as pd
+
+    return pd.DataFrame([{"dataset": x["dataset"], "backbone": x["backbone"], "profile": x["profile"],
+                          "iterations": x["max_iter"], "input px": x["input_min_size_train"][0], **x["benchmark"]}
+                         for x in metrics]).set_index(["dataset", "backbone"])
