@@ -1,15 +1,31 @@
-# strawberry-lab pipeline: each stage executes one notebook with papermill and renders
-# its report; `dvc repro` rebuilds what changed. See README.md.
+# strawberry-lab pipeline: each stage executes one notebook with papermill (its params.yaml
+# section injected as `params`) and renders its report; `dvc repro` rebuilds what changed.
+# Every stage depends on the src/lab files its notebook imports plus the runner
+# (tests/test_dvc.py checks it: `python -m lab deps NOTEBOOK` lists them); out paths come
+# from params.yaml, so `-S section.key=...` moves the declared out with the written one.
 stages:
   synthesize_dataset1:
     cmd: python -m lab run-notebook notebooks/00_synthesize_dataset1.ipynb reports/00_synthesize_dataset1.html --section synth
     deps:
       - notebooks/00_synthesize_dataset1.ipynb
-      - src/lab/synth.py
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/camera.py
+      - src/lab/config.py
+      - src/lab/datasets
+      - src/lab/draw.py
+      - src/lab/io.py
+      - src/lab/masks.py
+      - src/lab/params.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
       - src/lab/schema.py
+      - src/lab/synth
+      - src/lab/templates
     params:
       - synth.seed
       - synth.out_dir
+      - synth.metrics
       - synth.n_images
       - synth.berries_per_image
       - synth.clusters_per_image
@@ -28,44 +44,70 @@ stages:
       - synth.rgb_noise
       - synth.pcw_thresholds
     outs:
-      - data/synthetic/dataset1
+      - ${synth.out_dir}
       - reports/00_synthesize_dataset1.html
     metrics:
-      - reports/metrics/00_synthesize_dataset1.json:
+      - ${synth.metrics}:
           cache: false
 
   synthesize_dataset2:
     cmd: python -m lab run-notebook notebooks/00_synthesize_dataset2.ipynb reports/00_synthesize_dataset2.html --section synth2
     deps:
       - notebooks/00_synthesize_dataset2.ipynb
-      - data/raw/sdi_keypoints/test.zip
-      - src/lab/strawdi.py
+      - ${synth2.annotations}
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/camera.py
+      - src/lab/config.py
+      - src/lab/datasets
+      - src/lab/draw.py
+      - src/lab/io.py
+      - src/lab/masks.py
+      - src/lab/params.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
       - src/lab/schema.py
+      - src/lab/strawdi
+      - src/lab/templates
     params:
       - synth2.seed
       - synth2.annotations
       - synth2.out_dir
+      - synth2.metrics
       - synth2.limit
       - synth2.illuminations
+      - synth2.workers
       - synth2.png_compression
       - synth2.render
       - synth2.light
     outs:
-      - data/synthetic/dataset2
+      - ${synth2.out_dir}
       - reports/00_synthesize_dataset2.html
     metrics:
-      - reports/metrics/00_synthesize_dataset2.json:
+      - ${synth2.metrics}:
           cache: false
 
   calibration:
     cmd: python -m lab run-notebook notebooks/01_calibration.ipynb reports/01_calibration.html --section calibration
     deps:
       - notebooks/01_calibration.ipynb
+      - src/lab/__init__.py
+      - src/lab/__main__.py
       - src/lab/calibration.py
       - src/lab/camera.py
+      - src/lab/config.py
+      - src/lab/io.py
+      - src/lab/papers.py
+      - src/lab/params.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
+      - src/lab/templates
     params:
       - calibration.seed
       - calibration.images
+      - calibration.out_images
+      - calibration.out_camera
+      - calibration.metrics
       - calibration.pattern
       - calibration.square_mm
       - calibration.n_views
@@ -73,23 +115,34 @@ stages:
       - calibration.truth
       - calibration.render
     outs:
-      - data/calibration/images
-      - data/calibration/camera.json
+      - ${calibration.out_images}
+      - ${calibration.out_camera}
       - reports/01_calibration.html
     metrics:
-      - reports/metrics/01_calibration.json:
+      - ${calibration.metrics}:
           cache: false
 
   convert:
     cmd: python -m lab run-notebook notebooks/02_dataset_conversion.ipynb reports/02_dataset_conversion.html --section convert
     deps:
       - notebooks/02_dataset_conversion.ipynb
-      - src/lab/datasets.py
+      - ${convert.dataset1_root}
+      - ${convert.dataset2_root}
+      - ${convert.sdi_annotations}
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/camera.py
+      - src/lab/config.py
       - src/lab/conversion.py
+      - src/lab/datasets
+      - src/lab/draw.py
+      - src/lab/io.py
+      - src/lab/masks.py
+      - src/lab/params.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
       - src/lab/schema.py
-      - data/synthetic/dataset1
-      - data/synthetic/dataset2
-      - data/raw/sdi_keypoints/test.zip
+      - src/lab/templates
     params:
       - convert.seed
       - convert.dataset1_root
@@ -98,15 +151,16 @@ stages:
       - convert.sdi_annotations
       - convert.sdi_images
       - convert.out_dir
+      - convert.metrics
       - convert.splits
       - convert.box_margin_px
       - convert.skip_bad
       - convert.n_examples
     outs:
-      - data/coco
+      - ${convert.out_dir}
       - reports/02_dataset_conversion.html
     metrics:
-      - reports/metrics/02_dataset_conversion.json:
+      - ${convert.metrics}:
           cache: false
 
   detection:
@@ -119,31 +173,52 @@ stages:
       -p part train -p backbone ${item.backbone} -p dataset ${item.dataset}
     deps:
       - notebooks/03_detectron2_backbones.ipynb
-      - src/lab/detection.py
-      - src/lab/picking.py
-      - src/lab/datasets.py
       - configs
-      - data/coco
+      - ${detection.coco_root}
       - data/synthetic/${item.dataset}
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/camera.py
+      - src/lab/config.py
+      - src/lab/datasets
+      - src/lab/detection
+      - src/lab/draw.py
+      - src/lab/geometry.py
+      - src/lab/io.py
+      - src/lab/masks.py
+      - src/lab/papers.py
+      - src/lab/params.py
+      - src/lab/picking.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
+      - src/lab/schema.py
+      - src/lab/templates
     params:
       - detection.seed
+      - detection.backbone
+      - detection.dataset
+      - detection.part
       - detection.profile
-      - detection.profiles
       - detection.num_gpus
       - detection.coco_root
       - detection.models_dir
+      - detection.metrics_dir
       - detection.train_split
       - detection.eval_split
       - detection.eval_max_images
       - detection.bench_images
       - detection.score_thresh
+      - detection.match_iou
       - detection.iou_thrs
       - detection.kpt_sigmas_avg
+      - detection.augment
+      - detection.picking
+      - detection.profiles.${detection.profile}
     outs:
-      - data/models/${item.backbone}_${item.dataset}
+      - ${detection.models_dir}/${item.backbone}_${item.dataset}
       - reports/03_detectron2_${item.backbone}_${item.dataset}.html
     metrics:
-      - reports/metrics/03_detectron2_${item.backbone}_${item.dataset}.json:
+      - ${detection.metrics_dir}/03_detectron2_${item.backbone}_${item.dataset}.json:
           cache: false
 
   detection_summary:
@@ -152,27 +227,57 @@ stages:
       reports/03_detectron2_backbones.html --section detection -p part summary
     deps:
       - notebooks/03_detectron2_backbones.ipynb
-      - src/lab/detection.py
-      - reports/metrics/03_detectron2_R50-FPN_dataset1.json
-      - reports/metrics/03_detectron2_X101_dataset1.json
-      - reports/metrics/03_detectron2_X101-FPN_dataset1.json
-      - reports/metrics/03_detectron2_R50-FPN_dataset2.json
-      - reports/metrics/03_detectron2_X101_dataset2.json
-      - reports/metrics/03_detectron2_X101-FPN_dataset2.json
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/camera.py
+      - src/lab/config.py
+      - src/lab/datasets
+      - src/lab/detection
+      - src/lab/draw.py
+      - src/lab/geometry.py
+      - src/lab/io.py
+      - src/lab/masks.py
+      - src/lab/papers.py
+      - src/lab/params.py
+      - src/lab/picking.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
+      - src/lab/schema.py
+      - src/lab/templates
+      - ${detection.metrics_dir}/03_detectron2_R50-FPN_dataset1.json
+      - ${detection.metrics_dir}/03_detectron2_X101_dataset1.json
+      - ${detection.metrics_dir}/03_detectron2_X101-FPN_dataset1.json
+      - ${detection.metrics_dir}/03_detectron2_R50-FPN_dataset2.json
+      - ${detection.metrics_dir}/03_detectron2_X101_dataset2.json
+      - ${detection.metrics_dir}/03_detectron2_X101-FPN_dataset2.json
     params:
       - detection.metrics_dir
     outs:
       - reports/03_detectron2_backbones.html
     metrics:
-      - reports/metrics/03_detectron2_backbones.json:
+      - ${detection.metrics_dir}/03_detectron2_backbones.json:
           cache: false
 
   weight_ablation:
     cmd: python -m lab run-notebook notebooks/04_weight_ablation.ipynb reports/04_weight_ablation.html --section weight
     deps:
       - notebooks/04_weight_ablation.ipynb
-      - src/lab/weight.py
-      - data/synthetic/dataset1
+      - ${weight.data_dir}
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/camera.py
+      - src/lab/config.py
+      - src/lab/datasets
+      - src/lab/geometry.py
+      - src/lab/io.py
+      - src/lab/masks.py
+      - src/lab/papers.py
+      - src/lab/params.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
+      - src/lab/schema.py
+      - src/lab/templates
+      - src/lab/weight
     params:
       - weight.seed
       - weight.data_dir
@@ -183,6 +288,7 @@ stages:
       - weight.match_iou
       - weight.score_min
       - weight.limit_images
+      - weight.n_jobs
       - weight.features
       - weight.seeds
       - weight.test_size
@@ -195,26 +301,39 @@ stages:
       - weight.punnet
       - weight.benchmark_berries
       - weight.fig2_berries
+      - weight.metrics
+      - weight.plots
     outs:
       - reports/04_weight_ablation.html
-      - reports/plots/04_weight_ablation/pcw_curves.csv:
+      - ${weight.plots}:
           cache: false
     metrics:
-      - reports/metrics/04_weight_ablation.json:
+      - ${weight.metrics}:
           cache: false
 
   localization:
     cmd: python -m lab run-notebook notebooks/05_localization_error.ipynb reports/05_localization_error.html --section localization
     deps:
       - notebooks/05_localization_error.ipynb
-      - src/lab/localization.py
+      - ${localization.camera_json}
+      - src/lab/__init__.py
+      - src/lab/__main__.py
       - src/lab/camera.py
-      - data/calibration/camera.json
+      - src/lab/config.py
+      - src/lab/io.py
+      - src/lab/localization.py
+      - src/lab/papers.py
+      - src/lab/params.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
+      - src/lab/templates
     params:
       - calibration.truth
       - localization.seed
       - localization.camera_json
       - localization.camera_truth
+      - localization.metrics
+      - localization.plots_dir
       - localization.n_targets
       - localization.distance_mm
       - localization.angle_deg
@@ -236,55 +355,50 @@ stages:
       - localization.sweep
     outs:
       - reports/05_localization_error.html
-      - reports/plots/05_localization_error/vs_distance_mm.csv:
-          cache: false
-      - reports/plots/05_localization_error/vs_angle_deg.csv:
-          cache: false
-      - reports/plots/05_localization_error/vs_off_plane_mm.csv:
+      - ${localization.plots_dir}:
           cache: false
     metrics:
-      - reports/metrics/05_localization_error.json:
+      - ${localization.metrics}:
           cache: false
 
   report:
     cmd: python -m lab index --reports reports --out reports/index.html
     deps:
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/io.py
       - src/lab/report.py
       - reports/00_synthesize_dataset1.html
-      - reports/metrics/00_synthesize_dataset1.json
+      - ${synth.metrics}
       - reports/00_synthesize_dataset2.html
-      - reports/metrics/00_synthesize_dataset2.json
+      - ${synth2.metrics}
       - reports/02_dataset_conversion.html
-      - reports/metrics/02_dataset_conversion.json
+      - ${convert.metrics}
       - reports/01_calibration.html
-      - reports/metrics/01_calibration.json
+      - ${calibration.metrics}
       - reports/03_detectron2_backbones.html
-      - reports/metrics/03_detectron2_backbones.json
+      - ${detection.metrics_dir}/03_detectron2_backbones.json
       - reports/04_weight_ablation.html
-      - reports/metrics/04_weight_ablation.json
+      - ${weight.metrics}
       - reports/05_localization_error.html
-      - reports/metrics/05_localization_error.json
+      - ${localization.metrics}
     outs:
       - reports/index.html:
           cache: false
 
 plots:
-  - weight_pcw_curves:
-      title: "PCW against tolerance for every weight estimator (P1 Fig. 3)"
+  - detection_total_loss:
+      title: "Detectron-2 training loss of every backbone and data set (written by the detection stages)"
       template: linear
-      x: tolerance
-      x_label: "tolerance |predicted - true| / true"
-      y_label: "PCW (%)"
+      x: iteration
+      y_label: "total loss"
       y:
-        reports/plots/04_weight_ablation/pcw_curves.csv: [rf_p1_pca, rf_p1, svr_p1_pca, svr_p1, rf_p1_pca_dist_volume, pointnet, cnn, oracle]
-  - weight_pcw_curves:
-      title: "PCW against tolerance for every weight estimator (P1 Fig. 3)"
-      template: linear
-      x: tolerance
-      x_label: "tolerance |predicted - true| / true"
-      y_label: "PCW (%)"
-      y:
-        reports/plots/04_weight_ablation/pcw_curves.csv: [rf_p1_pca, rf_p1, svr_p1_pca, svr_p1, rf_p1_pca_dist_volume, pointnet, cnn, oracle]
+        data/models/R50-FPN_dataset1/losses.csv: total_loss
+        data/models/X101_dataset1/losses.csv: total_loss
+        data/models/X101-FPN_dataset1/losses.csv: total_loss
+        data/models/R50-FPN_dataset2/losses.csv: total_loss
+        data/models/X101_dataset2/losses.csv: total_loss
+        data/models/X101-FPN_dataset2/losses.csv: total_loss
   - weight_pcw_curves:
       title: "PCW against tolerance for every weight estimator (P1 Fig. 3)"
       template: linear

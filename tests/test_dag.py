@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-COPY = ["dvc.yaml", "params.yaml", "notebooks", "src", "templates", "data/raw", "configs", "robot"]
+COPY = ["dvc.yaml", ".dvcignore", "params.yaml", "notebooks", "src", "templates", "data/raw", "configs", "robot"]
 
 
 def deep_update(base: dict, override: dict) -> dict:
@@ -62,6 +62,14 @@ def test_dvc_repro_builds_every_report_then_does_nothing(dag_copy):
         if name != "index.html" and not name.startswith("03_detectron2_") or name == "03_detectron2_backbones.html":
             assert f'href="{name}"' in index
     assert len(stages) >= 2
+    # every file a stage wrote is one of its declared outs (dvc.lock holds them resolved)
+    lock = yaml.safe_load((dag_copy / "dvc.lock").read_text())["stages"]
+    declared = [o["path"] for st in lock.values() for o in st.get("outs", [])]
+    written = [p.relative_to(dag_copy).as_posix() for top in ("data", "reports") for p in (dag_copy / top).rglob("*")
+               if p.is_file() and not p.relative_to(dag_copy).as_posix().startswith(("data/raw/", "reports/README"))
+               and "__pycache__" not in p.parts]
+    undeclared = [w for w in written if not any(w == d or w.startswith(d.rstrip("/") + "/") for d in declared)]
+    assert not undeclared, f"written by a stage but not declared in dvc.yaml: {undeclared[:10]}"
     second = _dvc(dag_copy, "repro")
     assert second.returncode == 0, second.stderr
     assert "Data and pipelines are up to date" in second.stdout + second.stderr

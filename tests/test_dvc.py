@@ -89,6 +89,7 @@ def test_params_listed_exist_and_profiles_are_listed_one_by_one():
     for name, stage in STAGES.items():
         for p in stage.get("params", []):
             for key in [p] if isinstance(p, str) else [k for f in p.values() for k in f]:
+                key = _resolve(key)
                 assert key in known, f"stage {name}: params key {key!r} is not in params.yaml"
                 # a whole dict of alternatives would rerun every stage when one alternative changes
                 assert key != "detection.profiles", f"stage {name}: list detection.profiles.<profile>, not all of them"
