@@ -1,6 +1,11 @@
 # strawberry-lab parameters: one section per stage; dvc.lock records every value a
 # result came from. Change one with `dvc exp run -S section.key=value`.
 
+# The cameras of the lab, each written once and referenced below with a YAML alias.
+cameras:
+  # a measured RealSense D435i colour stream, 640x480 (depth aligned to it): Dataset-1's camera
+  d435i: &d435i {fx: 612.41, fy: 610.65, cx: 314.25, cy: 237.78, width: 640, height: 480}
+
 calibration:
   seed: 2022
   # where the photos come from: "synthetic" renders them from `truth` below;
@@ -24,6 +29,8 @@ calibration:
     noise_sigma: 2.0              # sensor noise, grey levels (0-255)
     gain: [0.6, 1.25]             # global exposure, drawn per view
     vignetting: 0.25              # brightness fall-off at the image corners
+    texture_px_per_square: 64     # the board texture the rays sample, pixels per square
+    margin_squares: 1.0           # white border around the printed board, in squares
 
 localization:
   seed: 2022
@@ -37,7 +44,7 @@ localization:
   angle_axis: z               # z: turned about the vertical, x: tilted up/down
   margin: 0.15                # keep targets this fraction of the half field of view from the edge
   plane_camera: p2            # p2: calibration camera; d435i: the plane hypothesis on the RGB-D camera
-  rgbd_camera: {fx: 612.41, fy: 610.65, cx: 314.25, cy: 237.78, width: 640, height: 480}  # = synth.camera
+  rgbd_camera: *d435i
   camera_mount: {translation_mm: [0.0, 0.0, 400.0], rotation_deg: [0.0, 0.0, 0.0]}  # camera in the robot base
   errors:                     # each error source on/off
     pixel_noise: true
@@ -83,7 +90,7 @@ synth:
   berries_per_image: [4, 8]
   clusters_per_image: [1, 2]
   # a measured D435 colour stream, 640x480 (depth is aligned to it)
-  camera: {fx: 612.41, fy: 610.65, cx: 314.25, cy: 237.78, width: 640, height: 480}
+  camera: *d435i
   distance_m: [0.25, 0.6]          # berry centres from the camera (depth)
   pitch_deg: [0.0, 25.0]           # camera looking down by this much
   berry:
@@ -134,8 +141,16 @@ detection:
   eval_max_images: 16        # 0 = the whole eval split
   bench_images: 3            # inference ms/image measured on this many images
   score_thresh: 0.5          # P2's precision/recall confidence threshold
+  match_iou: 0.5             # mask IoU for a prediction to match a berry (P2's view, picking errors)
   iou_thrs: [0.5, 0.7, 0.9]  # P1 Table III
   kpt_sigmas_avg: [0.5, 0.3, 0.1]   # key-point AP averaged over OKS with these sigmas (P1)
+  augment:                   # training photometric augmentation (P2 Table 5 robustness); [] turns one off
+    brightness: [0.7, 1.3]   # RandomBrightness range
+    contrast: [0.8, 1.2]     # RandomContrast range
+  picking:                   # picking geometry of a predicted berry (lab.picking)
+    keypoint_visible_thresh: 0.02   # a key-point counts as seen above this heat-map score
+    offset_ratio: 0.25       # unseen picking point: this fraction of top->bottom above the top
+    depth_half_window_px: 2  # depth of a key-point: median of a (2w+1)^2 window
   profiles:
     cpu:                     # all six models <= 25 min on the 2-core lab machine
       max_iter: {dataset1: 90, dataset2: 90}
@@ -168,12 +183,14 @@ detection:
         X101: {MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE: 16, MODEL.RPN.POST_NMS_TOPK_TEST: 50}   # C4: res5 runs per ROI
     paper:                   # P1's schedule, full heads, for a GPU
       max_iter: {dataset1: 2200, dataset2: 20000}
+      iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0}
       steps: [0.75, 0.9]
       base_lr: {R50-FPN: 0.0025, X101: 0.0025, X101-FPN: 0.0025}
       opts:
         SOLVER.IMS_PER_BATCH: 4
         SOLVER.WARMUP_ITERS: 200
         DATALOADER.NUM_WORKERS: 4
+      backbone_opts: {}        # no per-backbone changes
 
 synth2:
   # semi-synthetic Dataset-2: real StrawDI layouts (CC-BY-NC-SA, see the README there)
@@ -205,7 +222,7 @@ weight:
   seed: 2022
   data_dir: data/synthetic/dataset1
   # fallback intrinsics when a _truth.json has none (the synth camera)
-  camera: {fx: 612.41, fy: 610.65, cx: 314.25, cy: 237.78}
+  camera: *d435i
   # masks from the ground truth ("gt") or the detection stage's predicted instances ("pred")
   masks: gt
   # with masks: pred, the detection stage's COCO results on its eval split, and the COCO
@@ -234,7 +251,7 @@ weight:
   methods: [rf_p1_pca, rf_p1, svr_p1_pca, svr_p1, rf_p1_pca_dist, rf_p1_pca_volume, rf_p1_pca_dist_volume, pointnet, cnn, oracle]
   rf: {n_estimators: 300, max_depth: null, min_samples_leaf: 1, max_features: 1.0, n_jobs: 2}
   svr: {C: 10.0, epsilon: 0.05, gamma: scale}
-  deep_seeds: 2                  # pointnet / cnn run on the first 2 splits only (CPU budget)
+  deep_seeds: 2                  # pointnet / cnn run on the first 2 splits only (CPU budget; null: all)
   pointnet: {epochs: 8, width: 16, batch_size: 64, lr: 0.002, weight_decay: 0.0001, scale_m: 0.03, translate: 0.1, rotate: true, threads: 2}
   cnn: {epochs: 5, width: 8, batch_size: 64, lr: 0.002, weight_decay: 0.0001, threads: 2}
   punnet: {label_g: 250.0, margin: 0.0, n_stream: 5000}
@@ -250,11 +267,12 @@ robot:
   max_request_bytes: 65536       # larger request bodies get HTTP 413
   connection_timeout_s: 60.0     # idle keep-alive connections are closed after this
   model: annotations             # a trained model folder (lab.detection) or "annotations" (dry run)
-  frames: data/synthetic/dataset1
-  # intrinsics: a camera.json path or fx fy cx cy width height (+ k1..k3); default: synth.camera
-  camera: {fx: 612.41, fy: 610.65, cx: 314.25, cy: 237.78, width: 640, height: 480}
+  frames: data/synthetic/dataset1  # a Dataset-1 folder, a folder of pictures, or camera:N (OpenCV device N)
+  # intrinsics: a camera.json path or fx fy cx cy width height (+ k1..k3); here: synth.camera's
+  camera: *d435i
   # camera pose in the robot base frame, p_base = R p_cam + T: R 3x3 (or rotation vector, rad),
-  # T metres. Example rig: camera 0.45 m above the base, looking along base +x.
+  # T metres (or a YAML/JSON file holding R and T). Example rig: camera 0.45 m above the base,
+  # looking along base +x.
   extrinsics:
     R: [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
     T: [0.05, 0.0, 0.45]

@@ -10,9 +10,10 @@ import pytest
 from _datasets_fixtures import berry, make_dataset2, make_dyson, make_strawdi
 from lab import conversion as cv
 from lab import datasets as ds
-from lab import schema
+from lab import draw, schema
 from lab.__main__ import main as lab_main
-from lab.config import project_root
+from lab.config import load_params, project_root
+from lab.params import ConfigError
 
 SDI_ZIP = project_root() / "data" / "raw" / "sdi_keypoints" / "test.zip"
 FRACTIONS = {"train": 0.6, "val": 0.2, "test": 0.2}
@@ -24,7 +25,7 @@ def test_grow_box_encloses_keypoints_with_margin():
     assert cv.grow_box([10, 10, 20, 20], kp, margin=1) == [10.0, 4.0, 26.0, 20.0]
     # clipped to the image, never shrunk
     assert cv.grow_box([10, 10, 20, 20], [29.5, 1, 2] + [0] * 12, margin=1, width=30, height=30) == [10, 0, 30, 20]
-    assert cv.grow_box([10, 10, 20, 20], [0] * 15) == [10, 10, 20, 20]
+    assert cv.grow_box([10, 10, 20, 20], [0] * 15, margin=1) == [10, 10, 20, 20]
 
 
 def test_box_holds_keypoints():
@@ -79,7 +80,7 @@ def test_records_to_coco(tmp_path):
 def test_convert_dataset_writes_splits_and_meta(tmp_path):
     root = make_dataset2(tmp_path / "d2", n=5)
     meta = cv.convert_dataset("d2", ds.load_sdi(root), out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=3,
-                              root=tmp_path)
+                              root=tmp_path, margin=1.0)
     out = tmp_path / "coco" / "d2"
     assert sorted(p.name for p in out.iterdir()) == ["meta.json", "test.json", "train.json", "val.json"]
     on_disk = json.loads((out / "meta.json").read_text())
@@ -102,7 +103,7 @@ def test_convert_dataset_writes_splits_and_meta(tmp_path):
 def test_convert_dataset_strawdi_folders_and_atomic(tmp_path, monkeypatch):
     images, anns = make_strawdi(tmp_path / "sdi", tmp_path / "ann", per_split={"train": 2, "val": 1, "test": 1})
     meta = cv.convert_dataset("s", ds.load_sdi(anns, images=images), out_dir=tmp_path / "coco",
-                              fractions=FRACTIONS, seed=0, root=tmp_path)
+                              fractions=FRACTIONS, seed=0, root=tmp_path, margin=1.0)
     assert meta["split_from_folders"] and [meta["splits"][s]["images"] for s in ds.SPLITS] == [2, 1, 1]
     before = (tmp_path / "coco" / "s" / "train.json").read_text()
 
@@ -111,7 +112,7 @@ def test_convert_dataset_strawdi_folders_and_atomic(tmp_path, monkeypatch):
 
     monkeypatch.setattr(cv, "write_json", boom)
     with pytest.raises(RuntimeError):
-        cv.convert_dataset("s", ds.load_sdi(anns), out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0)
+        cv.convert_dataset("s", ds.load_sdi(anns), out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0, margin=1.0)
     assert (tmp_path / "coco" / "s" / "train.json").read_text() == before
     assert sorted(p.name for p in (tmp_path / "coco").iterdir()) == ["s"]
 
@@ -121,9 +122,10 @@ def test_tables(tmp_path):
     vis = cv.visibility_table(res.records)
     assert list(vis.index) == list(schema.KEYPOINT_NAMES)
     assert vis.loc["left_grasp", "v1 occluded"] == 4 and vis.loc["top", "v2 visible"] == 4
-    c = cv.containment(res.records)
+    c = cv.containment(res.records, margin=1.0)
     assert c["boxes"] == 4 and c["before"] == 0.0 and c["after"] == c["after_d2"] == 1.0
-    meta = cv.convert_dataset("d1", res, out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0, root=tmp_path)
+    meta = cv.convert_dataset("d1", res, out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0, root=tmp_path,
+                              margin=1.0)
     t = cv.count_table({"d1": meta})
     assert t.loc[("d1", "total"), "pluckable"] == 2 and t.loc[("d1", "total"), "images"] == 2
 
@@ -135,10 +137,15 @@ def test_draw_example(tmp_path):
     import matplotlib.pyplot as plt
 
     res = ds.load_dyson(make_dyson(tmp_path / "d1", n=1))
-    coco = cv.records_to_coco(res.records, root=tmp_path)
+    coco = cv.records_to_coco(res.records, root=tmp_path, margin=1.0)
     fig, ax = plt.subplots()
     cv.draw_example(ax, coco, 1, root=tmp_path)
-    assert len(ax.patches) == 4 and ax.images
+    assert len(ax.images) == 1
+    shown = ax.images[0].get_array()
+    assert shown.shape == (48, 64, 3)
+    # the (grown) box of the first berry drawn in the pluckable colour: its bottom edge, left end
+    x, y, w, h = (int(round(v)) for v in coco["annotations"][0]["bbox"])
+    assert list(shown[y + h, x + 1]) == list(draw.CLASS_COLOURS[0])
     cv.draw_example(ax, dict(coco, images=[dict(coco["images"][0], file_name="missing.png")]), 1, root=tmp_path)
     plt.close(fig)
 
@@ -217,11 +224,30 @@ def test_convert_sources(tmp_path):
     sources = {"dataset1": {"format": "dyson", "root": str(d1)},
                "dataset2": {"format": "sdi", "root": str(d2), "images": None},
                "sdi_test": {"format": "sdi", "root": str(SDI_ZIP), "images": str(tmp_path / "absent")}}
-    res = cv.convert_sources(sources, out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0, root=tmp_path)
+    res = cv.convert_sources(sources, out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0, root=tmp_path,
+                             margin=1.0, skip_bad=False)
     assert [res[n]["meta"]["total"]["images"] for n in sources] == [2, 6, 200]
     assert res["sdi_test"]["meta"]["images_available"] is False and res["dataset2"]["meta"]["images_available"]
     assert res["sdi_test"]["meta"]["splits"]["test"]["berries"] == 1132 and res["sdi_test"]["meta"]["junk_skipped"]
     assert all(r["seconds"] > 0 for r in res.values())
+    m = cv.stage_metrics(res, margin=1.0, machine="m")
+    assert m["machine"] == "m" and m["sdi_test"]["berries"] == 1132 and m["sdi_test"]["berries_pluckable"] == 152
+    assert m["dataset1"]["images"] == 2 and m["dataset1"]["boxes_holding_keypoints_before"] == 0.0
+    assert m["dataset1"]["boxes_holding_keypoints_after"] == m["dataset1"]["boxes_holding_keypoints_d2"] == 1.0
+    assert m["dataset2"]["images_train"] + m["dataset2"]["images_val"] + m["dataset2"]["images_test"] == 6
+    assert m["sdi_test"]["seconds_per_1000_berries"] == pytest.approx(1000 * res["sdi_test"]["seconds"] / 1132)
+
+
+def test_config_validation_and_sources():
+    cfg = cv.load_convert_config()  # params.yaml's convert section
+    assert cfg.box_margin_px == 1.0 and set(cfg.splits) == set(ds.SPLITS)
+    assert cv.sources_from_config(cfg)["sdi_test"] == {"format": "sdi", "root": cfg.sdi_annotations,
+                                                         "images": cfg.sdi_images}
+    params = load_params("convert")
+    with pytest.raises(ConfigError, match="convert.*unknown key 'box_margin'"):
+        cv.load_convert_config({**params, "box_margin": 2})
+    with pytest.raises(ConfigError, match="convert.*missing key 'box_margin_px'"):
+        cv.load_convert_config({k: v for k, v in params.items() if k != "box_margin_px"})
 
 
 @pytest.mark.slow

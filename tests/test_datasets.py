@@ -11,6 +11,7 @@ import pytest
 
 from _datasets_fixtures import AUTHORS, berry, make_dataset2, make_dyson, make_strawdi
 from lab import datasets as ds
+from lab.camera import CameraModel
 from lab.config import project_root
 
 SDI_ZIP = project_root() / "data" / "raw" / "sdi_keypoints" / "test.zip"
@@ -128,6 +129,78 @@ def test_dyson_missing_annotation(tmp_path):
     assert len(res.records) == 1 and len(res.skipped) == 1
 
 
+CAM = {"fx": 600.0, "fy": 610.0, "cx": 31.5, "cy": 23.5, "width": 64, "height": 48}
+
+
+def test_dataset1_stems(tmp_path):
+    root = make_dyson(tmp_path / "d1", n=3)
+    assert ds.dataset1_stems(root) == ["0000", "0001", "0002"]
+    with pytest.raises(FileNotFoundError, match="missing: no such Dataset-1 folder"):
+        ds.dataset1_stems(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="empty: no <stem>_rdepth.npy"):
+        ds.dataset1_stems(tmp_path / "empty")
+
+
+def test_read_dataset1_sample_with_params_camera(tmp_path):
+    root = make_dyson(tmp_path / "d1", n=2)
+    s = ds.read_dataset1_sample(root, "0001", camera=CAM)
+    assert isinstance(s, ds.Dataset1Sample) and s.stem == "0001" and s.image_id == 1
+    assert s.rgb.shape == (48, 64, 3) and s.rgb.dtype == np.uint8
+    assert s.depth.dtype == np.uint16 and s.depth[0, 0] == 401
+    assert (s.height, s.width) == (48, 64)
+    assert s.camera.fy == 610.0 and s.camera.image_size == (64, 48) and s.camera.is_pinhole
+    assert s.weights == {1: 21.0, 2: 8.5} and s.truth == {}
+    assert [a["berry_id"] for a in s.annotations] == [1, 2]
+    assert set(s.paths) == {"depth", "annotation", "truth", "label", "rgb"}
+    # the same camera as a CameraModel; without the image
+    s2 = ds.read_dataset1_sample(root, "0001", camera=CameraModel.from_params(CAM), rgb=False)
+    assert s2.rgb is None and "rgb" not in s2.paths and np.array_equal(s2.camera.K, s.camera.K)
+    # a params mapping without the image size (weight.camera): the sample's size
+    s3 = ds.read_dataset1_sample(root, "0001", camera={k: CAM[k] for k in ("fx", "fy", "cx", "cy")}, rgb=False)
+    assert s3.camera.image_size == (64, 48) and s3.camera.fx == 600.0
+
+
+@pytest.mark.parametrize("layout", ["synth", "intrinsics_fx", "nested", "K"])
+def test_read_dataset1_sample_camera_from_truth(tmp_path, layout):
+    root = make_dyson(tmp_path / "d1", n=1)
+    K = [[500.0, 0.0, 30.0], [0.0, 505.0, 20.0], [0.0, 0.0, 1.0]]
+    fx = {"fx": 500.0, "fy": 505.0, "cx": 30.0, "cy": 20.0}
+    truth = {
+        "synth": {"camera": {**fx, "width": 64, "height": 48}},  # lab.synth writes this
+        "intrinsics_fx": {"intrinsics": fx},  # no image size: the sample's
+        "nested": {"camera": {"intrinsics": fx}},
+        "K": {"K": K},
+    }[layout]
+    berries = [{"berry_id": 1, "weight_g": 99.0, "volume_cm3": 90.0}, {"berry_id": 2, "weight_g": 7.0}]
+    (root / "0000_truth.json").write_text(json.dumps({**truth, "berries": berries}))
+    s = ds.read_dataset1_sample(root, "0000", camera=CAM)  # the truth's camera wins
+    assert s.camera.K.tolist() == K and s.camera.image_size == (64, 48)
+    assert s.truth[1]["volume_cm3"] == 90.0 and set(s.truth) == {1, 2}
+    assert s.weights == {1: 20.0, 2: 8.5}  # label.npy wins over the truth
+    (root / "0000_label.npy").unlink()
+    assert ds.read_dataset1_sample(root, "0000", rgb=False).weights == {1: 99.0, 2: 7.0}
+
+
+def test_read_dataset1_sample_bad_files_name_the_file(tmp_path):
+    root = make_dyson(tmp_path / "d1", n=1)
+    with pytest.raises(ValueError, match=r"0000_truth\.json: no camera intrinsics"):
+        ds.read_dataset1_sample(root, "0000")
+    np.save(root / "0000_label.npy", np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"0000_label\.npy: label must have 7 columns"):
+        ds.read_dataset1_sample(root, "0000", camera=CAM)
+    np.save(root / "0000_rdepth.npy", np.zeros((4, 4), np.float32))
+    with pytest.raises(ValueError, match=r"0000_rdepth\.npy: depth must be uint16"):
+        ds.read_dataset1_sample(root, "0000", camera=CAM)
+    np.save(root / "0000_rdepth.npy", np.zeros((4, 4, 1), np.uint16))
+    with pytest.raises(ValueError, match=r"0000_rdepth\.npy: depth must be 2-D"):
+        ds.read_dataset1_sample(root, "0000", camera=CAM)
+    np.save(root / "0000_rdepth.npy", np.zeros((48, 64), np.uint16))
+    (root / "0000.json").unlink()
+    with pytest.raises(FileNotFoundError, match=r"0000\.json: annotation JSON missing"):
+        ds.read_dataset1_sample(root, "0000", camera=CAM)
+
+
 def test_read_depth_rejects_float(tmp_path):
     np.save(tmp_path / "d.npy", np.zeros((4, 4), float))
     with pytest.raises(ValueError, match="uint16"):
@@ -174,7 +247,8 @@ def test_register_datasets(tmp_path):
 
     root = make_dyson(tmp_path / "d1", n=4)
     conversion.convert_dataset("fixture", ds.load_dyson(root), out_dir=tmp_path / "coco",
-                               fractions={"train": 0.5, "val": 0.25, "test": 0.25}, seed=0, root=tmp_path)
+                               fractions={"train": 0.5, "val": 0.25, "test": 0.25}, seed=0, root=tmp_path,
+                               margin=1.0)
     names = ds.register_datasets(tmp_path / "coco", prefix="labtest", image_root=tmp_path)
     assert names == ["labtest_fixture_train", "labtest_fixture_val", "labtest_fixture_test"]
     assert ds.register_datasets(tmp_path / "coco", prefix="labtest", image_root=tmp_path) == names  # re-register

@@ -81,7 +81,7 @@ def test_run_notebook_refuses_an_override_of_an_unknown_key(tmp_path, monkeypatc
 
 
 def _section_for(root, notebook_name):
-    text = (root / "dvc.yaml").read_text()
+    text = " ".join((root / "dvc.yaml").read_text().split())
     m = re.search(rf"run-notebook notebooks/{re.escape(notebook_name)} \S+ --section (\w+)", text)
     return m.group(1) if m else None
 

@@ -9,11 +9,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dataclasses import replace
+
 from lab import strawdi
+from lab.masks import segmentation_to_mask
+from lab.params import ConfigError
 from lab.schema import PLUCKABLE, UNPLUCKABLE
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_ZIP = ROOT / "data" / "raw" / "sdi_keypoints" / "test.zip"
+
+
+CFG = strawdi.load_synth2_config()  # params.yaml's synth2 section
+
+
+def _cfg(z, out, **kw) -> strawdi.Synth2Config:
+    return replace(CFG, annotations=str(z), out_dir=str(out), **{"workers": 1, "limit": None, **kw})
+
+
+def _mask(ann, shape):
+    return segmentation_to_mask(ann["segmentation"], *shape)
 
 
 def _square(x0, y0, s):
@@ -53,13 +68,15 @@ def test_junk_is_skipped_and_counted(tmp_path):
     })
     recs, skipped = strawdi.read_sdi_annotations(z)
     assert [Path(r["file_name"]).stem for r in recs] == ["7", "10"]  # natural order
-    assert skipped == {"macosx": 1, "ds_store": 1, "appledouble": 1, "other": 1}
+    # lab.datasets' junk rule: a non-JSON file (notes.txt) is neither an annotation nor junk
+    assert skipped == {"macosx": 1, "ds_store": 1, "appledouble": 1}
     # the same from a folder
     d = tmp_path / "dir"
     with zipfile.ZipFile(z) as zf:
         zf.extractall(d)
     recs2, skipped2 = strawdi.read_sdi_annotations(d)
-    assert recs2 == recs and skipped2 == skipped
+    # a folder is read in its json/ folders only: junk elsewhere is not even looked at
+    assert recs2 == recs and skipped2 == {"macosx": 0, "ds_store": 0, "appledouble": 1}
 
 
 @pytest.mark.skipif(not REAL_ZIP.exists(), reason="real annotations not present")
@@ -76,9 +93,9 @@ def test_real_zip_counts():
     "mutate, message",
     [
         (lambda raw: b"{not json", "not valid JSON"),
-        (lambda raw: raw.replace(b'"keypoints": [', b'"keypoints": [1, ', 1), "keypoints has length 16"),
+        (lambda raw: raw.replace(b'"keypoints": [', b'"keypoints": [1, ', 1), "16 key-point values, expected 15"),
         (lambda raw: json.dumps(_record("5", [dict(_berry(0, 10, 10, 20), segmentation=[[1, 1, 5, 5]])])).encode(),
-         "polygon 0 has 2 points"),
+         "polygon 0 has 2 points, needs at least 3"),
         (lambda raw: json.dumps(_record("5", [dict(_berry(0, 10, 10, 20), bbox=[30, 0, 10, 40])])).encode(),
          "x1 < x0"),
     ],
@@ -98,13 +115,13 @@ def test_paint_order_far_to_near():
 
 def test_berry_painted_inside_its_polygon():
     rec = _record()
-    green_only = {"unpluckable_shades": {"green": 1.0, "white": 0.0, "blush": 0.0}}
+    green_only = replace(CFG.render, unpluckable_shades={"green": 1.0, "white": 0.0, "blush": 0.0})
     img = strawdi.render_scene(rec, rng=np.random.default_rng(0), render=green_only).astype(float)
     assert img.shape == (240, 320, 3)
     red = img[..., 0] - img[..., 1]
-    inside = strawdi.polygon_mask(rec["annotations"][0], (240, 320))
+    inside = _mask(rec["annotations"][0], (240, 320))
     # a ring just outside the pluckable berry, away from its calyx, stem and the other berry
-    grown = strawdi.polygon_mask({"segmentation": [_square(48, 68, 94)]}, (240, 320))
+    grown = _mask({"segmentation": [_square(48, 68, 94)]}, (240, 320))
     ring = grown & ~inside
     ring[:95] = False
     assert red[inside].mean() > red[ring].mean() + 30
@@ -113,18 +130,18 @@ def test_berry_painted_inside_its_polygon():
     lower[:120] = False
     assert np.mean(red[lower] > 30) > 0.9
     # the (green) unpluckable berry is not red like the pluckable one
-    inside_u = strawdi.polygon_mask(rec["annotations"][1], (240, 320))
+    inside_u = _mask(rec["annotations"][1], (240, 320))
     inside_u[:110] = False
     assert red[inside_u].mean() < red[lower].mean() - 60
 
 
 def test_illumination_orders_brightness():
-    scene = strawdi.render_scene(_record(), rng=np.random.default_rng(3))
-    b = {lv: strawdi.mean_brightness(strawdi.apply_illumination(scene, lv, rng=np.random.default_rng(1)))
+    scene = strawdi.render_scene(_record(), rng=np.random.default_rng(3), render=CFG.render)
+    b = {lv: strawdi.mean_brightness(strawdi.apply_illumination(scene, lv, rng=np.random.default_rng(1), light=CFG.light))
          for lv in strawdi.ILLUMINATIONS}
     assert b["low"] < b["normal"] < b["high"]
     with pytest.raises(ValueError, match="unknown illumination"):
-        strawdi.apply_illumination(scene, "dusk", rng=np.random.default_rng(1))
+        strawdi.apply_illumination(scene, "dusk", rng=np.random.default_rng(1), light=CFG.light)
 
 
 def test_kelvin_to_rgb_warm_is_red():
@@ -136,7 +153,7 @@ def test_synthesize_layout_and_determinism(tmp_path):
     recs = {f"test/json/{s}.json": json.dumps(_record(s)) for s in ("3", "11", "2")}
     z = _zip(tmp_path, {**recs, "__MACOSX/test/json/._3.json": b"x"})
     out = tmp_path / "ds2"
-    idx = strawdi.synthesize_dataset2(z, out, seed=5, limit=2, illuminations=["normal", "high"], progress=False)
+    idx = strawdi.synthesize_dataset2(_cfg(z, out, seed=5, limit=2, illuminations=["normal", "high"]), progress=False)
     assert idx["n_source_images"] == 2 and idx["n_images"] == 4 and idx["skipped"]["macosx"] == 1
     names = sorted(p.name for p in (out / "img").iterdir())
     assert names == ["2_high.png", "2_normal.png", "3_high.png", "3_normal.png"]  # natural order, limit 2
@@ -153,16 +170,24 @@ def test_synthesize_layout_and_determinism(tmp_path):
     assert img.shape == (240, 320, 3)
     # same seed -> same bytes, whatever the limit; another seed -> another picture
     out2 = tmp_path / "ds2b"
-    strawdi.synthesize_dataset2(z, out2, seed=5, illuminations=["high"], progress=False)
+    strawdi.synthesize_dataset2(_cfg(z, out2, seed=5, illuminations=["high"]), progress=False)
     assert (out / "img" / "3_high.png").read_bytes() == (out2 / "img" / "3_high.png").read_bytes()
     out3 = tmp_path / "ds2c"
-    strawdi.synthesize_dataset2(z, out3, seed=6, limit=2, illuminations=["high"], progress=False)
+    strawdi.synthesize_dataset2(_cfg(z, out3, seed=6, limit=2, illuminations=["high"]), progress=False)
     assert (out / "img" / "3_high.png").read_bytes() != (out3 / "img" / "3_high.png").read_bytes()
     # the whole folder is a DVC output: a rerun (any worker count) must give the same bytes
     out4 = tmp_path / "ds2d"
-    again = strawdi.synthesize_dataset2(z, out4, seed=5, limit=2, illuminations=["normal", "high"],
-                                        workers=2, progress=False)
+    again = strawdi.synthesize_dataset2(_cfg(z, out4, seed=5, limit=2, illuminations=["normal", "high"], workers=2),
+                                        progress=False)
     assert "wall_seconds" in again  # timings are returned, not written
+    on_disk = json.loads((out4 / "index.json").read_text())
+    assert "wall_seconds" not in on_disk and "workers" not in on_disk
+    assert not {"render_s", "seconds", "cpu_seconds"} & set(on_disk["images"][0])
+    bench, brightness, metrics = strawdi.dataset2_summary(again, out_dir=out4, machine="m")
+    assert metrics["n_images"] == 4 and metrics["skipped_junk"] == 1 and bench["machine"] == "m"
+    rows = again["images"]
+    assert brightness["high"] == pytest.approx(np.mean([r["mean_brightness"] for r in rows if r["illumination"] == "high"]))
+    assert metrics["disk_mb"] == pytest.approx(sum(f.stat().st_size for f in out4.rglob("*") if f.is_file()) / 1e6)
     for f in sorted(p for p in out.rglob("*") if p.is_file()):
         assert f.read_bytes() == (out4 / f.relative_to(out)).read_bytes(), f.name
 
@@ -170,11 +195,13 @@ def test_synthesize_layout_and_determinism(tmp_path):
 def test_synthesize_is_atomic_on_error(tmp_path, monkeypatch):
     z = _zip(tmp_path, {"test/json/1.json": json.dumps(_record("1")), "test/json/2.json": json.dumps(_record("2"))})
     out = tmp_path / "ds2"
-    strawdi.synthesize_dataset2(z, out, seed=1, illuminations=["normal"], progress=False)
+    strawdi.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["normal"]), progress=False)
     before = sorted(p.name for p in (out / "img").iterdir())
     with pytest.raises(ValueError, match="unknown illumination"):
-        strawdi.synthesize_dataset2(z, out, seed=1, illuminations=["dusk"], progress=False)
-    real = strawdi._render_one
+        strawdi.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["dusk"]), progress=False)
+    from lab.strawdi import dataset as ds2
+
+    real = ds2._render_one
     calls = []
 
     def failing(job):
@@ -183,17 +210,21 @@ def test_synthesize_is_atomic_on_error(tmp_path, monkeypatch):
             raise RuntimeError("disk full")
         return real(job)
 
-    monkeypatch.setattr(strawdi, "_render_one", failing)
+    monkeypatch.setattr(ds2, "_render_one", failing)
     with pytest.raises(RuntimeError, match="disk full"):
-        strawdi.synthesize_dataset2(z, out, seed=1, illuminations=["normal", "low"], progress=False)
+        strawdi.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["normal", "low"]), progress=False)
     assert sorted(p.name for p in (out / "img").iterdir()) == before
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".ds2")]
 
 
-def test_draw_annotations_marks_keypoints():
-    rec = _record()
-    img = np.zeros((240, 320, 3), np.uint8)
-    out = strawdi.draw_annotations(img, rec["annotations"])
-    assert img.sum() == 0 and out.shape == img.shape
-    x, y = (int(v) for v in rec["annotations"][0]["keypoints"][:2])
-    assert tuple(out[y, x]) == (255, 255, 0)  # picking point, visible -> filled yellow
+def test_config_validation_names_the_key():
+    params = {"seed": 1, "annotations": "a.zip", "out_dir": "o", "metrics": "m.json", "limit": None,
+              "illuminations": ["normal"], "workers": 1, "png_compression": 1,
+              "render": dict(vars(CFG.render)), "light": {k: dict(vars(v)) for k, v in CFG.light.items()}}
+    assert strawdi.load_synth2_config(params).light["low"].gain == CFG.light["low"].gain
+    with pytest.raises(ConfigError, match="synth2.*unknown key 'typo'"):
+        strawdi.load_synth2_config({**params, "typo": 1})
+    with pytest.raises(ConfigError, match="synth2.*missing key.*dust_density"):
+        strawdi.load_synth2_config({**params, "render": {k: v for k, v in params["render"].items() if k != "dust_density"}})
+    with pytest.raises(ConfigError, match="synth2.*missing key.*'seed'"):
+        strawdi.load_synth2_config({k: v for k, v in params.items() if k != "seed"})

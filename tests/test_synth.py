@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lab import synth
-from lab.camera import CameraModel, project, rotation_matrix
+from lab.camera import CameraModel, PinholeParams, project, rotation_matrix
 from lab.config import load_params
 from lab.params import ConfigError, load_config, to_dict
 from lab.schema import KEYPOINT_NAMES, RIPENESS_TO_CLASS
@@ -20,7 +20,7 @@ BASE = load_config(synth.SynthConfig, None, section="synth")
 # a half-resolution D435 so that the renders stay fast
 SMALL = replace(
     BASE,
-    camera=synth.CameraConfig(fx=306.205, fy=305.325, cx=157.125, cy=118.89, width=320, height=240),
+    camera=PinholeParams(fx=306.205, fy=305.325, cx=157.125, cy=118.89, width=320, height=240),
     min_visible_px=15,
     berries_per_image=[3, 5],
 )

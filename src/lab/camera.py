@@ -14,6 +14,7 @@ coordinates to robot-base coordinates, ``X_base = R @ X_cam + t`` (P2's Eq. 4 wi
 from __future__ import annotations
 
 import os
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,8 +23,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .io import read_json, write_json
+from .params import MISSING
 
 __all__ = [
+    "PinholeParams",
     "CameraModel",
     "load_camera",
     "save_camera",
@@ -47,6 +50,18 @@ _ROTATION_ATOL = 1e-4
 #: Termination criteria for :func:`cv2.undistortPoints`: iterate to convergence instead
 #: of OpenCV's fixed 5 iterations (which leave a visible error at the image corners).
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+
+@dataclass
+class PinholeParams:
+    """The params.yaml schema of a distortion-free camera (``cameras.d435i``), pixels."""
+
+    fx: float = MISSING
+    fy: float = MISSING
+    cx: float = MISSING
+    cy: float = MISSING
+    width: int = MISSING
+    height: int = MISSING
 
 
 @dataclass(frozen=True)
@@ -95,6 +110,8 @@ class CameraModel:
         >>> CameraModel.from_params({"fx": 600, "fy": 600, "cx": 320, "cy": 240, "width": 640, "height": 480}).cx
         320.0
         """
+        if dataclasses.is_dataclass(p):
+            p = dataclasses.asdict(p)
         missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in p]
         if missing:
             raise ValueError(f"camera: missing {', '.join(missing)} (need fx fy cx cy width height)")
@@ -151,7 +168,7 @@ def save_camera(path: str | os.PathLike, camera: CameraModel, **extra) -> Path:
 def as_camera(spec) -> CameraModel:
     """The one reader of intrinsics, whatever form they come in.
 
-    spec : a :class:`CameraModel`; a path to a ``camera.json`` (str or Path); a mapping with
+    spec : a :class:`CameraModel`; a :class:`PinholeParams`; a path to a ``camera.json``; a mapping with
     ``K``, ``dist``, ``image_size`` (a camera.json's content, e.g. in a ``_truth.json``) or
     with ``fx fy cx cy width height [k1 k2 p1 p2 k3]`` (params.yaml).
 
@@ -162,6 +179,8 @@ def as_camera(spec) -> CameraModel:
         return spec
     if isinstance(spec, (str, os.PathLike)):
         return load_camera(spec)
+    if dataclasses.is_dataclass(spec):
+        return CameraModel.from_params(spec)
     if hasattr(spec, "keys"):
         if "K" in spec:
             size = spec.get("image_size") or (spec.get("width"), spec.get("height"))

@@ -12,7 +12,7 @@ Why a margin when growing boxes: Detectron-2's ``load_coco_json`` adds 0.5 px to
 key-point coordinate (COCO's integer-pixel convention), and its heat-map targets drop a
 key-point beyond the box's right/bottom edge. 405 of the real StrawDI key-points lie
 exactly on such an edge, so boxes are grown to hold ``[k - m, k + m]`` with
-``box_margin_px`` m (default 1 px).
+m = ``convert.box_margin_px`` of params.yaml (:class:`ConvertConfig`, the stage's schema).
 
 Command line::
 
@@ -27,15 +27,21 @@ import os
 import sys
 import time
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from . import schema
 from .datasets import SPLITS, AnnotationError, LoadResult, load_dataset
 from .io import atomic_dir, write_json
+from .params import MISSING, load_config
 
 __all__ = [
+    "ConvertConfig",
+    "load_convert_config",
+    "sources_from_config",
     "grow_box",
     "box_holds_keypoints",
     "polygon_area",
@@ -47,6 +53,7 @@ __all__ = [
     "count_table",
     "visibility_table",
     "containment",
+    "stage_metrics",
     "draw_example",
     "add_arguments",
     "main",
@@ -58,6 +65,40 @@ _IMAGE_KEYS = ("original_file_name", "group", "illumination", "image_available")
 _ANN_KEYS = ("berry_id", "weight_g")
 
 
+# ----------------------------------------------------------------------------- config
+
+@dataclass
+class ConvertConfig:
+    """Schema of params.yaml's ``convert`` section."""
+
+    seed: int = MISSING  # split draw
+    dataset1_root: str = MISSING  # P1 Dataset-1 layout (real: the Dyson folder)
+    dataset2_root: str = MISSING  # StrawDI layout: json/ (+ img/), or a StrawDI_Db1 root
+    dataset2_images: Optional[str] = MISSING  # None: the images lie under dataset2_root
+    sdi_annotations: str = MISSING  # the real imanlab key-point JSONs (.zip or folder)
+    sdi_images: str = MISSING  # local StrawDI_Db1 root for those pictures (may be absent)
+    out_dir: str = MISSING
+    metrics: str = MISSING
+    splits: dict[str, float] = MISSING  # {train, val, test} fractions, by picture
+    box_margin_px: float = MISSING  # boxes hold [k - m, k + m] of every annotated key-point
+    skip_bad: bool = MISSING  # skip and list bad annotation files instead of failing
+    n_examples: int = MISSING  # drawn examples per data set
+
+
+def load_convert_config(params=None) -> ConvertConfig:
+    """Validate the ``convert`` section (``params``: the injected dict; None reads params.yaml)."""
+    return load_config(ConvertConfig, params, section="convert")
+
+
+def sources_from_config(cfg: ConvertConfig) -> dict:
+    """The stage's three sources for :func:`convert_sources`: Dataset-1, Dataset-2, the real StrawDI test split."""
+    return {
+        "dataset1": {"format": "dyson", "root": cfg.dataset1_root},
+        "dataset2": {"format": "sdi", "root": cfg.dataset2_root, "images": cfg.dataset2_images},
+        "sdi_test": {"format": "sdi", "root": cfg.sdi_annotations, "images": cfg.sdi_images},
+    }
+
+
 # ----------------------------------------------------------------------------- geometry
 
 def _annotated(keypoints) -> np.ndarray:
@@ -66,7 +107,7 @@ def _annotated(keypoints) -> np.ndarray:
     return kp[kp[:, 2] > 0, :2]
 
 
-def grow_box(box, keypoints, *, margin: float = 1.0, width: float | None = None,
+def grow_box(box, keypoints, *, margin: float, width: float | None = None,
              height: float | None = None) -> list[float]:
     """Grow an XYXY box so that it holds every annotated key-point with ``margin``.
 
@@ -116,8 +157,9 @@ def polygon_area(polygons, *, height: int, width: int) -> float:
     """
     from pycocotools import mask as mask_util
 
-    rles = mask_util.frPyObjects([list(map(float, p)) for p in polygons], int(height), int(width))
-    return float(mask_util.area(mask_util.merge(rles)))
+    from .masks import to_rle
+
+    return float(mask_util.area(to_rle(polygons, int(height), int(width))))
 
 
 # ----------------------------------------------------------------------------- splits
@@ -158,7 +200,7 @@ def _rel(path: str | os.PathLike, root: Path) -> str:
     return Path(os.path.relpath(p, root)).as_posix()
 
 
-def records_to_coco(records: list[dict], *, root: str | os.PathLike | None = None, margin: float = 1.0,
+def records_to_coco(records: list[dict], *, margin: float, root: str | os.PathLike | None = None,
                     first_image_id: int = 1, first_ann_id: int = 1, info: dict | None = None) -> dict:
     """COCO key-point dict of ``records`` (dataset dicts from :mod:`lab.datasets`).
 
@@ -252,7 +294,7 @@ def coco_summary(coco: dict) -> dict:
 
 
 def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike, fractions: dict, seed: int,
-                    margin: float = 1.0, root: str | os.PathLike | None = None,
+                    margin: float, root: str | os.PathLike | None = None,
                     source: str | None = None) -> dict:
     """Write ``<out_dir>/<name>/{train,val,test}.json`` and ``meta.json``; return the meta dict.
 
@@ -298,8 +340,8 @@ def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike
     return meta
 
 
-def convert_sources(sources: dict, *, out_dir: str | os.PathLike, fractions: dict, seed: int, margin: float = 1.0,
-                    skip_bad: bool = False, root: str | os.PathLike | None = None) -> dict:
+def convert_sources(sources: dict, *, out_dir: str | os.PathLike, fractions: dict, seed: int, margin: float,
+                    skip_bad: bool, root: str | os.PathLike | None = None) -> dict:
     """Load and convert several data sets; return ``{name: {"meta", "loaded", "seconds"}}``.
 
     sources : ``{name: {"format": "sdi" | "dyson", "root": path, "images": path or None}}``.
@@ -360,7 +402,7 @@ def visibility_table(coco_or_records) -> "object":
     return df
 
 
-def containment(records: list[dict], *, margin: float = 1.0) -> dict:
+def containment(records: list[dict], *, margin: float) -> dict:
     """Fraction of boxes holding all their annotated key-points: raw, grown, grown as Detectron-2 sees it."""
     n = raw = grown = d2 = 0
     for rec in records:
@@ -376,15 +418,40 @@ def containment(records: list[dict], *, margin: float = 1.0) -> dict:
                           for r in records for a in r["annotations"]) / n_}
 
 
-def draw_example(ax, coco: dict, image_id: int, *, root: str | os.PathLike | None = None, image=None):
-    """Draw one COCO image with its polygons, grown boxes, key-points and skeleton on ``ax``.
+def stage_metrics(results: dict, *, margin: float, machine) -> dict:
+    """The stage's ``reports/metrics/02_dataset_conversion.json``: per data set its counts per
+    class and split, junk and bad files skipped, key-point containment (:func:`containment`)
+    and the conversion time; ``machine`` recorded as given.
 
-    The picture is read from ``root / file_name`` (RGB) when it exists, else a grey
-    canvas of the image size is shown (annotations without images).
+    results : :func:`convert_sources`' return value.
     """
-    import matplotlib.patches as mpatches
+    out = {"machine": machine}
+    for name, r in results.items():
+        meta, t = r["meta"], r["meta"]["total"]
+        c = containment(r["loaded"].records, margin=margin)
+        out[name] = {
+            "images": t["images"], "berries": t["berries"], **{f"berries_{k}": v for k, v in t["per_class"].items()},
+            **{f"images_{s}": meta["splits"][s]["images"] for s in SPLITS},
+            **{f"berries_{s}": meta["splits"][s]["berries"] for s in SPLITS},
+            "junk_skipped": meta["junk_skipped"], "bad_skipped": len(meta["bad_skipped"]),
+            "boxes_holding_keypoints_before": float(c["before"]),
+            "boxes_holding_keypoints_after": float(c["after"]),
+            "boxes_holding_keypoints_d2": float(c["after_d2"]),
+            "visible_keypoints_outside": t["visible_outside"],
+            "seconds": float(r["seconds"]),
+            "seconds_per_1000_berries": float(1000 * r["seconds"] / max(t["berries"], 1)),
+        }
+    return out
 
+
+def draw_example(ax, coco: dict, image_id: int, *, root: str | os.PathLike | None = None, image=None):
+    """Show one COCO image with its annotations drawn by :func:`lab.draw.draw_instances` on ``ax``.
+
+    The picture is read from ``root / file_name`` (RGB; default root: the project root)
+    when it exists, else a grey canvas of the image size is shown (annotations without images).
+    """
     from .config import project_root
+    from .draw import coco_instances, draw_instances
 
     img = next(i for i in coco["images"] if i["id"] == image_id)
     if image is None:
@@ -395,24 +462,8 @@ def draw_example(ax, coco: dict, image_id: int, *, root: str | os.PathLike | Non
             image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         else:
             image = np.full((img["height"], img["width"], 3), 200, np.uint8)
-    ax.imshow(image)
-    colours = {1: "tab:red", 2: "tab:green"}
-    kp_colours = ["magenta", "yellow", "cyan", "orange", "blue"]
-    for a in coco["annotations"]:
-        if a["image_id"] != image_id:
-            continue
-        c = colours.get(a["category_id"], "white")
-        for poly in a["segmentation"]:
-            ax.add_patch(mpatches.Polygon(np.reshape(poly, (-1, 2)), closed=True, fill=False, ec=c, lw=1))
-        x, y, w, h = a["bbox"]
-        ax.add_patch(mpatches.Rectangle((x, y), w, h, fill=False, ec=c, lw=0.8, ls="--"))
-        kp = np.reshape(a["keypoints"], (-1, 3))
-        for i, j in schema.SKELETON:
-            if kp[i - 1, 2] > 0 and kp[j - 1, 2] > 0:
-                ax.plot(kp[[i - 1, j - 1], 0], kp[[i - 1, j - 1], 1], "-", c="white", lw=0.8)
-        for k, (px, py, v) in enumerate(kp):
-            if v > 0:
-                ax.plot(px, py, "o" if v == 2 else "x", c=kp_colours[k], ms=3)
+    anns = [a for a in coco["annotations"] if a["image_id"] == image_id]
+    ax.imshow(draw_instances(image, coco_instances(anns), thickness=1))
     ax.set_title(Path(img["file_name"]).name, fontsize=8)
     ax.axis("off")
     return ax
@@ -428,8 +479,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--images", help="sdi: local image root; a referenced image that is missing is then an error")
     parser.add_argument("--out", required=True, help="the COCO JSON to write (all images, one file)")
     parser.add_argument("--skip-bad", action="store_true", help="skip bad annotation files and list them")
-    parser.add_argument("--box-margin", type=float, default=1.0,
-                        help="px kept around key-points when growing boxes (default 1)")
+    parser.add_argument("--box-margin", type=float, default=None,
+                        help="px kept around key-points when growing boxes (default: params.yaml convert.box_margin_px)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -444,7 +495,8 @@ def main(args: argparse.Namespace) -> int:
     except (AnnotationError, FileNotFoundError) as exc:
         print(f"convert: error: {exc}", file=sys.stderr)
         return 1
-    coco = records_to_coco(loaded.records, margin=args.box_margin, info={"source": str(src)})
+    margin = args.box_margin if args.box_margin is not None else load_convert_config().box_margin_px
+    coco = records_to_coco(loaded.records, margin=margin, info={"source": str(src)})
     write_json(args.out, coco, indent=None)
     s = coco_summary(coco)
     dt = time.perf_counter() - t0

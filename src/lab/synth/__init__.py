@@ -68,7 +68,6 @@ from .annotate import annotate_scene
 from .berry import RIPENESS_STAGES, Berry, berry_keypoints_3d, berry_volume, berry_volume_analytic, profile_radius
 from .config import (
     BerryConfig,
-    CameraConfig,
     DensityConfig,
     DepthNoiseConfig,
     LeavesConfig,
@@ -87,7 +86,6 @@ from .scene import Leaf, Scene, sample_scene
 __all__ = [
     # config
     "SynthConfig",
-    "CameraConfig",
     "BerryConfig",
     "DensityConfig",
     "RipenessConfig",

@@ -10,11 +10,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Optional
 
-from ..camera import CameraModel
+from ..camera import CameraModel, PinholeParams
 from ..params import MISSING
 
 __all__ = [
-    "CameraConfig",
     "DensityConfig",
     "BerryConfig",
     "RipenessConfig",
@@ -24,18 +23,6 @@ __all__ = [
     "camera_model",
     "depth_focal_px",
 ]
-
-
-@dataclass
-class CameraConfig:
-    """Pinhole colour intrinsics (depth is aligned to colour), pixels."""
-
-    fx: float = MISSING
-    fy: float = MISSING
-    cx: float = MISSING
-    cy: float = MISSING
-    width: int = MISSING
-    height: int = MISSING
 
 
 @dataclass
@@ -102,7 +89,7 @@ class SynthConfig:
 
     seed: int = MISSING
     n_images: int = MISSING
-    camera: CameraConfig = MISSING
+    camera: PinholeParams = MISSING
     berries_per_image: list[int] = MISSING
     clusters_per_image: list[int] = MISSING
     distance_m: list[float] = MISSING

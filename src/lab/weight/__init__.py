@@ -17,7 +17,7 @@ berries with ``|pred - true| / true <= t``.
 
 from .ablation import DEEP_METHODS, p1_comparison, pca_effect, pcw_curves, run_ablation, summarise, write_pcw_curves
 from .benchmark import benchmark_features
-from .config import (CameraParams, CNNConfig, FeaturesConfig, PointNetConfig, PunnetConfig, RFConfig, SVRConfig,
+from .config import (CNNConfig, FeaturesConfig, PointNetConfig, PunnetConfig, RFConfig, SVRConfig,
                      WeightConfig)
 from .data import WeightData, berry_masks, extract_dataset, load_predictions
 from .deep import train_predict_cnn, train_predict_pointnet
@@ -28,7 +28,7 @@ from .punnets import compare_punnets, punnet_comparison, sort_punnets
 
 __all__ = [
     # config
-    "WeightConfig", "CameraParams", "FeaturesConfig", "RFConfig", "SVRConfig", "PointNetConfig", "CNNConfig",
+    "WeightConfig", "FeaturesConfig", "RFConfig", "SVRConfig", "PointNetConfig", "CNNConfig",
     "PunnetConfig",
     # features
     "N_BINS", "FEATURE_GROUPS", "FEATURE_SETS", "SkipBerry", "feature_columns", "clean_cloud", "closed_shell",

@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Optional
 
+from ..camera import PinholeParams
 from ..params import MISSING
 
 __all__ = [
-    "CameraParams",
     "FeaturesConfig",
     "RFConfig",
     "SVRConfig",
@@ -23,18 +23,6 @@ __all__ = [
     "PunnetConfig",
     "WeightConfig",
 ]
-
-
-@dataclass
-class CameraParams:
-    """Fallback pinhole intrinsics (pixels) for samples whose ``_truth.json`` has none."""
-
-    fx: float = MISSING
-    fy: float = MISSING
-    cx: float = MISSING
-    cy: float = MISSING
-    width: int = MISSING
-    height: int = MISSING
 
 
 @dataclass
@@ -107,7 +95,7 @@ class WeightConfig:
 
     seed: int = MISSING
     data_dir: str = MISSING
-    camera: CameraParams = MISSING
+    camera: PinholeParams = MISSING            # for samples whose _truth.json has no camera
     masks: str = MISSING                       # "gt" or "pred"
     predictions: str = MISSING
     predictions_images: Optional[str] = MISSING  # the COCO file whose image ids the predictions use (null: Dataset-1 ids)
