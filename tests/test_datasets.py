@@ -13,6 +13,7 @@ from _datasets_fixtures import AUTHORS, berry, make_dataset2, make_dyson, make_s
 from lab import datasets as ds
 from lab.camera import CameraModel
 from lab.config import project_root
+from lab.masks import segmentation_to_mask
 
 SDI_ZIP = project_root() / "data" / "raw" / "sdi_keypoints" / "test.zip"
 
@@ -88,7 +89,9 @@ def test_instances_from_mask_polygon():
     (inst,) = ds.instances_from_mask(m)
     assert inst["bbox"] == [2, 5, 8, 15] and inst["area"] == 60
     poly = np.reshape(inst["segmentation"][0], (-1, 2))
-    assert poly[:, 0].min() == 2 and poly[:, 0].max() == 7 and poly[:, 1].max() == 14
+    # the polygon hugs the pixel edges (1/8 px inside), so that COCO rasterisation gives the mask back
+    assert poly[:, 0].min() == 2.125 and poly[:, 0].max() == 7.875 and poly[:, 1].max() == 14.875
+    assert np.array_equal(segmentation_to_mask(inst["segmentation"], 20, 20), m == 7)
 
 
 def test_synthetic_dataset2_uses_the_sdi_code_path(tmp_path):

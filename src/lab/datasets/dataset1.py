@@ -16,7 +16,8 @@ import numpy as np
 
 from ..camera import CameraModel, as_camera
 from .archive import is_junk
-from .records import AnnotationError, LoadResult, _parse_json, _split_from, remap_file_name, validate_record
+from .records import (AnnotationError, LoadResult, _parse_json, _split_from, locate_record, remap_file_name,
+                      validate_record)
 
 __all__ = [
     "Dataset1Sample",
@@ -213,12 +214,8 @@ def load_dyson(root: str | os.PathLike, *, skip_bad: bool = False) -> LoadResult
                 raise
             result.skipped.append((exc.path, exc.problem))
             continue
-        rec["original_file_name"] = rec["file_name"]
-        rec["file_name"] = str(path)
-        rec["image_available"] = True
-        rec["source"] = str(ann_file)
-        rec["split"] = _split_from(str(rgb.relative_to(root)))
-        rec["group"] = stem
+        locate_record(rec, path=path, available=True, source=str(ann_file),
+                      split=_split_from(str(rgb.relative_to(root))), group=stem)
         for key, suffix in (("depth_file", "_rdepth.npy"), ("label_file", "_label.npy"),
                             ("truth_file", "_truth.json"), ("bgremoved_file", "_bgremoved.png"),
                             ("pc_file", "_pc.ply")):

@@ -10,7 +10,8 @@ from pathlib import Path, PurePosixPath
 
 from .. import schema
 
-__all__ = ["AnnotationError", "LoadResult", "SPLITS", "parse_record", "validate_record", "remap_file_name"]
+__all__ = ["AnnotationError", "LoadResult", "SPLITS", "parse_record", "validate_record", "remap_file_name",
+           "locate_record"]
 
 #: split names of StrawDI_Db1 (2,800 / 100 / 200 images)
 SPLITS: tuple[str, ...] = ("train", "val", "test")
@@ -168,3 +169,19 @@ def _split_from(*names: str) -> str | None:
     return None
 
 
+
+
+def locate_record(rec: dict, *, path: Path, available: bool, source: str, split: str | None, group: str) -> dict:
+    """Record where a loaded annotation's picture is: the layout readers' common tail.
+
+    ``file_name`` becomes the resolved ``path`` (the annotation's own name is kept as
+    ``original_file_name``); ``image_available``, ``source`` (the annotation file),
+    ``split`` and ``group`` (the picture a record belongs to, for seeded splits) are set.
+    """
+    rec["original_file_name"] = rec["file_name"]
+    rec["file_name"] = str(path)
+    rec["image_available"] = bool(available)
+    rec["source"] = source
+    rec["split"] = split
+    rec["group"] = group
+    return rec

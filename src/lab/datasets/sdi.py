@@ -8,8 +8,10 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from ..masks import mask_to_polygons
 from .archive import iter_annotation_files
-from .records import _LIGHT_SUFFIX, AnnotationError, LoadResult, _parse_json, _split_from, remap_file_name, validate_record
+from .records import (_LIGHT_SUFFIX, AnnotationError, LoadResult, _parse_json, _split_from, locate_record,
+                      remap_file_name, validate_record)
 
 __all__ = ["SDI_TEST_COUNTS", "load_sdi", "read_instance_mask", "instances_from_mask"]
 
@@ -63,13 +65,9 @@ def load_sdi(
                 raise
             result.skipped.append((exc.path, exc.problem))
             continue
-        rec["original_file_name"] = rec["file_name"]
-        rec["file_name"] = str(path)
-        rec["image_available"] = bool(exists)
-        rec["source"] = name
-        rec["split"] = _split_from(str(rec["original_file_name"]), member)
         stem = PurePosixPath(member).stem
-        rec["group"] = _LIGHT_SUFFIX.sub("", stem) if "illumination" in rec or _LIGHT_SUFFIX.search(stem) else stem
+        locate_record(rec, path=path, available=exists, source=name, split=_split_from(str(rec["file_name"]), member),
+                      group=_LIGHT_SUFFIX.sub("", stem) if "illumination" in rec or _LIGHT_SUFFIX.search(stem) else stem)
         label = path.parent.parent / "label" / path.name
         if label.exists():
             rec["label_file"] = str(label)
@@ -101,16 +99,13 @@ def instances_from_mask(mask: np.ndarray) -> list[dict]:
     >>> d = instances_from_mask(m)[0]; d["instance"], d["bbox"], d["area"]
     (4, [3, 2, 7, 5], 12)
     """
-    import cv2
-
     out = []
     for level in np.unique(mask):
         if level == 0:
             continue
         m = (mask == level).astype(np.uint8)
         ys, xs = np.nonzero(m)
-        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        polys = [c.reshape(-1).astype(float).tolist() for c in contours if len(c) >= 3]
+        polys = mask_to_polygons(m)
         out.append({
             "instance": int(level),
             "bbox": [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1],
