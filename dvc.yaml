@@ -16,6 +16,7 @@ stages:
       - src/lab/draw.py
       - src/lab/io.py
       - src/lab/masks.py
+      - src/lab/papers.py
       - src/lab/params.py
       - src/lab/pipeline.py
       - src/lab/report.py
@@ -42,7 +43,6 @@ stages:
       - synth.odepth_range_m
       - synth.pc_stride
       - synth.rgb_noise
-      - synth.pcw_thresholds
     outs:
       - ${synth.out_dir}
       - reports/00_synthesize_dataset1.html

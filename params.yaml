@@ -124,7 +124,6 @@ synth:
   odepth_range_m: [0.2, 1.6]
   pc_stride: 2
   rgb_noise: 2.0                   # sensor noise, grey levels
-  pcw_thresholds: [0.05, 0.10, 0.15, 0.20, 0.25, 0.30]
 
 detection:
   seed: 2022

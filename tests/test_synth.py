@@ -13,6 +13,7 @@ from lab import synth
 from lab.camera import CameraModel, PinholeParams, project, rotation_matrix
 from lab.config import load_params
 from lab.params import ConfigError, load_config, to_dict
+from lab.papers import P1_PCW_TOLERANCES
 from lab.schema import KEYPOINT_NAMES, RIPENESS_TO_CLASS
 
 #: params.yaml's synth section, typed
@@ -354,7 +355,7 @@ def test_hole_fraction_and_stage_metrics(tiny):
     holes = synth.hole_fraction(out)
     assert holes == pytest.approx(by_hand, abs=1e-15) and 0 < holes < 0.5
     emp = synth.oracle_pcw([b["volume_cm3"] for b in summary["berries"]], [b["density_g_cm3"] for b in summary["berries"]],
-                           mean_density=SMALL.berry.density_g_cm3.mean, thresholds=SMALL.pcw_thresholds)
+                           mean_density=SMALL.berry.density_g_cm3.mean, thresholds=P1_PCW_TOLERANCES)
     m = synth.stage_metrics(summary, oracle=emp, depth_hole_fraction=holes)
     w = [b["weight_g"] for b in summary["berries"]]
     assert m["n_images"] == 3 and m["n_berries"] == len(w) == m["n_berries_pluckable"] + m["n_berries_unpluckable"]

@@ -104,7 +104,6 @@ class SynthConfig:
     odepth_range_m: list[float] = MISSING
     pc_stride: int = MISSING
     rgb_noise: float = MISSING
-    pcw_thresholds: list[float] = MISSING
     out_dir: str = MISSING
     metrics: str = MISSING
 
