@@ -1,90 +1,15 @@
 # strawberry-lab parameters: one section per stage; dvc.lock records every value a
 # result came from. Change one with `dvc exp run -S section.key=value`.
 
-# The cameras of the lab, each written once and referenced below with a YAML alias.
+# The cameras of the lab, each written once and referenced below with a YAML alias; a
+# path one stage writes and another reads is written once too (&name ... *name).
 cameras:
   # a measured RealSense D435i colour stream, 640x480 (depth aligned to it): Dataset-1's camera
   d435i: &d435i {fx: 612.41, fy: 610.65, cx: 314.25, cy: 237.78, width: 640, height: 480}
 
-calibration:
-  seed: 2022
-  # where the photos come from: "synthetic" renders them from `truth` below;
-  # any other value is a folder of real chessboard photos
-  images: synthetic
-  out_images: data/calibration/images      # rendered photos (synthetic source only)
-  out_camera: data/calibration/camera.json
-  metrics: reports/metrics/01_calibration.json
-  pattern: [9, 6]          # inner corners (columns, rows)
-  square_mm: 25.0
-  n_views: 25
-  min_views: 10
-  # P2's camera (its Table 1): the ground truth the synthetic photos are rendered from
-  truth: {width: 1920, height: 1080, fx: 1385.42, fy: 1382.17, cx: 963.58, cy: 544.21,
-          k1: 0.0524, k2: -0.1241, p1: -0.0008, p2: 0.0013, k3: 0.0895}
-  render:
-    distance_m: [0.35, 0.7]       # board centre distance from the camera
-    tilt_deg: 35.0                # max rotation about the board's x and y axes
-    roll_deg: 25.0                # max rotation about the optical axis
-    blur_sigma_px: [0.5, 1.1]     # Gaussian optical blur, drawn per view
-    noise_sigma: 2.0              # sensor noise, grey levels (0-255)
-    gain: [0.6, 1.25]             # global exposure, drawn per view
-    vignetting: 0.25              # brightness fall-off at the image corners
-    texture_px_per_square: 64     # the board texture the rays sample, pixels per square
-    margin_squares: 1.0           # white border around the printed board, in squares
-
-localization:
-  seed: 2022
-  camera_json: data/calibration/camera.json   # recovered K + distortion (calibration stage)
-  camera_truth: null          # null: params calibration.truth (the K the photos were rendered with)
-  metrics: reports/metrics/05_localization_error.json
-  plots_dir: reports/plots/05_localization_error
-  n_targets: 50               # targets per configuration (P2: 50)
-  distance_mm: [350, 650]     # working distance, camera centre to plane (uniform range)
-  angle_deg: [-15, 15]        # camera angle (uniform range)
-  angle_axis: z               # z: turned about the vertical, x: tilted up/down
-  margin: 0.15                # keep targets this fraction of the half field of view from the edge
-  plane_camera: p2            # p2: calibration camera; d435i: the plane hypothesis on the RGB-D camera
-  rgbd_camera: *d435i
-  camera_mount: {translation_mm: [0.0, 0.0, 400.0], rotation_deg: [0.0, 0.0, 0.0]}  # camera in the robot base
-  errors:                     # each error source on/off
-    pixel_noise: true
-    calibration: true
-    off_plane: false          # false: berries exactly on the plane (P2's hypothesis holds)
-    depth_noise: true
-    extrinsics: false
-  pixel_noise_px: 9.2         # box-centre detection error, sd per axis, px of the P2 camera
-  picking_point_noise_px: 9.2 # picking-point error, sd per axis, px of the P2 camera (detection stage)
-  off_plane_mm: {dist: normal, mean: 10.0, sd: 15.0}   # berry centre off the plane, + towards the camera
-  berry: {radius_mm: [12.0, 18.0], stem_gap_mm: 10.0, stem_above_mm: 30.0, stem_radius_mm: 1.5, background_mm: 80.0}
-  depth: {subpixel: 0.08, baseline_mm: 50.0, quant_mm: 1.0, focal_px: null}   # sigma_z = z^2 s / (f B)
-  picking_depth_window_px: 5  # nearest depth within +-this many px of the picking point
-  extrinsic_noise: {translation_mm: 1.0, rotation_deg: 0.2}   # hand-eye error, sd per axis
-  robot_noise_mm: 1.5         # arm positioning error (Table 4), sd per axis
-  tolerance_mm: 8.0           # success: error within this (P2: 46 of 50)
-  sweep:
-    repeats: 4
-    distance_mm: [350, 400, 450, 500, 550, 600, 650]
-    angle_deg: [-15, -10, -5, 0, 5, 10, 15]
-    off_plane_mm: [-20, -10, 0, 5, 10, 15, 20, 30, 40, 50]
-
-convert:
-  seed: 2022
-  # roots: switching to the real data is a change of these paths only
-  dataset1_root: data/synthetic/dataset1        # P1 Dataset-1 layout (<stem>_rgb.png, <stem>.json, ...); real: the Dyson folder
-  dataset2_root: data/synthetic/dataset2        # StrawDI layout: json/ (+ img/), or a StrawDI_Db1 root with <split>/{img,label,json}
-  dataset2_images: null                         # null: the images lie under dataset2_root
-  sdi_annotations: data/raw/sdi_keypoints/test.zip   # the real imanlab key-point JSONs (.zip or folder)
-  sdi_images: data/raw/strawdi                  # local StrawDI_Db1 root for those pictures (absent: images_available false)
-  out_dir: data/coco
-  metrics: reports/metrics/02_dataset_conversion.json
-  splits: {train: 0.8, val: 0.1, test: 0.1}     # seeded by picture where no split folders exist
-  box_margin_px: 1.0                            # boxes hold [k - m, k + m] of every annotated key-point
-  skip_bad: false                               # true: skip and list bad annotation files instead of failing
-  n_examples: 2                                 # drawn examples per data set
-
 synth:
   seed: 2022
-  out_dir: data/synthetic/dataset1
+  out_dir: &dataset1 data/synthetic/dataset1
   metrics: reports/metrics/00_synthesize_dataset1.json
   n_images: 300
   berries_per_image: [4, 8]
@@ -125,6 +50,73 @@ synth:
   pc_stride: 2
   rgb_noise: 2.0                   # sensor noise, grey levels
 
+synth2:
+  # semi-synthetic Dataset-2: real StrawDI layouts (CC-BY-NC-SA, see the README there)
+  # rendered as pictures at P2's three illumination levels (lab.strawdi)
+  seed: 2022
+  annotations: &sdi_test data/raw/sdi_keypoints/test.zip
+  out_dir: &dataset2 data/synthetic/dataset2
+  metrics: reports/metrics/00_synthesize_dataset2.json
+  limit: null                      # number of source images (null = all 200)
+  illuminations: [normal, low, high]
+  workers: 2                       # processes
+  png_compression: 1               # zlib level (Huffman-only strategy)
+  render:
+    n_leaves: [4, 9]               # trifoliate leaves per picture
+    leaf_length_px: [150, 330]     # leaflet length
+    soil_fraction: [0.0, 0.3]      # soil strip width / picture width
+    dust_density: 0.0015           # dust specks per mulch pixel
+    n_drops: [8, 35]               # water drops on the mulch
+    unpluckable_shades: {green: 0.55, white: 0.3, blush: 0.15}
+    achene_spacing: 0.13           # achene pitch / berry width
+    sepals: [6, 10]
+    peduncle_width_px: [2.0, 6.0]
+  light:                           # out = gain*(in/255)^gamma*wb(T) + read + shot noise
+    normal: {gain: 1.0, gamma: 1.0, temperature_k: 5500.0, noise_sigma: 2.0, shot_noise: 2.0, jitter: 0.08}
+    low: {gain: 0.42, gamma: 1.2, temperature_k: 4200.0, noise_sigma: 4.5, shot_noise: 3.0, jitter: 0.1}
+    high: {gain: 1.65, gamma: 0.85, temperature_k: 6500.0, noise_sigma: 1.5, shot_noise: 2.5, jitter: 0.08}
+
+calibration:
+  seed: 2022
+  # where the photos come from: "synthetic" renders them from `truth` below;
+  # any other value is a folder of real chessboard photos
+  images: synthetic
+  out_images: data/calibration/images      # rendered photos (synthetic source only)
+  out_camera: &camera_json data/calibration/camera.json
+  metrics: reports/metrics/01_calibration.json
+  pattern: [9, 6]          # inner corners (columns, rows)
+  square_mm: 25.0
+  n_views: 25
+  min_views: 10
+  # P2's camera (its Table 1): the ground truth the synthetic photos are rendered from
+  truth: {width: 1920, height: 1080, fx: 1385.42, fy: 1382.17, cx: 963.58, cy: 544.21,
+          k1: 0.0524, k2: -0.1241, p1: -0.0008, p2: 0.0013, k3: 0.0895}
+  render:
+    distance_m: [0.35, 0.7]       # board centre distance from the camera
+    tilt_deg: 35.0                # max rotation about the board's x and y axes
+    roll_deg: 25.0                # max rotation about the optical axis
+    blur_sigma_px: [0.5, 1.1]     # Gaussian optical blur, drawn per view
+    noise_sigma: 2.0              # sensor noise, grey levels (0-255)
+    gain: [0.6, 1.25]             # global exposure, drawn per view
+    vignetting: 0.25              # brightness fall-off at the image corners
+    texture_px_per_square: 64     # the board texture the rays sample, pixels per square
+    margin_squares: 1.0           # white border around the printed board, in squares
+
+convert:
+  seed: 2022
+  # roots: switching to the real data is a change of these paths only
+  dataset1_root: *dataset1        # P1 Dataset-1 layout (<stem>_rgb.png, <stem>.json, ...); real: the Dyson folder
+  dataset2_root: *dataset2        # StrawDI layout: json/ (+ img/), or a StrawDI_Db1 root with <split>/{img,label,json}
+  dataset2_images: null                         # null: the images lie under dataset2_root
+  sdi_annotations: *sdi_test   # the real imanlab key-point JSONs (.zip or folder)
+  sdi_images: data/raw/strawdi                  # local StrawDI_Db1 root for those pictures (absent: images_available false)
+  out_dir: &coco data/coco
+  metrics: reports/metrics/02_dataset_conversion.json
+  splits: {train: 0.8, val: 0.1, test: 0.1}     # seeded by picture where no split folders exist
+  box_margin_px: 1.0                            # boxes hold [k - m, k + m] of every annotated key-point
+  skip_bad: false                               # true: skip and list bad annotation files instead of failing
+  n_examples: 2                                 # drawn examples per data set
+
 detection:
   seed: 2022
   backbone: R50-FPN          # one of R50-FPN, X101, X101-FPN (dvc matrix sets it per stage)
@@ -132,7 +124,7 @@ detection:
   part: train                # train: one model; summary: Table III etc. across all models
   profile: cpu               # a key of `profiles`
   num_gpus: 1                # > 1: Detectron-2's launch (torch.distributed)
-  coco_root: data/coco
+  coco_root: *coco
   models_dir: data/models            # -> data/models/<backbone>_<dataset>/
   metrics_dir: reports/metrics       # -> 03_detectron2_<backbone>_<dataset>.json
   train_split: train
@@ -191,35 +183,9 @@ detection:
         DATALOADER.NUM_WORKERS: 4
       backbone_opts: {}        # no per-backbone changes
 
-synth2:
-  # semi-synthetic Dataset-2: real StrawDI layouts (CC-BY-NC-SA, see the README there)
-  # rendered as pictures at P2's three illumination levels (lab.strawdi)
-  seed: 2022
-  annotations: data/raw/sdi_keypoints/test.zip
-  out_dir: data/synthetic/dataset2
-  metrics: reports/metrics/00_synthesize_dataset2.json
-  limit: null                      # number of source images (null = all 200)
-  illuminations: [normal, low, high]
-  workers: 2                       # processes
-  png_compression: 1               # zlib level (Huffman-only strategy)
-  render:
-    n_leaves: [4, 9]               # trifoliate leaves per picture
-    leaf_length_px: [150, 330]     # leaflet length
-    soil_fraction: [0.0, 0.3]      # soil strip width / picture width
-    dust_density: 0.0015           # dust specks per mulch pixel
-    n_drops: [8, 35]               # water drops on the mulch
-    unpluckable_shades: {green: 0.55, white: 0.3, blush: 0.15}
-    achene_spacing: 0.13           # achene pitch / berry width
-    sepals: [6, 10]
-    peduncle_width_px: [2.0, 6.0]
-  light:                           # out = gain*(in/255)^gamma*wb(T) + read + shot noise
-    normal: {gain: 1.0, gamma: 1.0, temperature_k: 5500.0, noise_sigma: 2.0, shot_noise: 2.0, jitter: 0.08}
-    low: {gain: 0.42, gamma: 1.2, temperature_k: 4200.0, noise_sigma: 4.5, shot_noise: 3.0, jitter: 0.1}
-    high: {gain: 1.65, gamma: 0.85, temperature_k: 6500.0, noise_sigma: 1.5, shot_noise: 2.5, jitter: 0.08}
-
 weight:
   seed: 2022
-  data_dir: data/synthetic/dataset1
+  data_dir: *dataset1
   # fallback intrinsics when a _truth.json has none (the synth camera)
   camera: *d435i
   # masks from the ground truth ("gt") or the detection stage's predicted instances ("pred")
@@ -259,6 +225,41 @@ weight:
   metrics: reports/metrics/04_weight_ablation.json
   plots: reports/plots/04_weight_ablation
 
+localization:
+  seed: 2022
+  camera_json: *camera_json   # recovered K + distortion (calibration stage)
+  camera_truth: null          # null: params calibration.truth (the K the photos were rendered with)
+  metrics: reports/metrics/05_localization_error.json
+  plots_dir: reports/plots/05_localization_error
+  n_targets: 50               # targets per configuration (P2: 50)
+  distance_mm: [350, 650]     # working distance, camera centre to plane (uniform range)
+  angle_deg: [-15, 15]        # camera angle (uniform range)
+  angle_axis: z               # z: turned about the vertical, x: tilted up/down
+  margin: 0.15                # keep targets this fraction of the half field of view from the edge
+  plane_camera: p2            # p2: calibration camera; d435i: the plane hypothesis on the RGB-D camera
+  rgbd_camera: *d435i
+  camera_mount: {translation_mm: [0.0, 0.0, 400.0], rotation_deg: [0.0, 0.0, 0.0]}  # camera in the robot base
+  errors:                     # each error source on/off
+    pixel_noise: true
+    calibration: true
+    off_plane: false          # false: berries exactly on the plane (P2's hypothesis holds)
+    depth_noise: true
+    extrinsics: false
+  pixel_noise_px: 9.2         # box-centre detection error, sd per axis, px of the P2 camera
+  picking_point_noise_px: 9.2 # picking-point error, sd per axis, px of the P2 camera (detection stage)
+  off_plane_mm: {dist: normal, mean: 10.0, sd: 15.0}   # berry centre off the plane, + towards the camera
+  berry: {radius_mm: [12.0, 18.0], stem_gap_mm: 10.0, stem_above_mm: 30.0, stem_radius_mm: 1.5, background_mm: 80.0}
+  depth: {subpixel: 0.08, baseline_mm: 50.0, quant_mm: 1.0, focal_px: null}   # sigma_z = z^2 s / (f B)
+  picking_depth_window_px: 5  # nearest depth within +-this many px of the picking point
+  extrinsic_noise: {translation_mm: 1.0, rotation_deg: 0.2}   # hand-eye error, sd per axis
+  robot_noise_mm: 1.5         # arm positioning error (Table 4), sd per axis
+  tolerance_mm: 8.0           # success: error within this (P2: 46 of 50)
+  sweep:
+    repeats: 4
+    distance_mm: [350, 400, 450, 500, 550, 600, 650]
+    angle_deg: [-15, -10, -5, 0, 5, 10, 15]
+    off_plane_mm: [-20, -10, 0, 5, 10, 15, 20, 30, 40, 50]
+
 robot:
   # `python -m lab serve`: XML-RPC target server for a UR arm (lab.robot, robot/pick_strawberries.script)
   host: 127.0.0.1                # 0.0.0.0 to listen on the robot's network
@@ -266,7 +267,7 @@ robot:
   max_request_bytes: 65536       # larger request bodies get HTTP 413
   connection_timeout_s: 60.0     # idle keep-alive connections are closed after this
   model: annotations             # a trained model folder (lab.detection) or "annotations" (dry run)
-  frames: data/synthetic/dataset1  # a Dataset-1 folder, a folder of pictures, or camera:N (OpenCV device N)
+  frames: *dataset1  # a Dataset-1 folder, a folder of pictures, or camera:N (OpenCV device N)
   # intrinsics: a camera.json path or fx fy cx cy width height (+ k1..k3); here: synth.camera's
   camera: *d435i
   # camera pose in the robot base frame, p_base = R p_cam + T: R 3x3 (or rotation vector, rad),

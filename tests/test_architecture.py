@@ -67,3 +67,18 @@ def test_notebooks_end_with_assertions(path):
     nb = json.loads(path.read_text())
     last = [c for c in nb["cells"] if c["cell_type"] == "code"][-1]
     assert "assert " in "".join(last["source"]), f"{path.name}: the last code cell should assert on what the stage made"
+
+
+def test_params_yaml_writes_each_path_and_camera_once():
+    """A path one stage writes and another reads, or a camera two stages use, is written once
+    and referenced with a YAML alias, so changing it in one place changes it everywhere."""
+    import yaml
+
+    text = (ROOT / "params.yaml").read_text()
+    params = yaml.safe_load(text)
+    paths = {v for sec in params.values() if isinstance(sec, dict) for v in sec.values()
+             if isinstance(v, str) and "/" in v}
+    for p in sorted(paths):
+        n = len(re.findall(rf"(?<![\w/.-]){re.escape(p)}(?![\w/.-])", text))
+        assert n == 1, f"params.yaml writes {p!r} {n} times; write it once (&name) and alias it (*name)"
+    assert text.count("fx: 612.41") == 1
