@@ -13,7 +13,7 @@ from lab import datasets as ds
 from lab import draw, schema
 from lab.__main__ import main as lab_main
 from lab.config import load_params, project_root
-from lab.params import ConfigError
+from lab.params import ConfigError, load_config
 
 SDI_ZIP = project_root() / "data" / "raw" / "sdi_keypoints" / "test.zip"
 FRACTIONS = {"train": 0.6, "val": 0.2, "test": 0.2}
@@ -239,15 +239,15 @@ def test_convert_sources(tmp_path):
 
 
 def test_config_validation_and_sources():
-    cfg = cv.load_convert_config()  # params.yaml's convert section
+    cfg = load_config(cv.ConvertConfig, None, section="convert")  # params.yaml's convert section
     assert cfg.box_margin_px == 1.0 and set(cfg.splits) == set(ds.SPLITS)
     assert cv.sources_from_config(cfg)["sdi_test"] == {"format": "sdi", "root": cfg.sdi_annotations,
                                                          "images": cfg.sdi_images}
     params = load_params("convert")
     with pytest.raises(ConfigError, match="convert.*unknown key 'box_margin'"):
-        cv.load_convert_config({**params, "box_margin": 2})
+        load_config(cv.ConvertConfig, section="convert", params={**params, "box_margin": 2})
     with pytest.raises(ConfigError, match="convert.*missing key 'box_margin_px'"):
-        cv.load_convert_config({k: v for k, v in params.items() if k != "box_margin_px"})
+        load_config(cv.ConvertConfig, section="convert", params={k: v for k, v in params.items() if k != "box_margin_px"})
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ from _tiny_coco import make_tiny_coco  # noqa: E402
 from lab import detection as D  # noqa: E402
 from lab.camera import CameraModel  # noqa: E402
 from lab.config import load_params  # noqa: E402
-from lab.params import ConfigError  # noqa: E402
+from lab.params import ConfigError, load_config  # noqa: E402
 
 #: the test profile: 128 px, a handful of ROIs, a two-key-point-conv head, 2 iterations
 TINY = {
@@ -41,7 +41,11 @@ TINY = {
 
 #: params.yaml's detection section: every model config below is built from it
 PARAMS = load_params("detection")
-CFG = D.load_detection_config(PARAMS)
+def _load(params):
+    return load_config(D.DetectionConfig, params, section="detection")
+
+
+CFG = _load(PARAMS)
 
 
 def _tiny_cfg(root: Path) -> D.DetectionConfig:
@@ -50,7 +54,7 @@ def _tiny_cfg(root: Path) -> D.DetectionConfig:
     p.update(backbone="R50-FPN", dataset="tiny", profile="test", profiles={"test": TINY}, seed=1, bench_images=1,
              eval_max_images=0, coco_root=str(root / "coco"), models_dir=str(root / "models"),
              metrics_dir=str(root / "metrics"))
-    return D.load_detection_config(p)
+    return _load(p)
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +125,7 @@ def test_unknown_backbone():
 @pytest.mark.parametrize("profile", ["cpu", "paper"])
 def test_params_profiles_build(profile):
     prof = PARAMS["profiles"][profile]
-    cfg_p = D.load_detection_config({**PARAMS, "profile": profile})
+    cfg_p = _load({**PARAMS, "profile": profile})
     for bb in D.BACKBONES:
         for ds in D.DATASETS:
             cfg = D.build_config(bb, cfg_p, dataset=ds)
@@ -137,19 +141,19 @@ def test_config_schema_names_missing_unknown_and_mistyped_keys():
     p = copy.deepcopy(PARAMS)
     del p["match_iou"]
     with pytest.raises(ConfigError, match="missing key 'match_iou'"):
-        D.load_detection_config(p)
+        _load(p)
     with pytest.raises(ConfigError, match="unknown key 'scor_thresh'"):
-        D.load_detection_config({**PARAMS, "scor_thresh": 0.5})
+        _load({**PARAMS, "scor_thresh": 0.5})
     p = copy.deepcopy(PARAMS)
     del p["profiles"]["cpu"]["iter_factor"]
     with pytest.raises(ConfigError, match="iter_factor"):
-        D.load_detection_config(p)
+        _load(p)
     with pytest.raises(ConfigError, match="num_gpus"):
-        D.load_detection_config({**PARAMS, "num_gpus": "two"})
-    with pytest.raises(ValueError, match="profile 'gpu'"):
-        D.load_detection_config({**PARAMS, "profile": "gpu"})
-    with pytest.raises(ValueError, match="part must be"):
-        D.load_detection_config({**PARAMS, "part": "both"})
+        _load({**PARAMS, "num_gpus": "two"})
+    with pytest.raises(ConfigError, match="detection'.*profile 'gpu'"):
+        _load({**PARAMS, "profile": "gpu"})
+    with pytest.raises(ConfigError, match="part must be"):
+        _load({**PARAMS, "part": "both"})
 
 
 def test_profiles_are_separate_params_keys():
@@ -159,7 +163,7 @@ def test_profiles_are_separate_params_keys():
     p = copy.deepcopy(PARAMS)
     p["profiles"]["paper"]["max_iter"]["dataset1"] = 1
     p["profiles"]["paper"]["opts"]["SOLVER.IMS_PER_BATCH"] = 64
-    assert D.build_config("R50-FPN", D.load_detection_config(p), dataset="dataset1").dump() == cpu
+    assert D.build_config("R50-FPN", _load(p), dataset="dataset1").dump() == cpu
 
 
 # --------------------------------------------------------------------------- evaluation

@@ -107,9 +107,8 @@ def test_config_rejects_unknown_and_missing_keys():
         load_config(L.LocalizationConfig, {**section, "errors": {**section["errors"], "lens": True}}, section="localization")
     with pytest.raises(ConfigError, match="missing key 'tolerance_mm'"):
         load_config(L.LocalizationConfig, {k: v for k, v in section.items() if k != "tolerance_mm"}, section="localization")
-    bad = load_config(L.LocalizationConfig, {**section, "plane_camera": "phone"}, section="localization")
-    with pytest.raises(ValueError, match="plane_camera"):
-        L.build_cameras(bad, camera_truth=load_params("calibration")["truth"])
+    with pytest.raises(ConfigError, match="plane_camera must be"):
+        load_config(L.LocalizationConfig, {**section, "plane_camera": "phone"}, section="localization")
 
 
 def test_p2_figures_come_from_lab_papers():
@@ -142,3 +141,9 @@ def test_sweep_shapes_and_plots(params, truth, tmp_path):
         L.sweep(p, cams, "radius_mm", [1.0], seed=0, repeats=1)
     paths = L.write_plots({"sweeps": {"off_plane_mm": sw}}, tmp_path / "plots")
     assert pd.read_csv(paths[0]).shape == (2, 5)
+
+
+def test_choices_are_checked_when_the_section_loads():
+    section = load_params("localization")
+    with pytest.raises(ConfigError, match="localization'.*angle_axis must be"):
+        load_config(L.LocalizationConfig, {**section, "angle_axis": "y"}, section="localization")

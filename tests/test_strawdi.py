@@ -13,14 +13,14 @@ from dataclasses import replace
 
 from lab import strawdi
 from lab.masks import segmentation_to_mask
-from lab.params import ConfigError
+from lab.params import ConfigError, load_config
 from lab.schema import PLUCKABLE, UNPLUCKABLE
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_ZIP = ROOT / "data" / "raw" / "sdi_keypoints" / "test.zip"
 
 
-CFG = strawdi.load_synth2_config()  # params.yaml's synth2 section
+CFG = load_config(strawdi.Synth2Config, None, section="synth2")  # params.yaml's synth2 section
 
 
 def _cfg(z, out, **kw) -> strawdi.Synth2Config:
@@ -221,10 +221,10 @@ def test_config_validation_names_the_key():
     params = {"seed": 1, "annotations": "a.zip", "out_dir": "o", "metrics": "m.json", "limit": None,
               "illuminations": ["normal"], "workers": 1, "png_compression": 1,
               "render": dict(vars(CFG.render)), "light": {k: dict(vars(v)) for k, v in CFG.light.items()}}
-    assert strawdi.load_synth2_config(params).light["low"].gain == CFG.light["low"].gain
+    assert load_config(strawdi.Synth2Config, section="synth2", params=params).light["low"].gain == CFG.light["low"].gain
     with pytest.raises(ConfigError, match="synth2.*unknown key 'typo'"):
-        strawdi.load_synth2_config({**params, "typo": 1})
+        load_config(strawdi.Synth2Config, section="synth2", params={**params, "typo": 1})
     with pytest.raises(ConfigError, match="synth2.*missing key.*dust_density"):
-        strawdi.load_synth2_config({**params, "render": {k: v for k, v in params["render"].items() if k != "dust_density"}})
+        load_config(strawdi.Synth2Config, section="synth2", params={**params, "render": {k: v for k, v in params["render"].items() if k != "dust_density"}})
     with pytest.raises(ConfigError, match="synth2.*missing key.*'seed'"):
-        strawdi.load_synth2_config({k: v for k, v in params.items() if k != "seed"})
+        load_config(strawdi.Synth2Config, section="synth2", params={k: v for k, v in params.items() if k != "seed"})

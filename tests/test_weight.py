@@ -17,6 +17,7 @@ import pytest
 
 from lab import weight as W
 from lab.camera import CameraModel
+from lab.config import load_params
 from lab.masks import segmentation_to_mask
 from lab.papers import P1_PCW_TOLERANCES
 from lab.params import ConfigError, load_config
@@ -370,5 +371,8 @@ def test_config_matches_params_yaml_and_names_bad_keys():
 
 
 def test_bad_masks_mode_is_an_error(dataset):
-    with pytest.raises(ValueError, match="weight.masks must be 'gt' or 'pred'"):
+    with pytest.raises(ValueError, match="masks must be 'gt' or 'pred'"):
         W.extract_dataset(_cfg(dataset, masks="predicted"), progress=False)
+    section = load_params("weight")
+    with pytest.raises(ConfigError, match="weight'.*masks must be 'gt' or 'pred', got 'predicted'"):
+        load_config(W.WeightConfig, {**section, "masks": "predicted"}, section="weight")

@@ -40,7 +40,6 @@ from .params import MISSING, load_config
 
 __all__ = [
     "ConvertConfig",
-    "load_convert_config",
     "sources_from_config",
     "grow_box",
     "box_holds_keypoints",
@@ -83,11 +82,6 @@ class ConvertConfig:
     box_margin_px: float = MISSING  # boxes hold [k - m, k + m] of every annotated key-point
     skip_bad: bool = MISSING  # skip and list bad annotation files instead of failing
     n_examples: int = MISSING  # drawn examples per data set
-
-
-def load_convert_config(params=None) -> ConvertConfig:
-    """Validate the ``convert`` section (``params``: the injected dict; None reads params.yaml)."""
-    return load_config(ConvertConfig, params, section="convert")
 
 
 def sources_from_config(cfg: ConvertConfig) -> dict:
@@ -495,7 +489,9 @@ def main(args: argparse.Namespace) -> int:
     except (AnnotationError, FileNotFoundError) as exc:
         print(f"convert: error: {exc}", file=sys.stderr)
         return 1
-    margin = args.box_margin if args.box_margin is not None else load_convert_config().box_margin_px
+    margin = args.box_margin
+    if margin is None:
+        margin = load_config(ConvertConfig, None, section="convert").box_margin_px
     coco = records_to_coco(loaded.records, margin=margin, info={"source": str(src)})
     write_json(args.out, coco, indent=None)
     s = coco_summary(coco)

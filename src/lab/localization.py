@@ -55,25 +55,9 @@ from .camera import (
 from .papers import P2_TABLE2_LOCALIZATION_MM, P2_TABLE4_ROBOT_MM
 from .params import MISSING
 
-__all__ = [
-    "LocalizationConfig",
-    "METHODS",
-    "P2_TABLE2",
-    "P2_TABLE4",
-    "Cameras",
-    "build_cameras",
-    "camera_pose",
-    "plane_error_closed_form",
-    "simulate",
-    "error_table",
-    "sweep",
-    "sweep_wide",
-    "crossover",
-    "SWEEP_VARIABLES",
-    "run_stage",
-    "stage_metrics",
-    "write_plots",
-]
+__all__ = ["LocalizationConfig", "METHODS", "P2_TABLE2", "P2_TABLE4", "Cameras", "build_cameras",
+    "camera_pose", "plane_error_closed_form", "simulate", "error_table", "sweep", "sweep_wide", "crossover",
+    "SWEEP_VARIABLES", "run_stage", "stage_metrics", "write_plots"]
 
 METHODS = ("plane_box_centre", "plane_picking_point", "rgbd_mask_median", "rgbd_picking_point")
 #: P2's Table 2 (vision only) and Table 4 (the arm at the target), :mod:`lab.papers`, in this stage's names
@@ -160,6 +144,12 @@ class LocalizationConfig:
     tolerance_mm: float = MISSING
     sweep: SweepConfig = MISSING
 
+    def __post_init__(self):
+        if self.plane_camera not in ("p2", "d435i"):
+            raise ValueError(f"plane_camera must be 'p2' or 'd435i', got {self.plane_camera!r}")
+        if self.angle_axis not in ("x", "z"):
+            raise ValueError(f"angle_axis must be 'z' (turned about the vertical) or 'x' (tilted), got {self.angle_axis!r}")
+
 #: median of sqrt(1 - rho^2) over a disc: the visible surface of a sphere of radius r
 #: lies, at the median mask pixel, sqrt(1/2) r in front of its centre.
 _MEDIAN_SURFACE = np.sqrt(0.5)
@@ -190,8 +180,6 @@ def build_cameras(params: LocalizationConfig, *, camera_truth: dict, camera_json
     the D435i instead.
     """
     rgbd = CameraModel.from_params(params.rgbd_camera)
-    if params.plane_camera not in ("p2", "d435i"):
-        raise ValueError(f"localization.plane_camera must be 'p2' or 'd435i', got {params.plane_camera!r}")
     if params.plane_camera == "d435i":
         return Cameras(rgbd, rgbd, rgbd)
     truth = CameraModel.from_params(camera_truth)

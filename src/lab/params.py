@@ -47,7 +47,8 @@ def _key_of(exc: OmegaConfBaseException) -> str:
 def load_config(schema: type[T], params: Mapping[str, Any] | None, *, section: str, path: str | None = None) -> T:
     """Validate ``params`` (a ``params.yaml`` section) against ``schema``; return the dataclass.
 
-    schema : a dataclass with ``MISSING`` fields; params : the section as injected by
+    schema : a dataclass with ``MISSING`` fields (its ``__post_init__`` may check values and
+    raise ValueError naming the key); params : the section as injected by
     papermill, or None to read ``section`` from ``params.yaml`` (``path`` overrides the file).
     Raises :class:`ConfigError` naming the section and the key at fault.
     """
@@ -68,6 +69,8 @@ def load_config(schema: type[T], params: Mapping[str, Any] | None, *, section: s
     except OmegaConfBaseException as exc:
         msg = str(exc).splitlines()[0]
         raise ConfigError(f"{where}: key '{_key_of(exc)}': {msg}") from None
+    except ValueError as exc:  # a schema's own check (its __post_init__), e.g. a value outside a set
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

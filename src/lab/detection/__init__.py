@@ -33,7 +33,6 @@ from .config import (
     build_config,
     check_strawberry_config,
     dataset_name,
-    load_detection_config,
     profile_opts,
 )
 from .data import build_train_augmentations
@@ -75,7 +74,6 @@ __all__ = [
     "AugmentConfig",
     "PickingConfig",
     "DetectionConfig",
-    "load_detection_config",
     "add_strawberry_config",
     "check_strawberry_config",
     "profile_opts",

@@ -15,7 +15,7 @@ X101       COCO-InstanceSegmentation/mask_rcnn_R_101_C4_3x.yaml (ResNeXt)    key
 X101-FPN   COCO-Keypoints/keypoint_rcnn_X_101_32x8d_FPN_3x.yaml              keypoint_rcnn_X_101_32x8d_FPN_strawberry.yaml
 ========== ================================================================ ==========================================
 
->>> cfg = load_detection_config(None)
+>>> cfg = load_config(DetectionConfig, None, section="detection")
 >>> cfg.profile in cfg.profiles
 True
 """
@@ -25,7 +25,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Optional
+from typing import Any, Iterable
 
 from ..params import MISSING, load_config
 from ..schema import CLASSES, KEYPOINT_NAMES, OKS_SIGMAS
@@ -39,7 +39,6 @@ __all__ = [
     "AugmentConfig",
     "PickingConfig",
     "DetectionConfig",
-    "load_detection_config",
     "add_strawberry_config",
     "check_strawberry_config",
     "profile_opts",
@@ -114,16 +113,13 @@ class DetectionConfig:
     picking: PickingConfig = MISSING
     profiles: dict[str, Profile] = MISSING
 
-
-def load_detection_config(params: Optional[dict]) -> DetectionConfig:
-    """Validate the injected ``detection`` section (None: read it from params.yaml)."""
-    cfg = load_config(DetectionConfig, params, section="detection")
-    if cfg.profile not in cfg.profiles:
-        raise ValueError(f"params.yaml section 'detection': profile '{cfg.profile}' is not a key of profiles "
-                         f"({', '.join(cfg.profiles)})")
-    if cfg.part not in ("train", "summary"):
-        raise ValueError(f"params.yaml section 'detection': part must be train or summary, got '{cfg.part}'")
-    return cfg
+    def __post_init__(self):
+        if self.profile not in self.profiles:
+            raise ValueError(f"profile '{self.profile}' is not a key of profiles ({', '.join(self.profiles)})")
+        if self.part not in ("train", "summary"):
+            raise ValueError(f"part must be train or summary, got '{self.part}'")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {', '.join(BACKBONES)}, got '{self.backbone}'")
 
 
 # --------------------------------------------------------------------------- Detectron-2 config

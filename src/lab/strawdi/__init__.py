@@ -32,7 +32,7 @@ no peduncle. The annotations are copied unchanged into the output JSON.
 from __future__ import annotations
 
 from .berries import paint_order
-from .config import LightConfig, RenderConfig, Synth2Config, load_synth2_config
+from .config import LightConfig, RenderConfig, Synth2Config
 from .dataset import ATTRIBUTION, dataset2_summary, read_sdi_annotations, synthesize_dataset2
 from .illumination import ILLUMINATIONS, apply_illumination, kelvin_to_rgb, mean_brightness
 from .scene import render_scene
@@ -43,7 +43,6 @@ __all__ = [
     "RenderConfig",
     "LightConfig",
     "Synth2Config",
-    "load_synth2_config",
     "read_sdi_annotations",
     "paint_order",
     "render_scene",

@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
-from ..params import MISSING, load_config
+from ..params import MISSING
 
-__all__ = ["RenderConfig", "LightConfig", "Synth2Config", "load_synth2_config"]
+__all__ = ["RenderConfig", "LightConfig", "Synth2Config"]
 
 
 @dataclass
@@ -52,7 +52,3 @@ class Synth2Config:
     render: RenderConfig = MISSING
     light: dict[str, LightConfig] = MISSING
 
-
-def load_synth2_config(params=None) -> Synth2Config:
-    """Validate the ``synth2`` section (``params``: the injected dict; None reads params.yaml)."""
-    return load_config(Synth2Config, params, section="synth2")

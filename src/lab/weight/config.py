@@ -117,3 +117,7 @@ class WeightConfig:
     fig2_berries: int = MISSING
     metrics: str = MISSING
     plots: str = MISSING
+
+    def __post_init__(self):
+        if self.masks not in ("gt", "pred"):
+            raise ValueError(f"masks must be 'gt' or 'pred', got {self.masks!r}")

@@ -168,8 +168,6 @@ def extract_dataset(cfg: WeightConfig, *, progress: bool) -> WeightData:
     import pandas as pd
     from tqdm.auto import tqdm
 
-    if cfg.masks not in ("gt", "pred"):
-        raise ValueError(f"weight.masks must be 'gt' or 'pred', got {cfg.masks!r}")
     stems = dataset1_stems(cfg.data_dir)[: cfg.limit_images or None]
     stems, preds = _stage_predictions(cfg, stems)
     with_crops = "cnn" in cfg.methods
