@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 from .. import schema
@@ -24,12 +25,23 @@ def _keypoint_connection_rules() -> list[tuple[str, str, tuple[int, int, int]]]:
             for i, (a, b) in enumerate(schema.SKELETON)]
 
 
+def _import_detectron2_data():
+    """Import ``detectron2.data`` without the FutureWarning torch prints for Detectron-2
+    v0.6's own ``torch.jit.script`` calls (third-party, filtered by its message), which
+    would otherwise land in the conversion report."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.script` is deprecated", category=FutureWarning)
+        import detectron2.data
+        import detectron2.data.datasets  # noqa: F401
+
+
 def register_coco_split(name: str, json_file: str | os.PathLike, image_root: str | os.PathLike) -> str:
     """Register one COCO JSON (categories 1 pluckable, 2 unpluckable, as :mod:`lab.schema`)
     under ``name`` with the schema's metadata (``thing_classes``, ``keypoint_names``,
     ``keypoint_flip_map``, ``keypoint_connection_rules``); a name already registered is
     replaced. ``file_name`` in the JSON is relative to ``image_root``. Returns ``name``.
     """
+    _import_detectron2_data()
     from detectron2.data import DatasetCatalog, MetadataCatalog
     from detectron2.data.datasets import register_coco_instances
 
@@ -56,6 +68,7 @@ def register_datasets(coco_root: str | os.PathLike, *, prefix: str = "strawberry
     ``image_root`` (default: the project root) is what COCO ``file_name`` is relative to.
     Returns the registered names.
     """
+    _import_detectron2_data()
     from detectron2.data import MetadataCatalog
 
     from ..config import project_root
