@@ -536,6 +536,18 @@ def test_cli_dry_run_prints_targets(tmp_path, capsys):
     assert np.allclose(_xyz(lines[0]["picking"]), _expected_position(0)[0])
 
 
+def test_cli_bad_input_is_one_line_that_names_it(tmp_path, capsys):
+    from lab.__main__ import main
+
+    params = _params_file(tmp_path, tmp_path / "no_such_folder")
+    assert main(["serve", "--params", str(params), "--dry-run"]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == f"serve: {tmp_path / 'no_such_folder'}: frames folder not found"
+    params.write_text(params.read_text() + "  prot: 1\n")
+    assert main(["serve", "--params", str(params), "--dry-run"]) == 1
+    assert "unknown key 'prot'" in capsys.readouterr().err
+
+
 def test_cli_flags_override_keys_of_the_typed_config(tmp_path):
     import argparse
 

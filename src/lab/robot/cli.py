@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 
 from ..params import load_config
 from .config import RobotConfig
@@ -51,14 +52,18 @@ def config_from_args(args: argparse.Namespace) -> RobotConfig:
 
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    cfg = config_from_args(args)
-    if args.dry_run:
-        queue, fill = build_loop(cfg)
-        counts = fill(True)
-        while (t := queue.claim()) is not None:
-            print(json.dumps(t.to_struct()))
-        log.info("dry run: %s", counts)
-        return 0
-    out = serve(cfg, exit_when_done=args.exit_when_done, max_seconds=args.max_seconds)
+    try:
+        cfg = config_from_args(args)
+        if args.dry_run:
+            queue, fill = build_loop(cfg)
+            counts = fill(True)
+            while (t := queue.claim()) is not None:
+                print(json.dumps(t.to_struct()))
+            log.info("dry run: %s", counts)
+            return 0
+        out = serve(cfg, exit_when_done=args.exit_when_done, max_seconds=args.max_seconds)
+    except (OSError, ValueError) as exc:  # a bad section, camera, extrinsics or frames source: named, no traceback
+        print(f"serve: {exc}", file=sys.stderr)
+        return 1
     log.info("served %d target(s); results %s", len(out["served"]), out["results"])
     return 0
