@@ -133,7 +133,7 @@ stages:
       - src/lab/__main__.py
       - src/lab/camera.py
       - src/lab/config.py
-      - src/lab/conversion.py
+      - src/lab/conversion
       - src/lab/datasets
       - src/lab/draw.py
       - src/lab/io.py

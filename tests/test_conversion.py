@@ -110,7 +110,7 @@ def test_convert_dataset_strawdi_folders_and_atomic(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(cv, "write_json", boom)
+    monkeypatch.setattr(cv.coco, "write_json", boom)
     with pytest.raises(RuntimeError):
         cv.convert_dataset("s", ds.load_sdi(anns), out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0, margin=1.0)
     assert (tmp_path / "coco" / "s" / "train.json").read_text() == before

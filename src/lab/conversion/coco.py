@@ -1,62 +1,18 @@
-"""COCO conversion of the strawberry data sets (stage ``02_dataset_conversion``).
-
-Records from :mod:`lab.datasets` become COCO key-point JSON: categories from
-:func:`lab.schema.coco_categories` (1 = pluckable, 2 = unpluckable), boxes grown to
-enclose every annotated key-point (P1 section IV-A: a key-point outside its box cannot
-be learnt), polygons kept, ``area`` from the polygons (pycocotools), image
-``file_name`` relative to the project root. :func:`convert_dataset` writes
-``<out>/<dataset>/{train,val,test}.json`` and ``meta.json`` (key-point names, skeleton,
-flip map, OKS sigmas, counts) in one atomic step.
-
-Why a margin when growing boxes: Detectron-2's ``load_coco_json`` adds 0.5 px to every
-key-point coordinate (COCO's integer-pixel convention), and its heat-map targets drop a
-key-point beyond the box's right/bottom edge. 405 of the real StrawDI key-points lie
-exactly on such an edge, so boxes are grown to hold ``[k - m, k + m]`` with
-m = ``convert.box_margin_px`` of params.yaml (:class:`ConvertConfig`, the stage's schema).
-
-Command line::
-
-    python -m lab convert --format sdi --annotations data/raw/sdi_keypoints/test.zip --out x.json
-    python -m lab convert --format dyson --root data/synthetic/dataset1 --out d1.json
-"""
+"""Records of :mod:`lab.datasets` -> COCO key-point JSON: boxes grown to their key-points,
+seeded splits by picture, one atomic folder per data set (see :mod:`lab.conversion`)."""
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 import time
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
-from . import schema
-from .datasets import SPLITS, AnnotationError, LoadResult, load_dataset
-from .io import atomic_dir, write_json
-from .params import MISSING, load_config
-
-__all__ = [
-    "ConvertConfig",
-    "sources_from_config",
-    "grow_box",
-    "box_holds_keypoints",
-    "polygon_area",
-    "assign_splits",
-    "records_to_coco",
-    "convert_dataset",
-    "convert_sources",
-    "coco_summary",
-    "count_table",
-    "visibility_table",
-    "containment",
-    "stage_metrics",
-    "draw_example",
-    "add_arguments",
-    "main",
-]
+from .. import schema
+from ..datasets import SPLITS, LoadResult, load_dataset
+from ..io import atomic_dir, write_json
 
 #: keys of a record / annotation copied into the COCO entries when present
 _IMAGE_PATH_KEYS = ("source", "depth_file", "label_file", "truth_file", "bgremoved_file", "pc_file")
@@ -64,33 +20,7 @@ _IMAGE_KEYS = ("original_file_name", "group", "illumination", "image_available")
 _ANN_KEYS = ("berry_id", "weight_g")
 
 
-# ----------------------------------------------------------------------------- config
-
-@dataclass
-class ConvertConfig:
-    """Schema of params.yaml's ``convert`` section."""
-
-    seed: int = MISSING  # split draw
-    dataset1_root: str = MISSING  # P1 Dataset-1 layout (real: the Dyson folder)
-    dataset2_root: str = MISSING  # StrawDI layout: json/ (+ img/), or a StrawDI_Db1 root
-    dataset2_images: Optional[str] = MISSING  # None: the images lie under dataset2_root
-    sdi_annotations: str = MISSING  # the real imanlab key-point JSONs (.zip or folder)
-    sdi_images: str = MISSING  # local StrawDI_Db1 root for those pictures (may be absent)
-    out_dir: str = MISSING
-    metrics: str = MISSING
-    splits: dict[str, float] = MISSING  # {train, val, test} fractions, by picture
-    box_margin_px: float = MISSING  # boxes hold [k - m, k + m] of every annotated key-point
-    skip_bad: bool = MISSING  # skip and list bad annotation files instead of failing
-    n_examples: int = MISSING  # drawn examples per data set
-
-
-def sources_from_config(cfg: ConvertConfig) -> dict:
-    """The stage's three sources for :func:`convert_sources`: Dataset-1, Dataset-2, the real StrawDI test split."""
-    return {
-        "dataset1": {"format": "dyson", "root": cfg.dataset1_root},
-        "dataset2": {"format": "sdi", "root": cfg.dataset2_root, "images": cfg.dataset2_images},
-        "sdi_test": {"format": "sdi", "root": cfg.sdi_annotations, "images": cfg.sdi_images},
-    }
+__all__ = ["grow_box", "box_holds_keypoints", "polygon_area", "assign_splits", "records_to_coco", "coco_summary", "convert_dataset", "convert_sources"]
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -151,7 +81,7 @@ def polygon_area(polygons, *, height: int, width: int) -> float:
     """
     from pycocotools import mask as mask_util
 
-    from .masks import to_rle
+    from ..masks import to_rle
 
     return float(mask_util.area(to_rle(polygons, int(height), int(width))))
 
@@ -203,7 +133,7 @@ def records_to_coco(records: list[dict], *, margin: float, root: str | os.PathLi
     (default: the project root). Boxes XYWH grown by :func:`grow_box`; each annotation
     also keeps ``bbox_raw`` (the source XYXY box).
     """
-    from .config import project_root
+    from ..config import project_root
 
     root = Path(root) if root else project_root()
     images, anns = [], []
@@ -348,7 +278,7 @@ def convert_sources(sources: dict, *, out_dir: str | os.PathLike, fractions: dic
         t0 = time.perf_counter()
         images = src.get("images")
         if src["format"] == "sdi":
-            from .datasets import load_sdi
+            from ..datasets import load_sdi
 
             loaded = load_sdi(src["root"], images=images, skip_bad=skip_bad,
                               check_images=bool(images) and Path(images).is_dir())
@@ -358,154 +288,3 @@ def convert_sources(sources: dict, *, out_dir: str | os.PathLike, fractions: dic
                                root=root, source=str(src["root"]))
         out[name] = {"meta": meta, "loaded": loaded, "seconds": time.perf_counter() - t0}
     return out
-
-
-# ----------------------------------------------------------------------------- report tables
-
-def count_table(metas: dict):
-    """pandas DataFrame: berries per class, images and berries, per data set and split."""
-    import pandas as pd
-
-    rows = []
-    for name, meta in metas.items():
-        for split in (*SPLITS, "total"):
-            s = meta["total"] if split == "total" else meta["splits"][split]
-            rows.append({"dataset": name, "split": split, "images": s["images"], "berries": s["berries"],
-                         **s["per_class"]})
-    return pd.DataFrame(rows).set_index(["dataset", "split"])
-
-
-def visibility_table(coco_or_records) -> "object":
-    """pandas DataFrame: key-point visibility counts (v = 0, 1, 2) per key-point name.
-
-    Accepts a COCO dict or a list of records/annotations carrying ``keypoints``.
-    """
-    import pandas as pd
-
-    if isinstance(coco_or_records, dict):
-        anns = coco_or_records["annotations"]
-    else:
-        anns = [a for r in coco_or_records for a in r.get("annotations", [r])]
-    counts = np.zeros((len(schema.KEYPOINT_NAMES), 3), dtype=int)
-    for a in anns:
-        v = np.asarray(a["keypoints"], dtype=float)[2::3].astype(int)
-        counts[np.arange(len(v)), v] += 1
-    df = pd.DataFrame(counts, index=list(schema.KEYPOINT_NAMES),
-                      columns=["v0 not annotated", "v1 occluded", "v2 visible"])
-    df["annotated %"] = 100.0 * (df.iloc[:, 1] + df.iloc[:, 2]) / max(len(anns), 1)
-    return df
-
-
-def containment(records: list[dict], *, margin: float) -> dict:
-    """Fraction of boxes holding all their annotated key-points: raw, grown, grown as Detectron-2 sees it."""
-    n = raw = grown = d2 = 0
-    for rec in records:
-        for a in rec["annotations"]:
-            g = grow_box(a["bbox"], a["keypoints"], margin=margin, width=rec["width"], height=rec["height"])
-            n += 1
-            raw += box_holds_keypoints(a["bbox"], a["keypoints"])
-            grown += box_holds_keypoints(g, a["keypoints"])
-            d2 += box_holds_keypoints(g, a["keypoints"], shift=0.5)
-    n_ = max(n, 1)
-    return {"boxes": n, "before": raw / n_, "after": grown / n_, "after_d2": d2 / n_,
-            "raw_d2": sum(box_holds_keypoints(a["bbox"], a["keypoints"], shift=0.5)
-                          for r in records for a in r["annotations"]) / n_}
-
-
-def stage_metrics(results: dict, *, margin: float, machine) -> dict:
-    """The stage's ``reports/metrics/02_dataset_conversion.json``: per data set its counts per
-    class and split, junk and bad files skipped, key-point containment (:func:`containment`)
-    and the conversion time; ``machine`` recorded as given.
-
-    results : :func:`convert_sources`' return value.
-    """
-    out = {"machine": machine}
-    for name, r in results.items():
-        meta, t = r["meta"], r["meta"]["total"]
-        c = containment(r["loaded"].records, margin=margin)
-        out[name] = {
-            "images": t["images"], "berries": t["berries"], **{f"berries_{k}": v for k, v in t["per_class"].items()},
-            **{f"images_{s}": meta["splits"][s]["images"] for s in SPLITS},
-            **{f"berries_{s}": meta["splits"][s]["berries"] for s in SPLITS},
-            "junk_skipped": meta["junk_skipped"], "bad_skipped": len(meta["bad_skipped"]),
-            "boxes_holding_keypoints_before": float(c["before"]),
-            "boxes_holding_keypoints_after": float(c["after"]),
-            "boxes_holding_keypoints_d2": float(c["after_d2"]),
-            "visible_keypoints_outside": t["visible_outside"],
-            "seconds": float(r["seconds"]),
-            "seconds_per_1000_berries": float(1000 * r["seconds"] / max(t["berries"], 1)),
-        }
-    return out
-
-
-def draw_example(ax, coco: dict, image_id: int, *, root: str | os.PathLike | None = None, image=None):
-    """Show one COCO image with its annotations drawn by :func:`lab.draw.draw_instances` on ``ax``.
-
-    The picture is read from ``root / file_name`` (RGB; default root: the project root)
-    when it exists, else a grey canvas of the image size is shown (annotations without images).
-    """
-    from .config import project_root
-    from .draw import coco_instances, draw_instances
-
-    img = next(i for i in coco["images"] if i["id"] == image_id)
-    if image is None:
-        path = Path(root or project_root()) / img["file_name"]
-        if path.exists():
-            import cv2
-
-            image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        else:
-            image = np.full((img["height"], img["width"], 3), 200, np.uint8)
-    anns = [a for a in coco["annotations"] if a["image_id"] == image_id]
-    ax.imshow(draw_instances(image, coco_instances(anns), thickness=1))
-    ax.set_title(Path(img["file_name"]).name, fontsize=8)
-    ax.axis("off")
-    return ax
-
-
-# ----------------------------------------------------------------------------- CLI
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--format", choices=("sdi", "dyson"), required=True,
-                        help="sdi: StrawDI / imanlab key-point JSONs (and Dataset-2); dyson: P1 Dataset-1 layout")
-    parser.add_argument("--annotations", help="sdi: a .zip of JSONs or a folder (e.g. data/raw/sdi_keypoints/test.zip)")
-    parser.add_argument("--root", help="dyson: the Dataset-1 folder (<stem>_rgb.png, <stem>.json, ...)")
-    parser.add_argument("--images", help="sdi: local image root; a referenced image that is missing is then an error")
-    parser.add_argument("--out", required=True, help="the COCO JSON to write (all images, one file)")
-    parser.add_argument("--skip-bad", action="store_true", help="skip bad annotation files and list them")
-    parser.add_argument("--box-margin", type=float, default=None,
-                        help="px kept around key-points when growing boxes (default: params.yaml convert.box_margin_px)")
-
-
-def main(args: argparse.Namespace) -> int:
-    src = args.annotations if args.format == "sdi" else args.root
-    if not src:
-        print(f"convert: error: --format {args.format} needs {'--annotations' if args.format == 'sdi' else '--root'}",
-              file=sys.stderr)
-        return 2
-    t0 = time.perf_counter()
-    try:
-        loaded = load_dataset(args.format, src, images=args.images, skip_bad=args.skip_bad)
-    except (AnnotationError, FileNotFoundError) as exc:
-        print(f"convert: error: {exc}", file=sys.stderr)
-        return 1
-    margin = args.box_margin
-    if margin is None:
-        margin = load_config(ConvertConfig, None, section="convert").box_margin_px
-    coco = records_to_coco(loaded.records, margin=margin, info={"source": str(src)})
-    write_json(args.out, coco, indent=None)
-    s = coco_summary(coco)
-    dt = time.perf_counter() - t0
-    print(f"images: {s['images']}")
-    print(f"berries: {s['berries']}")
-    for name, n in s["per_class"].items():
-        print(f"  {name}: {n}")
-    print(f"archive junk skipped: {len(loaded.junk)}")
-    print(f"bad files skipped: {len(loaded.skipped)}")
-    for f, problem in loaded.skipped:
-        print(f"  {f}: {problem}")
-    print(f"boxes holding their key-points: before growing {100 * s['raw_keypoints_inside']:.1f}%, "
-          f"after {100 * s['keypoints_inside']:.1f}% (as Detectron-2 reads them: {100 * s['keypoints_inside_d2']:.1f}%)")
-    print(f"visible key-points outside their box: {s['visible_outside']}")
-    print(f"wrote {args.out} in {dt:.2f} s")
-    return 0

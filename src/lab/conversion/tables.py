@@ -1,0 +1,117 @@
+"""The conversion report's tables, its metrics and its drawn examples."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .. import schema
+from ..datasets import SPLITS
+from .coco import box_holds_keypoints, grow_box
+
+__all__ = ["count_table", "visibility_table", "containment", "stage_metrics", "draw_example"]
+
+
+# ----------------------------------------------------------------------------- report tables
+
+def count_table(metas: dict):
+    """pandas DataFrame: berries per class, images and berries, per data set and split."""
+    import pandas as pd
+
+    rows = []
+    for name, meta in metas.items():
+        for split in (*SPLITS, "total"):
+            s = meta["total"] if split == "total" else meta["splits"][split]
+            rows.append({"dataset": name, "split": split, "images": s["images"], "berries": s["berries"],
+                         **s["per_class"]})
+    return pd.DataFrame(rows).set_index(["dataset", "split"])
+
+
+def visibility_table(coco_or_records) -> "object":
+    """pandas DataFrame: key-point visibility counts (v = 0, 1, 2) per key-point name.
+
+    Accepts a COCO dict or a list of records/annotations carrying ``keypoints``.
+    """
+    import pandas as pd
+
+    if isinstance(coco_or_records, dict):
+        anns = coco_or_records["annotations"]
+    else:
+        anns = [a for r in coco_or_records for a in r.get("annotations", [r])]
+    counts = np.zeros((len(schema.KEYPOINT_NAMES), 3), dtype=int)
+    for a in anns:
+        v = np.asarray(a["keypoints"], dtype=float)[2::3].astype(int)
+        counts[np.arange(len(v)), v] += 1
+    df = pd.DataFrame(counts, index=list(schema.KEYPOINT_NAMES),
+                      columns=["v0 not annotated", "v1 occluded", "v2 visible"])
+    df["annotated %"] = 100.0 * (df.iloc[:, 1] + df.iloc[:, 2]) / max(len(anns), 1)
+    return df
+
+
+def containment(records: list[dict], *, margin: float) -> dict:
+    """Fraction of boxes holding all their annotated key-points: raw, grown, grown as Detectron-2 sees it."""
+    n = raw = grown = d2 = 0
+    for rec in records:
+        for a in rec["annotations"]:
+            g = grow_box(a["bbox"], a["keypoints"], margin=margin, width=rec["width"], height=rec["height"])
+            n += 1
+            raw += box_holds_keypoints(a["bbox"], a["keypoints"])
+            grown += box_holds_keypoints(g, a["keypoints"])
+            d2 += box_holds_keypoints(g, a["keypoints"], shift=0.5)
+    n_ = max(n, 1)
+    return {"boxes": n, "before": raw / n_, "after": grown / n_, "after_d2": d2 / n_,
+            "raw_d2": sum(box_holds_keypoints(a["bbox"], a["keypoints"], shift=0.5)
+                          for r in records for a in r["annotations"]) / n_}
+
+
+def stage_metrics(results: dict, *, margin: float, machine) -> dict:
+    """The stage's ``reports/metrics/02_dataset_conversion.json``: per data set its counts per
+    class and split, junk and bad files skipped, key-point containment (:func:`containment`)
+    and the conversion time; ``machine`` recorded as given.
+
+    results : :func:`convert_sources`' return value.
+    """
+    out = {"machine": machine}
+    for name, r in results.items():
+        meta, t = r["meta"], r["meta"]["total"]
+        c = containment(r["loaded"].records, margin=margin)
+        out[name] = {
+            "images": t["images"], "berries": t["berries"], **{f"berries_{k}": v for k, v in t["per_class"].items()},
+            **{f"images_{s}": meta["splits"][s]["images"] for s in SPLITS},
+            **{f"berries_{s}": meta["splits"][s]["berries"] for s in SPLITS},
+            "junk_skipped": meta["junk_skipped"], "bad_skipped": len(meta["bad_skipped"]),
+            "boxes_holding_keypoints_before": float(c["before"]),
+            "boxes_holding_keypoints_after": float(c["after"]),
+            "boxes_holding_keypoints_d2": float(c["after_d2"]),
+            "visible_keypoints_outside": t["visible_outside"],
+            "seconds": float(r["seconds"]),
+            "seconds_per_1000_berries": float(1000 * r["seconds"] / max(t["berries"], 1)),
+        }
+    return out
+
+
+def draw_example(ax, coco: dict, image_id: int, *, root: str | os.PathLike | None = None, image=None):
+    """Show one COCO image with its annotations drawn by :func:`lab.draw.draw_instances` on ``ax``.
+
+    The picture is read from ``root / file_name`` (RGB; default root: the project root)
+    when it exists, else a grey canvas of the image size is shown (annotations without images).
+    """
+    from ..config import project_root
+    from ..draw import coco_instances, draw_instances
+
+    img = next(i for i in coco["images"] if i["id"] == image_id)
+    if image is None:
+        path = Path(root or project_root()) / img["file_name"]
+        if path.exists():
+            import cv2
+
+            image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        else:
+            image = np.full((img["height"], img["width"], 3), 200, np.uint8)
+    anns = [a for a in coco["annotations"] if a["image_id"] == image_id]
+    ax.imshow(draw_instances(image, coco_instances(anns), thickness=1))
+    ax.set_title(Path(img["file_name"]).name, fontsize=8)
+    ax.axis("off")
+    return ax
