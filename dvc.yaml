@@ -316,12 +316,13 @@ stages:
     deps:
       - notebooks/05_localization_error.ipynb
       - ${localization.camera_json}
+      - ${localization.detector_metrics}   # the detector's measured errors (an out of detection@R50-FPN-dataset1)
       - src/lab/__init__.py
       - src/lab/__main__.py
       - src/lab/camera.py
       - src/lab/config.py
       - src/lab/io.py
-      - src/lab/localization.py
+      - src/lab/localization
       - src/lab/papers.py
       - src/lab/params.py
       - src/lab/pipeline.py
@@ -343,8 +344,12 @@ stages:
       - localization.rgbd_camera
       - localization.camera_mount
       - localization.errors
+      - localization.detector_metrics
+      - localization.detector_group
+      - localization.detector_statistic
       - localization.pixel_noise_px
       - localization.picking_point_noise_px
+      - localization.noise_sweep
       - localization.off_plane_mm
       - localization.berry
       - localization.depth
@@ -428,3 +433,10 @@ plots:
       y_label: "mean localization error (mm)"
       y:
         reports/plots/05_localization_error/vs_off_plane_mm.csv: [plane_box_centre, plane_picking_point, rgbd_mask_median, rgbd_picking_point]
+  - localization_vs_noise:
+      title: "Localization error against the detection error (sd per axis, px of P2's camera); P2: 4.23 mm"
+      template: linear
+      x: noise_px
+      y_label: "mean localization error (mm)"
+      y:
+        reports/plots/05_localization_error/vs_noise_px.csv: [plane_box_centre, plane_picking_point, rgbd_mask_median, rgbd_picking_point]

@@ -5,6 +5,7 @@ calibration:
 localization:
   n_targets: 10
   sweep: {repeats: 1, distance_mm: [350, 650], angle_deg: [-15, 15], off_plane_mm: [0, 20]}
+  noise_sweep: {noise_px: [0, 10, 20], n_seeds: 2}
 convert:
   n_examples: 1
 synth:

@@ -245,8 +245,16 @@ localization:
     off_plane: false          # false: berries exactly on the plane (P2's hypothesis holds)
     depth_noise: true
     extrinsics: false
-  pixel_noise_px: 9.2         # box-centre detection error, sd per axis, px of the P2 camera
-  picking_point_noise_px: 9.2 # picking-point error, sd per axis, px of the P2 camera (detection stage)
+  # detection error: the detection stage's measured errors (= ${detection.metrics_dir}/03_detectron2_<backbone>_<dataset>.json),
+  # carried to P2's camera as an angle (px / focal length), as a per-axis sd of a 2-D Gaussian
+  detector_metrics: reports/metrics/03_detectron2_R50-FPN_dataset1.json
+  detector_group: pluckable   # picking.<group> of that file: all | pluckable | unpluckable | visible | occluded
+  detector_statistic: rms     # rms | mean | median of the Euclidean error (Rayleigh: rms = sd sqrt 2)
+  pixel_noise_px: null        # what-if override: box-centre error, sd per axis, px of P2's camera (null: measured)
+  picking_point_noise_px: null  # what-if override: picking-point error, likewise (null: measured)
+  noise_sweep:                # Table 2 against the detection error; P2's 4.23 mm solved from it
+    noise_px: [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30]   # sd per axis, px of P2's camera
+    n_seeds: 20               # independent sets of n_targets targets (the implied noise: mean +- std over them)
   off_plane_mm: {dist: normal, mean: 10.0, sd: 15.0}   # berry centre off the plane, + towards the camera
   berry: {radius_mm: [12.0, 18.0], stem_gap_mm: 10.0, stem_above_mm: 30.0, stem_radius_mm: 1.5, background_mm: 80.0}
   depth: {subpixel: 0.08, baseline_mm: 50.0, quant_mm: 1.0, focal_px: null}   # sigma_z = z^2 s / (f B)

@@ -1,6 +1,7 @@
 """lab.localization: the plane hypothesis and RGB-D methods in simulation."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pandas as pd
@@ -20,6 +21,29 @@ def params():
 @pytest.fixture(scope="module")
 def truth():
     return load_params("calibration")["truth"]
+
+
+def _detector_metrics(**override) -> dict:
+    """A detection metrics file as the detection stage writes it (issue 16's contract):
+    rms box-centre error 10 px (pluckable), picking point 14 px, on a 500 px focal camera."""
+    groups = {"all": (40, 12.0, 16.0), "pluckable": (20, 10.0, 14.0), "unpluckable": (20, 14.0, 18.0),
+              "visible": (40, 12.0, 16.0), "occluded": (0, None, None)}
+    picking = {}
+    for g, (n, box, pick) in groups.items():
+        picking[g] = {"n": n}
+        for stat, f in (("rms", 1.0), ("mean", 0.9), ("median", 0.8)):
+            picking[g][f"box_centre_err_px_{stat}"] = None if box is None else box * f
+            picking[g][f"pick_err_px_{stat}"] = None if pick is None else pick * f
+    data = {"backbone": "R50-FPN", "dataset": "dataset1", "picking": picking,
+            "camera": {"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}}
+    return {**data, **override}
+
+
+@pytest.fixture(scope="module")
+def detector_json(tmp_path_factory):
+    path = tmp_path_factory.mktemp("det") / "03_detectron2_R50-FPN_dataset1.json"
+    path.write_text(json.dumps(_detector_metrics()))
+    return path
 
 
 def _quiet(p, **errors):
@@ -56,26 +80,32 @@ def test_closed_form_on_axis_hand_case():
     np.testing.assert_allclose(L.plane_error_closed_form(10.0, [[0, 1, 0], [np.sqrt(3), 1, 0]], [0, -1, 0]), [10.0, 20.0])
 
 
-def test_seed_makes_stage_deterministic(params, truth):
+def test_seed_makes_stage_deterministic(params, truth, detector_json):
     p = dataclasses.replace(
-        params, n_targets=8,
+        params, n_targets=8, detector_metrics=str(detector_json),
         sweep=L.SweepConfig(repeats=1, distance_mm=[400, 600], angle_deg=[0, 10], off_plane_mm=[0, 20]),
+        noise_sweep=L.NoiseSweepConfig(noise_px=[0.0, 15.0, 30.0], n_seeds=2),
         errors=dataclasses.replace(params.errors, calibration=False, extrinsics=True))
     cams = L.build_cameras(p, camera_truth=truth)
-    a = L.stage_metrics(L.run_stage(p, cams, progress=False), p)
-    b = L.stage_metrics(L.run_stage(p, cams, progress=False), p)
+    det = L.read_detector_errors(detector_json, statistic="rms")
+    a = L.stage_metrics(L.run_stage(p, cams, detector_errors=det, progress=False), p)
+    b = L.stage_metrics(L.run_stage(p, cams, detector_errors=det, progress=False), p)
     assert a == b
+    # what issue 16 asks the metrics to hold
+    assert set(a["noise_sweep"]) == set(L.METHODS) and set(a["noise_sweep"]["plane_box_centre"]) == {"0", "15", "30"}
+    assert {"mean_px", "std_px", "n_seeds"} <= set(a["implied_pixel_noise_px"])
+    lab = a["lab_detector"]
+    assert lab["source"] == str(detector_json) and lab["table2_row"]["n"] == 2 * 8
+    # the detector's 10 px rms on a 500 px focal camera -> 10 * fx/500 px rms on P2's, sd per axis / sqrt 2
+    f2 = np.sqrt(truth["fx"] * truth["fy"])
+    assert lab["pixel_noise_px"] == pytest.approx(10.0 * f2 / 500.0 / np.sqrt(2.0))
+    assert lab["picking_point_noise_px"] == pytest.approx(14.0 * f2 / 500.0 / np.sqrt(2.0))
+    assert a["noise"]["source"]["pixel_noise_px"] == str(detector_json)
+    assert list(a["table2"]) == ["p2", "implied_noise", "lab_detector"]
+    p = L.with_noise(p, 5.0, 5.0)
     d1 = L.simulate(p, cams, seed=5)
     pd.testing.assert_frame_equal(d1, L.simulate(p, cams, seed=5))
     assert not d1.error_mm.equals(L.simulate(p, cams, seed=6).error_mm)
-
-
-def test_p2_mean_error_reproduced_on_plane(params, truth):
-    """Berries on the plane, params' pixel noise, exact calibration: mean within 1 mm of P2's 4.23."""
-    p = dataclasses.replace(params, errors=dataclasses.replace(params.errors, off_plane=False, calibration=False))
-    cams = L.build_cameras(p, camera_truth=truth)
-    tab = L.error_table(L.simulate(p, cams, seed=p.seed, n=400), tolerance_mm=p.tolerance_mm)
-    assert abs(tab.loc["plane_box_centre", "mean_mm"] - L.P2_TABLE2["mean_mm"]) < 1.0
 
 
 def test_calibration_error_uses_recovered_camera(params, truth, tmp_path):
@@ -129,7 +159,7 @@ def test_error_table_and_crossover():
 
 
 def test_sweep_shapes_and_plots(params, truth, tmp_path):
-    p = dataclasses.replace(_quiet(params, pixel_noise=True), n_targets=5)
+    p = dataclasses.replace(L.with_noise(_quiet(params), 5.0, 5.0), n_targets=5)
     cams = L.build_cameras(p, camera_truth=truth)
     sw = L.sweep(p, cams, "off_plane_mm", [0.0, 30.0], seed=0, repeats=1)
     assert len(sw) == 2 * len(L.METHODS)
@@ -141,9 +171,173 @@ def test_sweep_shapes_and_plots(params, truth, tmp_path):
         L.sweep(p, cams, "radius_mm", [1.0], seed=0, repeats=1)
     paths = L.write_plots({"sweeps": {"off_plane_mm": sw}}, tmp_path / "plots")
     assert pd.read_csv(paths[0]).shape == (2, 5)
+    # the noise sweep's curve becomes vs_noise_px.csv, one column per method
+    ns = L.noise_sweep(p, cams, noise_px=[0.0, 10.0], n_seeds=2)
+    paths = L.write_plots({"sweeps": {}, "noise_curve": L.noise_curve(ns)}, tmp_path / "plots")
+    assert [x.name for x in paths] == ["vs_noise_px.csv"]
+    assert list(pd.read_csv(paths[0]).columns) == ["noise_px", *L.METHODS]
 
 
 def test_choices_are_checked_when_the_section_loads():
     section = load_params("localization")
     with pytest.raises(ConfigError, match="localization'.*angle_axis must be"):
         load_config(L.LocalizationConfig, {**section, "angle_axis": "y"}, section="localization")
+
+
+# --------------------------------------------------------------------------- issue 16: measured inputs
+
+
+def test_default_noise_is_measured_not_hand_set(params, truth):
+    """params.yaml sets no pixel noise: it comes from the detection metrics; simulate refuses
+    to run with the noise unresolved rather than silently use zero."""
+    assert params.pixel_noise_px is None and params.picking_point_noise_px is None
+    assert params.errors.pixel_noise
+    cams = L.build_cameras(params, camera_truth=truth, camera_json=params.camera_json)
+    with pytest.raises(ValueError, match="resolve them first"):
+        L.simulate(params, cams, seed=0, n=2)
+
+
+def test_inverse_solve_recovers_a_known_noise_from_a_synthetic_curve():
+    x = np.arange(0.0, 31.0, 2.0)
+    # the shape the stage's curves have: a noise-free floor, then linear in the noise
+    curve = np.sqrt(0.25**2 + (0.46 * x) ** 2)
+    for known in (3.3, 9.2, 17.75, 29.0):
+        target = float(np.sqrt(0.25**2 + (0.46 * known) ** 2))
+        assert L.solve_noise(x, curve, target=target) == pytest.approx(known, abs=0.02)
+    assert L.solve_noise(x, 0.5 * x + 1.0, target=6.0) == pytest.approx(10.0)  # linear: exact
+    assert L.solve_noise(x, curve, target=0.1) is None       # below the noise-free error
+    assert L.solve_noise(x, curve, target=100.0) is None     # beyond the largest level
+    with pytest.raises(ValueError, match="increasing"):
+        L.solve_noise([0.0, 0.0, 1.0], [1.0, 2.0, 3.0], target=1.5)
+
+
+def test_implied_noise_is_mean_and_std_over_seed_sets():
+    x = np.arange(0.0, 31.0, 5.0)
+    known = [8.0, 9.0, 11.0]
+    rows = [{"seed_set": k, "noise_px": v, "method": "plane_box_centre", "mean_mm": 1.0 + 3.23 * v / n}
+            for k, n in enumerate(known) for v in x]
+    imp = L.implied_noise(pd.DataFrame(rows), method="plane_box_centre", target_mm=4.23)
+    np.testing.assert_allclose(imp["per_seed"], known)
+    assert imp["mean_px"] == pytest.approx(np.mean(known))
+    assert imp["std_px"] == pytest.approx(np.std(known, ddof=1))
+    assert imp["rms_px_mean"] == pytest.approx(np.mean(known) * np.sqrt(2.0))
+    assert (imp["n_seeds"], imp["n_bracketed"]) == (3, 3)
+
+
+def test_inverse_solve_recovers_the_noise_of_a_simulated_run(params, truth):
+    """End to end: the mean error simulated at 7 px, solved back from the noise sweep of
+    the same target sets, gives 7 px again."""
+    p = dataclasses.replace(params, n_targets=15, errors=dataclasses.replace(params.errors, calibration=False))
+    cams = L.build_cameras(p, camera_truth=truth)
+    sw = L.noise_sweep(p, cams, noise_px=[0.0, 4.0, 8.0, 12.0], n_seeds=2)
+    target = L.pooled_table(p, cams, pixel_noise_px=7.0, picking_point_noise_px=7.0, n_seeds=2).loc["plane_box_centre", "mean_mm"]
+    per_set = L.pooled_table(p, cams, pixel_noise_px=7.0, picking_point_noise_px=7.0, n_seeds=1).loc["plane_box_centre", "mean_mm"]
+    first = sw[(sw.seed_set == 0) & (sw.method == "plane_box_centre")]
+    assert L.solve_noise(first.noise_px, first.mean_mm, target=per_set) == pytest.approx(7.0, abs=0.3)
+    a = L.noise_curve(sw).query("method == 'plane_box_centre'")
+    assert L.solve_noise(a.noise_px, a.mean_mm, target=target) == pytest.approx(7.0, abs=0.3)
+    assert np.all(np.diff(a.mean_mm) > 0)  # more detection error, more localization error
+
+
+def test_pixel_error_conversion_between_cameras_preserves_the_angle():
+    f_d435i, f_p2 = 612.41, 1385.42
+    for e in (1.0, 14.5, 30.0):
+        e2 = L.convert_pixel_error(e, from_focal_px=f_d435i, to_focal_px=f_p2)
+        assert L.pixel_error_to_angle(e2, focal_px=f_p2) == pytest.approx(L.pixel_error_to_angle(e, focal_px=f_d435i))
+        assert L.convert_pixel_error(e2, from_focal_px=f_p2, to_focal_px=f_d435i) == pytest.approx(e)
+    assert L.convert_pixel_error(14.5, from_focal_px=f_d435i, to_focal_px=f_p2) == pytest.approx(14.5 * 2.2622, rel=1e-4)
+    # the same angle seen through both cameras' projection: a ray 10 px off-axis on one camera
+    a = C.CameraModel.from_params({"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480})
+    b = C.CameraModel.from_params({"fx": 1500.0, "fy": 1500.0, "cx": 960.0, "cy": 540.0, "width": 1920, "height": 1080})
+    ray = C.pixel_to_ray(a, [[330.0, 240.0]])
+    uv = C.project(b, ray)
+    assert uv[0, 0] - b.cx == pytest.approx(L.convert_pixel_error(10.0, from_focal_px=500.0, to_focal_px=1500.0))
+    assert L.focal_length_px({"fx": 400.0, "fy": 900.0}) == pytest.approx(600.0)
+
+
+def test_per_axis_sd_inverts_the_rayleigh_statistics():
+    rng = np.random.default_rng(0)
+    r = np.linalg.norm(rng.normal(scale=3.0, size=(200_000, 2)), axis=1)
+    measured = {"rms": np.sqrt(np.mean(r**2)), "mean": r.mean(), "median": np.median(r)}
+    for stat, value in measured.items():
+        assert L.per_axis_sd(value, statistic=stat) == pytest.approx(3.0, rel=0.01)
+    with pytest.raises(ValueError, match="statistic"):
+        L.per_axis_sd(1.0, statistic="p90")
+
+
+def test_detector_errors_are_read_and_checked(detector_json, tmp_path):
+    det = L.read_detector_errors(detector_json, statistic="rms")
+    assert det["camera"]["fx"] == 500.0 and det["picking"]["occluded"] == {"n": 0, "box_centre": None, "picking_point": None}
+    ang = L.detector_angles(det, to_focal_px=1000.0, statistic="rms")
+    assert ang.loc["pluckable", "box_centre_mrad"] == pytest.approx(20.0)          # 10 px / 500 px
+    assert ang.loc["pluckable", "box_centre_px_target"] == pytest.approx(20.0)     # the same angle at f = 1000
+    assert ang.loc["unpluckable", "picking_point_sd_px_target"] == pytest.approx(36.0 / np.sqrt(2.0))
+    assert L.detector_noise_px(det, group="pluckable", to_focal_px=1000.0, statistic="rms") == pytest.approx(
+        {"pixel_noise_px": 20.0 / np.sqrt(2.0), "picking_point_noise_px": 28.0 / np.sqrt(2.0)})
+    with pytest.raises(ValueError, match="occluded has n = 0"):
+        L.detector_noise_px(det, group="occluded", to_focal_px=1000.0, statistic="rms")
+
+    def bad(name, data):
+        path = tmp_path / name
+        path.write_text(json.dumps(data))
+        return path
+
+    today = _detector_metrics()
+    del today["camera"]
+    with pytest.raises(ValueError, match=r"no_camera.json: no 'camera' block"):
+        L.read_detector_errors(bad("no_camera.json", today), statistic="rms")
+    old = _detector_metrics()
+    for g in old["picking"].values():
+        del g["box_centre_err_px_rms"]
+    with pytest.raises(ValueError, match=r"old.json: picking.all.box_centre_err_px_rms is missing"):
+        L.read_detector_errors(bad("old.json", old), statistic="rms")
+    null = _detector_metrics()
+    null["picking"]["pluckable"]["pick_err_px_rms"] = None
+    with pytest.raises(ValueError, match=r"null.json: picking.pluckable.pick_err_px_rms is null although n = 20"):
+        L.read_detector_errors(bad("null.json", null), statistic="rms")
+    with pytest.raises(ValueError, match="camera lacks"):
+        L.read_detector_errors(bad("cam.json", _detector_metrics(camera={"fx": 500.0})), statistic="rms")
+    with pytest.raises(ValueError, match="missing.json: detection metrics not found"):
+        L.read_detector_errors(tmp_path / "missing.json", statistic="rms")
+
+
+def test_override_replaces_the_measured_noise(params, detector_json):
+    det = L.read_detector_errors(detector_json, statistic="rms")
+    got = L.resolve_noise(params, det, focal_px=1000.0)
+    assert got["used"] == got["measured"] == pytest.approx({"pixel_noise_px": 20.0 / np.sqrt(2), "picking_point_noise_px": 28.0 / np.sqrt(2)})
+    assert set(got["source"].values()) == {str(detector_json)}
+    what_if = L.resolve_noise(dataclasses.replace(params, pixel_noise_px=3.0), det, focal_px=1000.0)
+    assert what_if["used"]["pixel_noise_px"] == 3.0 and what_if["source"]["pixel_noise_px"] == "params override"
+    assert what_if["used"]["picking_point_noise_px"] == got["measured"]["picking_point_noise_px"]
+
+
+def test_noise_keys_are_checked_when_the_section_loads():
+    section = load_params("localization")
+    with pytest.raises(ConfigError, match="detector_group must be"):
+        load_config(L.LocalizationConfig, {**section, "detector_group": "ripe"}, section="localization")
+    with pytest.raises(ConfigError, match="pixel_noise_px must be >= 0"):
+        load_config(L.LocalizationConfig, {**section, "pixel_noise_px": -1.0}, section="localization")
+    with pytest.raises(ConfigError, match="noise_px must be"):
+        load_config(L.LocalizationConfig, {**section, "noise_sweep": {"noise_px": [10, 0], "n_seeds": 3}}, section="localization")
+
+
+@pytest.mark.filterwarnings("ignore:_NoneStep.value will soon raise:DeprecationWarning")  # pygtrie, under DVC
+def test_the_stage_reruns_when_the_detection_metrics_change():
+    """The detector's metrics file is a declared dependency of the localization stage and an
+    out of the detection stage that writes it, so DVC orders the two and reruns localization
+    when the detector changes."""
+    import yaml
+    from dvc.repo import Repo
+
+    from lab.config import project_root
+
+    root = project_root()
+    index = Repo(str(root), config={"core": {"no_scm": True}}).index   # reads dvc.yaml, needs no git
+    stages = {s.addressing: s for s in index.stages}
+    loc = stages["localization"]
+    path = load_params("localization")["detector_metrics"]
+    assert path in {d.def_path for d in loc.deps}
+    writers = [name for name, s in stages.items() if path in {o.def_path for o in s.outs}]
+    assert writers == ["detection@R50-FPN-dataset1"]
+    assert index.graph.has_edge(loc, stages[writers[0]])
+    assert "localization.detector_metrics" in yaml.safe_load((root / "dvc.yaml").read_text())["stages"]["localization"]["params"]

@@ -1,47 +1,18 @@
-"""Localization error of a picking target: P2's vertical-plane hypothesis against RGB-D.
+"""The simulated scene of P2's experiment and the four methods that locate each target.
 
-A simulation of P2's experiment. A camera faces a vertical cultivation plane at a working
-distance (perpendicular, camera centre to plane) of 350-650 mm, turned by a camera angle
-of -15..15 deg about the vertical (``angle_axis: z``) or horizontal (``x``) axis. Each
-target is a berry (a sphere) hanging from a vertical peduncle (a thin cylinder); its
-centre lies on the plane or off it by a deviation (positive = towards the camera). The
-same scene is seen by P2's RGB camera (the calibration stage's ``camera.json`` against its
-truth K) and by a D435i RGB-D camera at the same pose. Four methods estimate a 3-D target
-in the robot-base frame:
-
-``plane_box_centre``
-    (a) P2: the detected box centre's ray meets the plane -> the berry centre.
-``plane_picking_point``
-    (b) the detected picking point's ray meets the plane -> the picking point.
-``rgbd_mask_median``
-    (c) median D435i depth over the berry mask, corrected from the visible surface to
-    the centre with the berry radius measured from the mask, at the box centre -> the
-    berry centre.
-``rgbd_picking_point``
-    (d) nearest D435i depth in a small window around the picking point, back-projected
-    at the picking point -> the picking point.
-
-Error sources, each switchable in params (``errors``): pixel noise of the detected
-points, calibration error (recovered K and distortion used for a scene rendered with the
-true ones), berries off the plane, the D435i depth noise (``sigma_z = z^2 s / (f B)``,
-then 1 mm quantisation) and a hand-eye (extrinsics) error. Table 4's arm run adds an
-isotropic robot positioning error on top of each vision error.
-
-Frames: robot base x right along the plane, y forward (towards the plane), z up;
-camera frame as OpenCV. Public results are in millimetres.
+See :mod:`lab.localization` for the set-up; public results are in millimetres.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Optional
 
 import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from .camera import (
+from ..camera import (
     CameraModel,
     RigidTransform,
     backproject_depth,
@@ -52,103 +23,9 @@ from .camera import (
     rotation_matrix,
     stereo_depth_sd,
 )
-from .papers import P2_TABLE2_LOCALIZATION_MM, P2_TABLE4_ROBOT_MM
-from .params import MISSING
+from .config import METHODS, LocalizationConfig
 
-__all__ = ["LocalizationConfig", "METHODS", "P2_TABLE2", "P2_TABLE4", "Cameras", "build_cameras",
-    "camera_pose", "plane_error_closed_form", "simulate", "error_table", "sweep", "sweep_wide", "crossover",
-    "SWEEP_VARIABLES", "run_stage", "stage_metrics", "write_plots"]
-
-METHODS = ("plane_box_centre", "plane_picking_point", "rgbd_mask_median", "rgbd_picking_point")
-#: P2's Table 2 (vision only) and Table 4 (the arm at the target), :mod:`lab.papers`, in this stage's names
-P2_TABLE2 = {"mean_mm": P2_TABLE2_LOCALIZATION_MM["mean"], "std_mm": P2_TABLE2_LOCALIZATION_MM["std"],
-             "max_mm": P2_TABLE2_LOCALIZATION_MM["max"], "min_mm": P2_TABLE2_LOCALIZATION_MM["min"],
-             "n": P2_TABLE2_LOCALIZATION_MM["n_points"]}
-_SUCCESS, _TRIALS = P2_TABLE4_ROBOT_MM["successful_trials"]
-P2_TABLE4 = {"mean_mm": P2_TABLE4_ROBOT_MM["mean_positioning_error"], "max_mm": P2_TABLE4_ROBOT_MM["max_deviation"],
-             "n_success": _SUCCESS, "n": _TRIALS, "success_rate": _SUCCESS / _TRIALS}
-
-
-@dataclass
-class ErrorSources:
-    """params.yaml ``localization.errors``: each error source on or off."""
-
-    pixel_noise: bool = MISSING
-    calibration: bool = MISSING
-    off_plane: bool = MISSING
-    depth_noise: bool = MISSING
-    extrinsics: bool = MISSING
-
-
-@dataclass
-class MountConfig:
-    """The camera centre in the robot base (mm) and an extra rotation (deg, x then y then z)."""
-
-    translation_mm: list[float] = MISSING
-    rotation_deg: list[float] = MISSING
-
-
-@dataclass
-class BerryConfig:
-    radius_mm: list[float] = MISSING
-    stem_gap_mm: float = MISSING
-    stem_above_mm: float = MISSING
-    stem_radius_mm: float = MISSING
-    background_mm: float = MISSING
-
-
-@dataclass
-class DepthConfig:
-    """The D435i reading: ``sigma_z = z^2 s / (f B)`` then quantisation; focal_px None = the colour fx."""
-
-    subpixel: float = MISSING
-    baseline_mm: float = MISSING
-    quant_mm: float = MISSING
-    focal_px: Optional[float] = MISSING
-
-
-@dataclass
-class SweepConfig:
-    repeats: int = MISSING
-    distance_mm: list[float] = MISSING
-    angle_deg: list[float] = MISSING
-    off_plane_mm: list[float] = MISSING
-
-
-@dataclass
-class LocalizationConfig:
-    """params.yaml ``localization``: the schema of the localization stage (values there)."""
-
-    seed: int = MISSING
-    camera_json: str = MISSING
-    camera_truth: Optional[dict[str, float]] = MISSING
-    metrics: str = MISSING
-    plots_dir: str = MISSING
-    n_targets: int = MISSING
-    distance_mm: list[float] = MISSING
-    angle_deg: list[float] = MISSING
-    angle_axis: str = MISSING
-    margin: float = MISSING
-    plane_camera: str = MISSING
-    rgbd_camera: dict[str, float] = MISSING
-    camera_mount: MountConfig = MISSING
-    errors: ErrorSources = MISSING
-    pixel_noise_px: float = MISSING
-    picking_point_noise_px: float = MISSING
-    off_plane_mm: dict[str, Any] = MISSING
-    berry: BerryConfig = MISSING
-    depth: DepthConfig = MISSING
-    picking_depth_window_px: int = MISSING
-    extrinsic_noise: dict[str, float] = MISSING    # hand-eye error sd: translation_mm, rotation_deg
-    robot_noise_mm: float = MISSING
-    tolerance_mm: float = MISSING
-    sweep: SweepConfig = MISSING
-
-    def __post_init__(self):
-        if self.plane_camera not in ("p2", "d435i"):
-            raise ValueError(f"plane_camera must be 'p2' or 'd435i', got {self.plane_camera!r}")
-        if self.angle_axis not in ("x", "z"):
-            raise ValueError(f"angle_axis must be 'z' (turned about the vertical) or 'x' (tilted), got {self.angle_axis!r}")
+__all__ = ["Cameras", "build_cameras", "camera_pose", "plane_error_closed_form", "simulate"]
 
 #: median of sqrt(1 - rho^2) over a disc: the visible surface of a sphere of radius r
 #: lies, at the median mask pixel, sqrt(1/2) r in front of its centre.
@@ -343,6 +220,9 @@ def simulate(
     ext_r = rng.normal(size=(n, 3)) * ext["rotation_deg"]
 
     f_ref = cameras.plane_truth.fx
+    if err.pixel_noise and (p.pixel_noise_px is None or p.picking_point_noise_px is None):
+        raise ValueError("pixel_noise_px / picking_point_noise_px are null: resolve them first "
+                         "(lab.localization.resolve_noise, with_noise) or switch errors.pixel_noise off")
     px_box = p.pixel_noise_px if err.pixel_noise else 0.0
     px_pick = p.picking_point_noise_px if err.pixel_noise else 0.0
     cam_y = float(p.camera_mount.translation_mm[1]) / 1000.0
@@ -430,157 +310,3 @@ def simulate(
                 }
             )
     return pd.DataFrame(rows)
-
-
-# --------------------------------------------------------------------------- summaries
-
-
-def error_table(df: pd.DataFrame, *, tolerance_mm: float) -> pd.DataFrame:
-    """Table 2 (+ Table 4) per method: mean / std / max / min of the Euclidean error (mm),
-    success within ``tolerance_mm`` for the vision error and for the arm error.
-
-    std is the sample standard deviation (ddof=1).
-    """
-    out = {}
-    for meth, g in df.groupby("method", sort=False):
-        e, a = g["error_mm"].to_numpy(), g["arm_error_mm"].to_numpy()
-        ok = np.isfinite(e)
-        out[meth] = {
-            "mean_mm": float(np.mean(e[ok])),
-            "std_mm": float(np.std(e[ok], ddof=1)) if ok.sum() > 1 else 0.0,
-            "max_mm": float(np.max(e[ok])),
-            "min_mm": float(np.min(e[ok])),
-            "median_mm": float(np.median(e[ok])),
-            "n": int(len(e)),
-            "n_success": int(np.sum(e <= tolerance_mm)),
-            "success_rate": float(np.mean(e <= tolerance_mm)),
-            "arm_mean_mm": float(np.mean(a[ok])),
-            "arm_max_mm": float(np.max(a[ok])),
-            "arm_n_success": int(np.sum(a <= tolerance_mm)),
-            "arm_success_rate": float(np.mean(a <= tolerance_mm)),
-        }
-    return pd.DataFrame(out).T.loc[[m for m in METHODS if m in out]]
-
-
-def sweep(
-    params: LocalizationConfig, cameras: Cameras, variable: str, values, *, seed: int, repeats: int, progress: bool = False
-) -> pd.DataFrame:
-    """Error against one variable (``distance_mm``, ``angle_deg`` or ``off_plane_mm``),
-    the others drawn from their params ranges; ``repeats`` x ``n_targets`` targets per value.
-
-    Returns one row per (value, method): variable, value, method, mean_mm, std_mm,
-    max_mm, min_mm, success_rate.
-    """
-    if variable not in ("distance_mm", "angle_deg", "off_plane_mm"):
-        raise ValueError(f"cannot sweep {variable!r} (distance_mm, angle_deg or off_plane_mm)")
-    code = {"distance_mm": 1, "angle_deg": 2, "off_plane_mm": 3}[variable]
-    rows = []
-    values = list(values)
-    it = tqdm(list(enumerate(values)), desc=f"sweep {variable}", leave=False) if progress else enumerate(values)
-    for k, v in it:
-        n = int(params.n_targets) * int(repeats)
-        df = simulate(params, cameras, seed=[int(seed), code, k], n=n, **{variable: float(v)})
-        tab = error_table(df, tolerance_mm=params.tolerance_mm)
-        for meth, r in tab.iterrows():
-            rows.append({"variable": variable, "value": float(v), "method": meth, **{c: float(r[c]) for c in ("mean_mm", "std_mm", "max_mm", "min_mm", "success_rate")}})
-    return pd.DataFrame(rows)
-
-
-def sweep_wide(sw: pd.DataFrame, *, stat: str = "mean_mm") -> pd.DataFrame:
-    """One column per method (the shape ``dvc plots`` draws as one curve per column)."""
-    var = sw["variable"].iloc[0]
-    wide = sw.pivot(index="value", columns="method", values=stat)[[m for m in METHODS if m in set(sw["method"])]]
-    wide.columns.name = None
-    return wide.reset_index().rename(columns={"value": var})
-
-
-def crossover(sw: pd.DataFrame, *, worse: str, better: str) -> float | None:
-    """First swept value where ``better`` has a lower mean error than ``worse``, linearly
-    interpolated between sweep points; None if it never does (0th value if from the start)."""
-    a = sw[sw.method == worse].sort_values("value")
-    b = sw[sw.method == better].sort_values("value")
-    x = a["value"].to_numpy()
-    d = a["mean_mm"].to_numpy() - b["mean_mm"].to_numpy()  # > 0: better wins
-    if d[0] > 0:
-        return float(x[0])
-    for j in range(1, len(x)):
-        if d[j] > 0:
-            return float(x[j - 1] + (x[j] - x[j - 1]) * (-d[j - 1]) / (d[j] - d[j - 1]))
-    return None
-
-
-# --------------------------------------------------------------------------- the stage
-
-SWEEP_VARIABLES = ("distance_mm", "angle_deg", "off_plane_mm")
-
-
-def run_stage(params: LocalizationConfig, cameras: Cameras, *, progress: bool = True) -> dict:
-    """Everything the stage reports, seeded by ``params['seed']``.
-
-    Returns {"targets": per-target rows of the P2 scenario (``errors`` as in params),
-    "targets_off_plane": the same targets' setting with berries off the plane
-    (``off_plane_mm`` distribution), "table": error_table of the first,
-    "table_off_plane": of the second, "sweeps": {variable: sweep frame}}.
-    """
-    seed = int(params.seed)
-    tol = params.tolerance_mm
-    p_off = dataclasses.replace(params, errors=dataclasses.replace(params.errors, off_plane=True))
-    out = {"targets": simulate(params, cameras, seed=[seed, 0, 0])}
-    out["targets_off_plane"] = simulate(p_off, cameras, seed=[seed, 0, 1])
-    out["table"] = error_table(out["targets"], tolerance_mm=tol)
-    out["table_off_plane"] = error_table(out["targets_off_plane"], tolerance_mm=tol)
-    sw = params.sweep
-    out["sweeps"] = {
-        v: sweep(params, cameras, v, getattr(sw, v), seed=seed, repeats=sw.repeats, progress=progress)
-        for v in SWEEP_VARIABLES
-    }
-    return out
-
-
-def stage_metrics(results: dict, params: LocalizationConfig) -> dict:
-    """Plain-number metrics: every Table 2 / Table 4 figure per method and scenario, P2's
-    numbers, the off-plane deviation where RGB-D (c) starts to beat the plane hypothesis (a)."""
-    off = results["sweeps"]["off_plane_mm"]
-    pos = off[off.value >= 0]
-    metrics = {
-        "p2_table2": P2_TABLE2,
-        "p2_table4": P2_TABLE4,
-        "on_plane": results["table"].to_dict(orient="index"),
-        "off_plane": results["table_off_plane"].to_dict(orient="index"),
-        "noise": {
-            "pixel_noise_px": params.pixel_noise_px if params.errors.pixel_noise else 0.0,
-            "picking_point_noise_px": params.picking_point_noise_px if params.errors.pixel_noise else 0.0,
-            "errors": dataclasses.asdict(params.errors),
-            "tolerance_mm": params.tolerance_mm,
-        },
-        "crossover_off_plane_mm": {
-            "rgbd_mask_median_beats_plane_box_centre": crossover(pos, worse="plane_box_centre", better="rgbd_mask_median"),
-            "rgbd_picking_point_beats_plane_picking_point": crossover(
-                pos, worse="plane_picking_point", better="rgbd_picking_point"
-            ),
-        },
-        "sweeps": {
-            v: {m: dict(zip(g["value"].tolist(), g["mean_mm"].tolist())) for m, g in sw.groupby("method", sort=False)}
-            for v, sw in results["sweeps"].items()
-        },
-    }
-    metrics["on_plane_vs_p2"] = {
-        "plane_box_centre_mean_minus_p2_mm": metrics["on_plane"]["plane_box_centre"]["mean_mm"] - P2_TABLE2["mean_mm"]
-    }
-    return metrics
-
-
-def write_plots(results: dict, plots_dir) -> list:
-    """One CSV per sweep, ``<plots_dir>/vs_<variable>.csv``: the variable, then one
-    mean-error column (mm) per method. Returns the paths."""
-    from pathlib import Path
-
-    from .io import atomic_path
-
-    paths = []
-    for v, sw in results["sweeps"].items():
-        path = Path(plots_dir) / f"vs_{v}.csv"
-        with atomic_path(path) as tmp:
-            sweep_wide(sw).to_csv(tmp, index=False, float_format="%.4f")
-        paths.append(path)
-    return paths
