@@ -190,7 +190,10 @@ def simulate(
     """Simulate ``n`` targets (default ``params['n_targets']``) and locate each with every method.
 
     distance_mm / angle_deg / off_plane_mm : a fixed number overrides the params range
-    (``off_plane_mm`` given also forces the off-plane source on). Returns one row per
+    (``off_plane_mm`` given also forces the off-plane source on). The pixel noise,
+    ``pixel_noise_px`` (box centre) and ``picking_point_noise_px``, is an sd per axis in px
+    of ``plane_truth`` (the D435i gets the same angle); it must be resolved (not None) when
+    ``errors.pixel_noise`` is on. Returns one row per
     target and method: target, method, distance_mm, angle_deg, off_plane_mm, radius_mm,
     true_x/y/z, est_x/y/z (base frame, mm), error_mm (vision), arm_error_mm (vision +
     robot positioning, Table 4), info (the RGB-D surface read: berry / peduncle / backdrop).
