@@ -128,7 +128,7 @@ stages:
       - notebooks/02_dataset_conversion.ipynb
       - ${convert.dataset1_root}
       - ${convert.dataset2_root}
-      - ${convert.sdi_annotations}
+      - ${convert.sdi_root}
       - src/lab/__init__.py
       - src/lab/__main__.py
       - src/lab/camera.py
@@ -148,8 +148,8 @@ stages:
       - convert.dataset1_root
       - convert.dataset2_root
       - convert.dataset2_images
-      - convert.sdi_annotations
-      - convert.sdi_images
+      - convert.sdi_root
+      - convert.label_min_iou
       - convert.out_dir
       - convert.metrics
       - convert.splits
@@ -366,6 +366,60 @@ stages:
       - ${localization.metrics}:
           cache: false
 
+  sim_to_real:
+    # every Dataset-2 model on the real StrawDI pictures of convert.sdi_root; without real
+    # pictures (the default root holds only test.zip) it writes a "skipped" report and metrics
+    cmd: python -m lab run-notebook notebooks/06_sim_to_real.ipynb reports/06_sim_to_real.html --section sim2real
+    deps:
+      - notebooks/06_sim_to_real.ipynb
+      - ${sim2real.coco_root}/${sim2real.real_dataset}
+      - ${detection.models_dir}/R50-FPN_${sim2real.renders_dataset}
+      - ${detection.models_dir}/X101_${sim2real.renders_dataset}
+      - ${detection.models_dir}/X101-FPN_${sim2real.renders_dataset}
+      - ${detection.metrics_dir}/03_detectron2_R50-FPN_${sim2real.renders_dataset}.json
+      - ${detection.metrics_dir}/03_detectron2_X101_${sim2real.renders_dataset}.json
+      - ${detection.metrics_dir}/03_detectron2_X101-FPN_${sim2real.renders_dataset}.json
+      - src/lab/__init__.py
+      - src/lab/__main__.py
+      - src/lab/camera.py
+      - src/lab/config.py
+      - src/lab/datasets
+      - src/lab/detection
+      - src/lab/draw.py
+      - src/lab/geometry.py
+      - src/lab/io.py
+      - src/lab/masks.py
+      - src/lab/papers.py
+      - src/lab/params.py
+      - src/lab/picking.py
+      - src/lab/pipeline.py
+      - src/lab/report.py
+      - src/lab/schema.py
+      - src/lab/templates
+    params:
+      - sim2real.coco_root
+      - sim2real.real_dataset
+      - sim2real.renders_dataset
+      - sim2real.backbones
+      - sim2real.splits
+      - sim2real.max_images
+      - sim2real.n_examples
+      - sim2real.results_dir
+      - sim2real.metrics
+      - detection.models_dir
+      - detection.metrics_dir
+      - detection.score_thresh
+      - detection.match_iou
+      - detection.iou_thrs
+      - detection.kpt_sigmas_avg
+      - detection.picking
+    outs:
+      - ${sim2real.results_dir}
+      - reports/06_sim_to_real.html
+    metrics:
+      - ${sim2real.metrics}:
+          cache: false
+
   report:
     cmd: python -m lab index --reports reports --out reports/index.html
     deps:
@@ -387,6 +441,8 @@ stages:
       - ${weight.metrics}
       - reports/05_localization_error.html
       - ${localization.metrics}
+      - reports/06_sim_to_real.html
+      - ${sim2real.metrics}
     outs:
       - reports/index.html:
           cache: false

@@ -108,8 +108,11 @@ convert:
   dataset1_root: *dataset1        # P1 Dataset-1 layout (<stem>_rgb.png, <stem>.json, ...); real: the Dyson folder
   dataset2_root: *dataset2        # StrawDI layout: json/ (+ img/), or a StrawDI_Db1 root with <split>/{img,label,json}
   dataset2_images: null                         # null: the images lie under dataset2_root
-  sdi_annotations: *sdi_test   # the real imanlab key-point JSONs (.zip or folder)
-  sdi_images: data/raw/strawdi                  # local StrawDI_Db1 root for those pictures (absent: images_available false)
+  # the real StrawDI_Db1 root: per split <split>/img/N.png, <split>/label/N.png and the imanlab
+  # JSONs as <split>/json/ or <split>.zip; a split without img/ is read as annotations only.
+  # The default holds only the published test.zip (no pictures): set your StrawDI_Db1 root here
+  sdi_root: data/raw/sdi_keypoints
+  label_min_iou: 0.3                            # label level k+1 vs annotation k's JSON polygon (mean 0.90)
   out_dir: &coco data/coco
   metrics: reports/metrics/02_dataset_conversion.json
   splits: {train: 0.8, val: 0.1, test: 0.1}     # seeded by picture where no split folders exist
@@ -182,6 +185,19 @@ detection:
         SOLVER.WARMUP_ITERS: 200
         DATALOADER.NUM_WORKERS: 4
       backbone_opts: {}        # no per-backbone changes
+
+sim2real:
+  # every Dataset-2 model (trained on the renders) scored on the real StrawDI pictures of
+  # convert.sdi_root; skipped (with a note on how to turn it on) while that root has no pictures
+  coco_root: *coco
+  real_dataset: sdi                # the conversion's real data set (every split of convert.sdi_root)
+  renders_dataset: dataset2        # the models' training data: <detection.models_dir>/<backbone>_dataset2
+  backbones: [R50-FPN, X101, X101-FPN]
+  splits: [val, test]              # first with pictures wins: the renders are laid out from test
+  max_images: 0                    # 0 = the whole real split
+  n_examples: 2                    # real pictures drawn with the predictions of each model
+  results_dir: data/sim2real       # each model's COCO results on the real split (skipped.json when skipped)
+  metrics: reports/metrics/06_sim_to_real.json
 
 weight:
   seed: 2022

@@ -8,12 +8,13 @@ edge, bottom on the lower edge, grasps on the sides.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-__all__ = ["berry", "make_dyson", "make_dataset2", "make_strawdi"]
+__all__ = ["berry", "make_dyson", "make_dataset2", "make_strawdi", "REAL_BERRIES", "make_strawdi_root"]
 
 AUTHORS = "/data/picking_point/StrawDI_Db1"
 
@@ -92,3 +93,56 @@ def make_strawdi(images: str | Path, annotations: str | Path, *, per_split: dict
             (annotations / split / "json").mkdir(parents=True, exist_ok=True)
             (annotations / split / "json" / f"{k}.json").write_text(json.dumps(rec))
     return images, annotations
+
+
+#: the berries of every :func:`make_strawdi_root` picture, as their label masks draw them:
+#: (x, y, s) of an s x s square at level k + 1; berry 0 has a 4 x 4 hole, berry 1 touches the
+#: left edge (its JSON box starts at -1), berry 2 is small (64 px)
+REAL_BERRIES = [(14, 12, 18), (0, 30, 12), (50, 40, 8)]
+REAL_HOLE = (slice(18, 22), slice(20, 24))
+
+
+def _real_annotation(x: int, y: int, s: int, cat: int) -> dict:
+    """A berry as the imanlab JSONs have it: polygon 1 px up-left of the label mask, box from
+    the picking point (its top edge) to the berry, 1 px up-left too."""
+    ann = berry(x, y, s, cat=cat)
+    ann["segmentation"] = [[v - 1 for v in ann["segmentation"][0]]]
+    ann["bbox"] = [x - 1, y - 5, x + s - 1, y + s - 1]
+    return ann
+
+
+def make_strawdi_root(root: str | Path, *, per_split: dict | None = None, zipped: tuple = ("test",),
+                      pictures: bool = True, w: int = 80, h: int = 60) -> Path:
+    """A real StrawDI_Db1 root as the issue describes it: ``<split>/img/N.png``, ``<split>/label/N.png``
+    (level k + 1 = annotation k, :data:`REAL_BERRIES`, one with a hole) and the imanlab JSONs, as
+    ``<split>.zip`` (members ``<split>/json/N.json``, plus ``__MACOSX`` junk) for the splits in
+    ``zipped``, else ``<split>/json/N.json``; ``file_name`` the authors' absolute path."""
+    root = Path(root)
+    per_split = per_split or {"val": 2, "test": 1}
+    k = 0
+    for split, n in per_split.items():
+        members = {}
+        for _ in range(n):
+            k += 1
+            if pictures:
+                _image(root / split / "img" / f"{k}.png", w, h, k)
+                mask = np.zeros((h, w), np.uint8)
+                for level, (x, y, s) in enumerate(REAL_BERRIES, start=1):
+                    mask[y:y + s, x:x + s] = level
+                mask[REAL_HOLE] = 0
+                (root / split / "label").mkdir(parents=True, exist_ok=True)
+                assert cv2.imwrite(str(root / split / "label" / f"{k}.png"), mask)
+            rec = {"file_name": f"{AUTHORS}/{split}/img/{k}.png", "image_id": k, "height": h, "width": w,
+                   "annotations": [_real_annotation(x, y, s, cat=i % 2) for i, (x, y, s) in enumerate(REAL_BERRIES)]}
+            members[f"{split}/json/{k}.json"] = json.dumps(rec)
+        if split in zipped:
+            root.mkdir(parents=True, exist_ok=True)
+            with zipfile.ZipFile(root / f"{split}.zip", "w") as zf:
+                for name, text in members.items():
+                    zf.writestr(name, text)
+                zf.writestr(f"__MACOSX/{split}/json/._1.json", b"\0\0junk")
+        else:
+            for name, text in members.items():
+                (root / name).parent.mkdir(parents=True, exist_ok=True)
+                (root / name).write_text(text)
+    return root

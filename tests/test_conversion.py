@@ -223,26 +223,39 @@ def test_convert_sources(tmp_path):
     d2 = make_dataset2(tmp_path / "d2", n=2)
     sources = {"dataset1": {"format": "dyson", "root": str(d1)},
                "dataset2": {"format": "sdi", "root": str(d2), "images": None},
-               "sdi_test": {"format": "sdi", "root": str(SDI_ZIP), "images": str(tmp_path / "absent")}}
+               "sdi": {"format": "sdi-root", "root": str(SDI_ZIP.parent)}}
     res = cv.convert_sources(sources, out_dir=tmp_path / "coco", fractions=FRACTIONS, seed=0, root=tmp_path,
-                             margin=1.0, skip_bad=False)
+                             margin=1.0, skip_bad=False, label_min_iou=0.3)
     assert [res[n]["meta"]["total"]["images"] for n in sources] == [2, 6, 200]
-    assert res["sdi_test"]["meta"]["images_available"] is False and res["dataset2"]["meta"]["images_available"]
-    assert res["sdi_test"]["meta"]["splits"]["test"]["berries"] == 1132 and res["sdi_test"]["meta"]["junk_skipped"]
+    assert res["sdi"]["meta"]["images_available"] is False and res["dataset2"]["meta"]["images_available"]
+    assert res["sdi"]["meta"]["missing_images"] == 200  # no pictures here: a counted warning
+    assert res["sdi"]["meta"]["splits"]["test"]["berries"] == 1132 and res["sdi"]["meta"]["junk_skipped"]
     assert all(r["seconds"] > 0 for r in res.values())
     m = cv.stage_metrics(res, margin=1.0, machine="m")
-    assert m["machine"] == "m" and m["sdi_test"]["berries"] == 1132 and m["sdi_test"]["berries_pluckable"] == 152
+    assert m["machine"] == "m" and m["sdi"]["berries"] == 1132 and m["sdi"]["berries_pluckable"] == 152
+    assert m["sdi"]["boxes_clipped"] == 75  # the real test boxes that start at -1.0
     assert m["dataset1"]["images"] == 2 and m["dataset1"]["boxes_holding_keypoints_before"] == 0.0
     assert m["dataset1"]["boxes_holding_keypoints_after"] == m["dataset1"]["boxes_holding_keypoints_d2"] == 1.0
     assert m["dataset2"]["images_train"] + m["dataset2"]["images_val"] + m["dataset2"]["images_test"] == 6
-    assert m["sdi_test"]["seconds_per_1000_berries"] == pytest.approx(1000 * res["sdi_test"]["seconds"] / 1132)
+    assert m["sdi"]["seconds_per_1000_berries"] == pytest.approx(1000 * res["sdi"]["seconds"] / 1132)
+    assert not any(cv.output_problems(tmp_path / "coco", n) for n in sources)
+
+
+def test_configured_missing_folder_fails_naming_it(tmp_path):
+    d1 = make_dyson(tmp_path / "d1", n=1)
+    for src in ({"format": "sdi-root", "root": str(tmp_path / "StrawDI_typo")},
+                {"format": "sdi", "root": str(SDI_ZIP), "images": str(tmp_path / "pics_typo")}):
+        with pytest.raises(FileNotFoundError, match="_typo"):
+            cv.convert_sources({"dataset1": {"format": "dyson", "root": str(d1)}, "sdi": src}, out_dir=tmp_path / "coco",
+                               fractions=FRACTIONS, seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3)
+        assert not (tmp_path / "coco").exists()  # nothing written, not even the good data set
 
 
 def test_config_validation_and_sources():
     cfg = load_config(cv.ConvertConfig, None, section="convert")  # params.yaml's convert section
     assert cfg.box_margin_px == 1.0 and set(cfg.splits) == set(ds.SPLITS)
-    assert cv.sources_from_config(cfg)["sdi_test"] == {"format": "sdi", "root": cfg.sdi_annotations,
-                                                         "images": cfg.sdi_images}
+    assert cv.sources_from_config(cfg)["sdi"] == {"format": "sdi-root", "root": cfg.sdi_root}
+    assert (project_root() / cfg.sdi_root / "test.zip").is_file()  # the default root: the published test split
     params = load_params("convert")
     with pytest.raises(ConfigError, match="convert.*unknown key 'box_margin'"):
         load_config(cv.ConvertConfig, section="convert", params={**params, "box_margin": 2})
@@ -262,5 +275,5 @@ def test_notebook_runs_on_fixtures(tmp_path):
                                     "out_dir": str(tmp_path / "coco"), "metrics": str(tmp_path / "m.json")})
     assert html.exists() and "<script src=\"http" not in html.read_text()
     m = json.loads((tmp_path / "m.json").read_text())
-    assert m["sdi_test"]["berries"] == 1132 and m["dataset1"]["images"] == 3 and m["dataset2"]["images"] == 9
-    assert m["sdi_test"]["boxes_holding_keypoints_after"] == 1.0 and m["sdi_test"]["seconds_per_1000_berries"] > 0
+    assert m["sdi"]["berries"] == 1132 and m["dataset1"]["images"] == 3 and m["dataset2"]["images"] == 9
+    assert m["sdi"]["boxes_holding_keypoints_after"] == 1.0 and m["sdi"]["seconds_per_1000_berries"] > 0

@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("lab.calibration", "calibrate a camera from chessboard photos (prints RMS and K)"),
     "convert": ("lab.conversion", "convert StrawDI / Dyson annotations to COCO JSON"),
     "detect": ("lab.detection", "run a trained model on an RGB(-D) image: instances, picking points"),
+    "evaluate": ("lab.detection.offline", "score a trained model on a converted COCO split (Table III, COCO AP, P2, picking)"),
     "serve": ("lab.robot", "serve picking targets to a UR arm over XML-RPC"),
     "run-notebook": ("lab.pipeline", "execute a stage notebook with papermill and render its HTML report"),
     "index": ("lab.report", "write reports/index.html linking every stage report"),

@@ -3,8 +3,9 @@
 Records from :mod:`lab.datasets` become COCO key-point JSON: categories from
 :func:`lab.schema.coco_categories` (1 = pluckable, 2 = unpluckable), boxes grown to
 enclose every annotated key-point (P1 section IV-A: a key-point outside its box cannot
-be learnt), polygons kept, ``area`` from the polygons (pycocotools), image
-``file_name`` relative to the project root. :func:`convert_dataset` writes
+be learnt) and clipped to the image, masks from the StrawDI label PNGs where they exist
+(RLE, holes kept; the JSON polygons otherwise), ``area`` from the mask, image ``file_name``
+relative to ``info.image_root`` (itself relative to the JSON file: resolves from anywhere). :func:`convert_dataset` writes
 ``<out>/<dataset>/{train,val,test}.json`` and ``meta.json`` (key-point names, skeleton,
 flip map, OKS sigmas, counts) in one atomic step.
 
@@ -17,30 +18,37 @@ m = ``convert.box_margin_px`` of params.yaml (:class:`ConvertConfig`, the stage'
 Command line::
 
     python -m lab convert --format sdi --annotations data/raw/sdi_keypoints/test.zip --out x.json
+    python -m lab convert --format sdi --root path/to/StrawDI_Db1 --out sdi.json   # every split, label masks
     python -m lab convert --format dyson --root data/synthetic/dataset1 --out d1.json
 """
 
 from __future__ import annotations
 
 from .config import ConvertConfig, sources_from_config
-from .coco import grow_box, box_holds_keypoints, polygon_area, assign_splits, records_to_coco, coco_summary, convert_dataset, convert_sources
-from .tables import count_table, visibility_table, containment, stage_metrics, draw_example
+from .coco import grow_box, clip_box, berry_box, box_holds_keypoints, polygon_area, assign_splits, records_to_coco, coco_summary, convert_dataset, output_problems, convert_sources
+from .tables import (count_table, visibility_table, containment, label_iou_summary, label_iou_table, stage_metrics,
+                     draw_example)
 from .cli import add_arguments, main
 
 __all__ = [
     "ConvertConfig",
     "sources_from_config",
     "grow_box",
+    "clip_box",
+    "berry_box",
     "box_holds_keypoints",
     "polygon_area",
     "assign_splits",
     "records_to_coco",
     "coco_summary",
     "convert_dataset",
+    "output_problems",
     "convert_sources",
     "count_table",
     "visibility_table",
     "containment",
+    "label_iou_summary",
+    "label_iou_table",
     "stage_metrics",
     "draw_example",
     "add_arguments",

@@ -17,10 +17,11 @@ from ..io import atomic_dir, write_json
 #: keys of a record / annotation copied into the COCO entries when present
 _IMAGE_PATH_KEYS = ("source", "depth_file", "label_file", "truth_file", "bgremoved_file", "pc_file")
 _IMAGE_KEYS = ("original_file_name", "group", "illumination", "image_available")
-_ANN_KEYS = ("berry_id", "weight_g")
+_ANN_KEYS = ("berry_id", "weight_g", "label_iou")
 
 
-__all__ = ["grow_box", "box_holds_keypoints", "polygon_area", "assign_splits", "records_to_coco", "coco_summary", "convert_dataset", "convert_sources"]
+__all__ = ["grow_box", "clip_box", "berry_box", "box_holds_keypoints", "polygon_area", "assign_splits", "records_to_coco",
+           "coco_summary", "convert_dataset", "output_problems", "convert_sources"]
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -54,6 +55,30 @@ def grow_box(box, keypoints, *, margin: float, width: float | None = None,
         x0, y0 = min(x0, lo[0]), min(y0, lo[1])
         x1, y1 = max(x1, hi[0]), max(y1, hi[1])
     return [float(x0), float(y0), float(x1), float(y1)]
+
+
+def clip_box(box, *, width: float, height: float) -> list[float]:
+    """An XYXY box clipped to the image ``[0, width] x [0, height]`` (StrawDI boxes start at -1).
+
+    >>> clip_box([-1.0, 5, 70, 30], width=64, height=48)
+    [0.0, 5.0, 64.0, 30.0]
+    """
+    x0, y0, x1, y1 = (float(v) for v in box)
+    w, h = float(width), float(height)
+    return [min(max(x0, 0.0), w), min(max(y0, 0.0), h), min(max(x1, 0.0), w), min(max(y1, 0.0), h)]
+
+
+def berry_box(ann: dict, *, margin: float, width: float, height: float) -> list[float]:
+    """The XYXY box a record's annotation gets in the COCO output: its label mask's box
+    (``mask_bbox``) where it has one, else its source box, clipped to the image, grown to its
+    key-points (:func:`grow_box`) and clipped again.
+
+    >>> berry_box({"bbox": [-1, 4, 9, 9], "keypoints": [4, 1, 2] + [0] * 12}, margin=1, width=20, height=20)
+    [0.0, 0.0, 9.0, 9.0]
+    """
+    base = clip_box(ann.get("mask_bbox", ann["bbox"]), width=width, height=height)
+    return clip_box(grow_box(base, ann["keypoints"], margin=margin, width=width, height=height),
+                    width=width, height=height)
 
 
 def box_holds_keypoints(box, keypoints, *, shift: float = 0.0, visible_only: bool = False) -> bool:
@@ -117,56 +142,81 @@ def assign_splits(records: list[dict], *, fractions: dict, seed: int) -> list[st
 
 # ----------------------------------------------------------------------------- COCO
 
-def _rel(path: str | os.PathLike, root: Path) -> str:
+def _rel(path: str | os.PathLike, root: Path | None) -> str:
+    """``path`` relative to ``root`` (posix); absolute when ``root`` is None or ``path`` lies outside it."""
     p = Path(path)
     if not p.is_absolute():
         p = Path.cwd() / p
-    return Path(os.path.relpath(p, root)).as_posix()
+    rel = None if root is None else Path(os.path.relpath(p, Path(root).absolute())).as_posix()
+    return Path(os.path.normpath(p)).as_posix() if rel is None or rel.startswith("../") else rel
+
+
+def image_root_entry(root: str | os.PathLike, *, out_file: str | os.PathLike | None = None) -> str:
+    """``info.image_root`` of a COCO file: ``root`` relative to the folder of ``out_file``
+    (absolute when ``out_file`` is None).
+
+    >>> image_root_entry("/data/pics", out_file="/data/coco/d/train.json")
+    '../../pics'
+    """
+    root = Path(os.path.abspath(root))
+    if out_file is None:
+        return root.as_posix()
+    return Path(os.path.relpath(root, Path(os.path.abspath(out_file)).parent)).as_posix()
 
 
 def records_to_coco(records: list[dict], *, margin: float, root: str | os.PathLike | None = None,
-                    first_image_id: int = 1, first_ann_id: int = 1, info: dict | None = None) -> dict:
+                    first_image_id: int = 1, first_ann_id: int = 1, info: dict | None = None,
+                    out_file: str | os.PathLike | None = None, absolute: bool = False) -> dict:
     """COCO key-point dict of ``records`` (dataset dicts from :mod:`lab.datasets`).
 
     Image ids count from ``first_image_id`` in record order (the source ``image_id`` is
-    kept as ``source_image_id``); ``file_name`` and side files relative to ``root``
-    (default: the project root). Boxes XYWH grown by :func:`grow_box`; each annotation
-    also keeps ``bbox_raw`` (the source XYXY box).
+    kept as ``source_image_id``, the record's ``split`` as ``split``); ``file_name`` and
+    side files relative to the image ``root`` (default: the project root), absolute for a
+    file outside it or with ``absolute``; ``info.image_root`` records that root (relative to the folder of
+    ``out_file``, the file the dict will be written to, else absolute). Boxes XYWH: the
+    label mask's box where the record has label masks, else the source box, grown by
+    :func:`grow_box` and clipped to the image (:func:`clip_box`); ``bbox_raw`` keeps the
+    source XYXY box. Segmentation: the label mask as compressed RLE (``mask_rle``), else
+    the polygons; ``area`` from it.
     """
     from ..config import project_root
 
     root = Path(root) if root else project_root()
+    rel_root = None if absolute else root
     images, anns = [], []
     ann_id = first_ann_id
     for k, rec in enumerate(records):
         img_id = first_image_id + k
         h, w = int(rec["height"]), int(rec["width"])
-        img = {"id": img_id, "file_name": _rel(rec["file_name"], root), "height": h, "width": w}
+        img = {"id": img_id, "file_name": _rel(rec["file_name"], rel_root), "height": h, "width": w}
         if "image_id" in rec:
             img["source_image_id"] = rec["image_id"]
+        if rec.get("split"):
+            img["split"] = rec["split"]
         for key in _IMAGE_PATH_KEYS:
             if key in rec:
                 src = str(rec[key])
                 if ".zip:" in src:  # an archive member: "<zip>:<member>"
                     zpath, member = src.split(".zip:", 1)
-                    img[key] = f"{_rel(zpath + '.zip', root)}:{member}"
+                    img[key] = f"{_rel(zpath + '.zip', rel_root)}:{member}"
                 else:
-                    img[key] = _rel(src, root)
+                    img[key] = _rel(src, rel_root)
         for key in _IMAGE_KEYS:
             if key in rec:
                 img[key] = rec[key]
         images.append(img)
         for a in rec["annotations"]:
-            x0, y0, x1, y1 = grow_box(a["bbox"], a["keypoints"], margin=margin, width=w, height=h)
+            x0, y0, x1, y1 = berry_box(a, margin=margin, width=w, height=h)
             kp = [float(v) for v in a["keypoints"]]
+            seg = a.get("mask_rle", a["segmentation"])
             entry = {
                 "id": ann_id,
                 "image_id": img_id,
                 "category_id": int(a["category_id"]) + 1,
                 "bbox": [x0, y0, x1 - x0, y1 - y0],
                 "bbox_raw": [float(v) for v in a["bbox"]],
-                "area": polygon_area(a["segmentation"], height=h, width=w),
-                "segmentation": a["segmentation"],
+                "area": float(a["mask_area"]) if "mask_rle" in a else polygon_area(seg, height=h, width=w),
+                "segmentation": seg,
                 "iscrowd": 0,
                 "keypoints": kp,
                 "num_keypoints": int(sum(v > 0 for v in kp[2::3])),
@@ -176,12 +226,19 @@ def records_to_coco(records: list[dict], *, margin: float, root: str | os.PathLi
                     entry[key] = a[key]
             anns.append(entry)
             ann_id += 1
+    splits = sorted({i["split"] for i in images if "split" in i})
     return {
-        "info": dict(info or {}, description="strawberry-lab COCO key-points", version="1.0"),
+        "info": dict(info or {}, description="strawberry-lab COCO key-points", version="1.0",
+                     image_root=image_root_entry(root, out_file=None if absolute else out_file),
+                     **({"splits": splits} if splits and "split" not in (info or {}) else {})),
         "images": images,
         "annotations": anns,
         "categories": schema.coco_categories(),
     }
+
+
+def _outside(box, size) -> bool:
+    return box is not None and (min(box[0], box[1]) < 0 or box[2] > size[0] or box[3] > size[1])
 
 
 def coco_summary(coco: dict) -> dict:
@@ -189,9 +246,12 @@ def coco_summary(coco: dict) -> dict:
 
     ``keypoints_inside``: fraction of boxes holding all annotated key-points (also
     after Detectron-2's +0.5 px shift: ``keypoints_inside_d2``); ``raw_keypoints_inside``
-    the same for the source boxes; ``visible_outside``: visible key-points outside.
+    the same for the source boxes; ``visible_outside``: visible key-points outside;
+    ``label_masks``: berries whose mask is a label-mask RLE; ``boxes_clipped``: source boxes
+    reaching outside the image (clipped in the output).
     """
     names = {c["id"]: c["name"] for c in coco["categories"]}
+    sizes = {i["id"]: (i["width"], i["height"]) for i in coco["images"]}
     per_class = Counter(names[a["category_id"]] for a in coco["annotations"])
     inside = inside_d2 = raw_inside = vis_out = 0
     for a in coco["annotations"]:
@@ -214,6 +274,8 @@ def coco_summary(coco: dict) -> dict:
         "keypoints_inside_d2": frac(inside_d2),
         "raw_keypoints_inside": frac(raw_inside),
         "visible_outside": int(vis_out),
+        "label_masks": int(sum(isinstance(a["segmentation"], dict) for a in coco["annotations"])),
+        "boxes_clipped": int(sum(_outside(a.get("bbox_raw"), sizes[a["image_id"]]) for a in coco["annotations"])),
     }
 
 
@@ -230,14 +292,20 @@ def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike
     for split in SPLITS:
         recs = [r for r, s in zip(loaded.records, splits) if s == split]
         cocos[split] = records_to_coco(recs, root=root, margin=margin, first_image_id=img0, first_ann_id=ann0,
-                                       info={"dataset": name, "split": split})
+                                       info={"dataset": name, "split": split},
+                                       out_file=Path(out_dir) / name / f"{split}.json")
         img0 += len(cocos[split]["images"])
         ann0 += len(cocos[split]["annotations"])
     available = bool(loaded.records) and all(r.get("image_available", True) for r in loaded.records)
+    split_recs = {sp: [r for r, s in zip(loaded.records, splits) if s == sp] for sp in SPLITS}
     meta = {
         "dataset": name,
         "source": source,
         "images_available": available,
+        "images_available_splits": {sp: bool(rs) and all(r.get("image_available", True) for r in rs)
+                                    for sp, rs in split_recs.items()},
+        "missing_images": len(loaded.missing_images),
+        "label_masks": {sp: sum("mask_rle" in a for r in rs for a in r["annotations"]) for sp, rs in split_recs.items()},
         "categories": schema.coco_categories(),
         "thing_classes": list(schema.CLASSES),
         "keypoint_names": list(schema.KEYPOINT_NAMES),
@@ -264,24 +332,65 @@ def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike
     return meta
 
 
+def output_problems(out_dir: str | os.PathLike, name: str) -> list[str]:
+    """What is wrong with the data set ``name`` that :func:`convert_dataset` wrote under ``out_dir``
+    (empty: nothing): a split file or ``meta.json`` missing, no ``info.image_root``, a picture
+    that does not resolve through it (in splits whose images are available), a box outside
+    its image."""
+    from ..datasets import coco_image_root, resolve_image
+    from ..io import read_json
+
+    folder = Path(out_dir) / name
+    if not (folder / "meta.json").is_file():
+        return [f"{folder / 'meta.json'}: missing"]
+    meta, problems = read_json(folder / "meta.json"), []
+    for split in SPLITS:
+        js = folder / f"{split}.json"
+        if not js.is_file():
+            problems.append(f"{js}: missing")
+            continue
+        coco = read_json(js)
+        if not coco.get("info", {}).get("image_root"):
+            problems.append(f"{js}: no info.image_root")
+            continue
+        root = coco_image_root(js, coco)
+        if meta["images_available_splits"][split]:
+            problems += [f"{js}: image {i['file_name']} not found under {root}" for i in coco["images"]
+                         if not resolve_image(i, image_root=root).is_file()]
+        sizes = {i["id"]: (i["width"], i["height"]) for i in coco["images"]}
+        for a in coco["annotations"]:
+            x, y, w, h = a["bbox"]
+            if x < 0 or y < 0 or x + w > sizes[a["image_id"]][0] or y + h > sizes[a["image_id"]][1]:
+                problems.append(f"{js}: annotation {a['id']}: box {a['bbox']} outside its image")
+    return problems
+
+
 def convert_sources(sources: dict, *, out_dir: str | os.PathLike, fractions: dict, seed: int, margin: float,
-                    skip_bad: bool, root: str | os.PathLike | None = None) -> dict:
+                    skip_bad: bool, label_min_iou: float, root: str | os.PathLike | None = None) -> dict:
     """Load and convert several data sets; return ``{name: {"meta", "loaded", "seconds"}}``.
 
-    sources : ``{name: {"format": "sdi" | "dyson", "root": path, "images": path or None}}``.
-    For ``sdi`` the images are checked only where the ``images`` folder exists (the real
-    StrawDI pictures are not here: those records get ``image_available`` false).
-    ``seconds`` times loading + conversion + writing.
+    sources : ``{name: {"format": "sdi" | "sdi-root" | "dyson", "root": path, "images": path or None}}``.
+    ``sdi-root``: a real StrawDI_Db1 root, every split found from it
+    (:func:`lab.datasets.load_sdi_root`: pictures checked where a split has ``img/``, label
+    masks as truth where it has ``label/``, IoU-checked against the JSON polygons with
+    ``label_min_iou``). ``sdi`` with ``images`` set: that folder must exist and every
+    referenced image in it. A configured root or folder that does not exist is a
+    FileNotFoundError naming it. ``seconds`` times loading + conversion + writing.
     """
+    from ..datasets import load_sdi, load_sdi_root
+
+    for name, src in sources.items():  # every configured folder first: fail before writing anything
+        for key in ("root", "images"):
+            if src.get(key) and not Path(src[key]).exists():
+                raise FileNotFoundError(f"{src[key]}: {name} {key} not found (configured in params.yaml convert)")
     out = {}
     for name, src in sources.items():
         t0 = time.perf_counter()
         images = src.get("images")
-        if src["format"] == "sdi":
-            from ..datasets import load_sdi
-
-            loaded = load_sdi(src["root"], images=images, skip_bad=skip_bad,
-                              check_images=bool(images) and Path(images).is_dir())
+        if src["format"] == "sdi-root":
+            loaded = load_sdi_root(src["root"], skip_bad=skip_bad, label_min_iou=label_min_iou)
+        elif src["format"] == "sdi":
+            loaded = load_sdi(src["root"], images=images, skip_bad=skip_bad, label_min_iou=label_min_iou)
         else:
             loaded = load_dataset(src["format"], src["root"], images=images, skip_bad=skip_bad)
         meta = convert_dataset(name, loaded, out_dir=out_dir, fractions=fractions, seed=seed, margin=margin,

@@ -20,8 +20,8 @@ class ConvertConfig:
     dataset1_root: str = MISSING  # P1 Dataset-1 layout (real: the Dyson folder)
     dataset2_root: str = MISSING  # StrawDI layout: json/ (+ img/), or a StrawDI_Db1 root
     dataset2_images: Optional[str] = MISSING  # None: the images lie under dataset2_root
-    sdi_annotations: str = MISSING  # the real imanlab key-point JSONs (.zip or folder)
-    sdi_images: str = MISSING  # local StrawDI_Db1 root for those pictures (may be absent)
+    sdi_root: str = MISSING  # real StrawDI_Db1 root: <split>/{img,label,json} or <split>.zip per split
+    label_min_iou: float = MISSING  # a label-mask level must overlap its JSON polygon at least this much
     out_dir: str = MISSING
     metrics: str = MISSING
     splits: dict[str, float] = MISSING  # {train, val, test} fractions, by picture
@@ -31,9 +31,10 @@ class ConvertConfig:
 
 
 def sources_from_config(cfg: ConvertConfig) -> dict:
-    """The stage's three sources for :func:`convert_sources`: Dataset-1, Dataset-2, the real StrawDI test split."""
+    """The stage's three sources for :func:`convert_sources`: Dataset-1, Dataset-2 and the real
+    StrawDI data set ``sdi`` (every split found under ``sdi_root``)."""
     return {
         "dataset1": {"format": "dyson", "root": cfg.dataset1_root},
         "dataset2": {"format": "sdi", "root": cfg.dataset2_root, "images": cfg.dataset2_images},
-        "sdi_test": {"format": "sdi", "root": cfg.sdi_annotations, "images": cfg.sdi_images},
+        "sdi": {"format": "sdi-root", "root": cfg.sdi_root},
     }

@@ -9,9 +9,13 @@ import numpy as np
 
 from .. import schema
 from ..datasets import SPLITS
-from .coco import box_holds_keypoints, grow_box
+from .coco import berry_box, box_holds_keypoints
 
-__all__ = ["count_table", "visibility_table", "containment", "stage_metrics", "draw_example"]
+__all__ = ["count_table", "visibility_table", "containment", "label_iou_summary", "label_iou_table", "stage_metrics",
+           "draw_example"]
+
+#: a berry under this many label-mask pixels counts as small in the polygon-vs-label IoU table
+SMALL_BERRY_PX = 500
 
 
 # ----------------------------------------------------------------------------- report tables
@@ -55,7 +59,7 @@ def containment(records: list[dict], *, margin: float) -> dict:
     n = raw = grown = d2 = 0
     for rec in records:
         for a in rec["annotations"]:
-            g = grow_box(a["bbox"], a["keypoints"], margin=margin, width=rec["width"], height=rec["height"])
+            g = berry_box(a, margin=margin, width=rec["width"], height=rec["height"])
             n += 1
             raw += box_holds_keypoints(a["bbox"], a["keypoints"])
             grown += box_holds_keypoints(g, a["keypoints"])
@@ -66,10 +70,50 @@ def containment(records: list[dict], *, margin: float) -> dict:
                           for r in records for a in r["annotations"]) / n_}
 
 
+def label_iou_summary(records: list[dict], *, small_px: int = SMALL_BERRY_PX) -> dict:
+    """Polygon-vs-label IoU of the berries that have a label mask (:func:`lab.datasets.attach_label_masks`).
+
+    Returns ``berries`` (with a label mask), ``mean_iou``, ``median_iou``, ``min_iou``,
+    ``small_berries`` (label area < ``small_px``) and ``mean_iou_small`` (NaN where none).
+
+    >>> r = [{"annotations": [{"label_iou": 0.9, "mask_area": 900}, {"label_iou": 0.7, "mask_area": 300}, {}]}]
+    >>> s = label_iou_summary(r); s["berries"], round(s["mean_iou"], 2), s["small_berries"], s["mean_iou_small"]
+    (2, 0.8, 1, 0.7)
+    """
+    iou = np.array([a["label_iou"] for r in records for a in r["annotations"] if "label_iou" in a], float)
+    area = np.array([a["mask_area"] for r in records for a in r["annotations"] if "label_iou" in a], float)
+    small = iou[area < small_px]
+    nan = float("nan")
+    return {"berries": int(iou.size),
+            "mean_iou": float(iou.mean()) if iou.size else nan,
+            "median_iou": float(np.median(iou)) if iou.size else nan,
+            "min_iou": float(iou.min()) if iou.size else nan,
+            "small_berries": int(small.size),
+            "mean_iou_small": float(small.mean()) if small.size else nan}
+
+
+def label_iou_table(results: dict):
+    """pandas DataFrame: :func:`label_iou_summary` per data set and split (rows with label masks only).
+
+    results : :func:`convert_sources`' return value.
+    """
+    import pandas as pd
+
+    rows = []
+    for name, r in results.items():
+        for split in SPLITS:
+            s = label_iou_summary([rec for rec in r["loaded"].records if rec.get("split") == split])
+            if s["berries"]:
+                rows.append({"dataset": name, "split": split, **s})
+    cols = ["dataset", "split", "berries", "mean_iou", "median_iou", "min_iou", "small_berries", "mean_iou_small"]
+    return pd.DataFrame(rows, columns=cols).set_index(["dataset", "split"])
+
+
 def stage_metrics(results: dict, *, margin: float, machine) -> dict:
     """The stage's ``reports/metrics/02_dataset_conversion.json``: per data set its counts per
-    class and split, junk and bad files skipped, key-point containment (:func:`containment`)
-    and the conversion time; ``machine`` recorded as given.
+    class and split, junk and bad files skipped, key-point containment (:func:`containment`),
+    boxes clipped, images missing, label masks and the polygon-vs-label IoU per split
+    (:func:`label_iou_summary`) and the conversion time; ``machine`` recorded as given.
 
     results : :func:`convert_sources`' return value.
     """
@@ -86,6 +130,13 @@ def stage_metrics(results: dict, *, margin: float, machine) -> dict:
             "boxes_holding_keypoints_after": float(c["after"]),
             "boxes_holding_keypoints_d2": float(c["after_d2"]),
             "visible_keypoints_outside": t["visible_outside"],
+            "boxes_clipped": t["boxes_clipped"],
+            "missing_images": meta["missing_images"],
+            **{f"images_available_{s}": meta["images_available_splits"][s] for s in SPLITS},
+            **{f"label_masks_{s}": meta["label_masks"][s] for s in SPLITS},
+            **{f"label_iou_{s}": {k: v for k, v in label_iou_summary(
+                [rec for rec in r["loaded"].records if rec.get("split") == s]).items()}
+               for s in SPLITS if meta["label_masks"][s]},
             "seconds": float(r["seconds"]),
             "seconds_per_1000_berries": float(1000 * r["seconds"] / max(t["berries"], 1)),
         }
@@ -95,15 +146,17 @@ def stage_metrics(results: dict, *, margin: float, machine) -> dict:
 def draw_example(ax, coco: dict, image_id: int, *, root: str | os.PathLike | None = None, image=None):
     """Show one COCO image with its annotations drawn by :func:`lab.draw.draw_instances` on ``ax``.
 
-    The picture is read from ``root / file_name`` (RGB; default root: the project root)
-    when it exists, else a grey canvas of the image size is shown (annotations without images).
+    The picture is read from ``root / file_name`` (RGB; ``root``: the file's image root,
+    :func:`lab.datasets.coco_image_root`; default: the project root) when it exists, else a
+    grey canvas of the image size is shown (annotations without images).
     """
     from ..config import project_root
+    from ..datasets import resolve_image
     from ..draw import coco_instances, draw_instances
 
     img = next(i for i in coco["images"] if i["id"] == image_id)
     if image is None:
-        path = Path(root or project_root()) / img["file_name"]
+        path = resolve_image(img, image_root=root or project_root())
         if path.exists():
             import cv2
 

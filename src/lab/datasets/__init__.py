@@ -31,8 +31,10 @@ import os
 from .archive import is_junk, iter_annotation_files, junk_counts, junk_kind
 from .dataset1 import Dataset1Sample, dataset1_stems, load_dyson, read_dataset1_sample, read_depth, read_label
 from .detectron import register_coco_split, register_datasets
-from .records import SPLITS, AnnotationError, LoadResult, parse_record, remap_file_name, validate_record
-from .sdi import SDI_TEST_COUNTS, instances_from_mask, load_sdi, read_instance_mask
+from .records import SPLITS, AnnotationError, LoadResult, candidate_paths, parse_record, remap_file_name, validate_record
+from .sdi import (SDI_TEST_COUNTS, attach_label_masks, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,
+                  sdi_root_splits)
+from .coco_files import coco_image_root, resolve_image
 
 __all__ = [
     "AnnotationError",
@@ -45,8 +47,12 @@ __all__ = [
     "parse_record",
     "validate_record",
     "remap_file_name",
+    "candidate_paths",
     "SDI_TEST_COUNTS",
     "load_sdi",
+    "load_sdi_root",
+    "sdi_root_splits",
+    "attach_label_masks",
     "load_dyson",
     "load_dataset",
     "Dataset1Sample",
@@ -58,6 +64,8 @@ __all__ = [
     "instances_from_mask",
     "register_datasets",
     "register_coco_split",
+    "coco_image_root",
+    "resolve_image",
 ]
 
 

@@ -65,16 +65,15 @@ def register_datasets(coco_root: str | os.PathLike, *, prefix: str = "strawberry
 
     Names are ``f"{prefix}_{dataset}_{split}"`` (e.g. ``strawberry_dataset1_train``);
     empty splits are left out. Metadata adds ``images_available`` (from ``meta.json``).
-    ``image_root`` (default: the project root) is what COCO ``file_name`` is relative to.
-    Returns the registered names.
+    ``image_root`` is what COCO ``file_name`` is relative to (default: each file's own
+    ``info.image_root``, :func:`lab.datasets.coco_image_root`). Returns the registered names.
     """
     _import_detectron2_data()
     from detectron2.data import MetadataCatalog
 
-    from ..config import project_root
+    from .coco_files import coco_image_root
 
     coco_root = Path(coco_root)
-    image_root = Path(image_root) if image_root else project_root()
     names = []
     for meta_file in sorted(coco_root.glob("*/meta.json")):
         meta = json.loads(meta_file.read_text())
@@ -83,7 +82,8 @@ def register_datasets(coco_root: str | os.PathLike, *, prefix: str = "strawberry
             json_file = meta_file.parent / f"{split}.json"
             if not json_file.exists() or not meta.get("splits", {}).get(split, {}).get("images", 1):
                 continue
-            name = register_coco_split(f"{prefix}_{dataset}_{split}", json_file, image_root)
+            root = image_root if image_root else coco_image_root(json_file)
+            name = register_coco_split(f"{prefix}_{dataset}_{split}", json_file, root)
             MetadataCatalog.get(name).set(images_available=bool(meta.get("images_available", True)))
             names.append(name)
     return names

@@ -11,7 +11,7 @@ from pathlib import Path, PurePosixPath
 from .. import schema
 
 __all__ = ["AnnotationError", "LoadResult", "SPLITS", "parse_record", "validate_record", "remap_file_name",
-           "locate_record"]
+           "candidate_paths", "locate_record"]
 
 #: split names of StrawDI_Db1 (2,800 / 100 / 200 images)
 SPLITS: tuple[str, ...] = ("train", "val", "test")
@@ -33,12 +33,15 @@ class LoadResult:
     """What a loader read.
 
     records : list of dataset dicts; junk : archive junk entries skipped;
-    skipped : (file, problem) of bad files skipped with ``skip_bad=True``.
+    skipped : (file, problem) of bad files skipped with ``skip_bad=True``;
+    missing_images : annotation files whose picture is absent (images not given: a warning).
     """
 
     records: list[dict] = field(default_factory=list)
     junk: list[str] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)
+    #: annotation files whose image is absent, when no image folder was given (a counted warning)
+    missing_images: list[str] = field(default_factory=list)
 
     @property
     def n_berries(self) -> int:
@@ -149,16 +152,26 @@ def remap_file_name(file_name: str, *, candidates: list[Path]) -> tuple[Path, bo
     fn = PurePosixPath(file_name.replace("\\", "/"))
     if fn.is_absolute() and Path(file_name).exists():
         return Path(file_name), True
+    tried = candidate_paths(file_name, candidates=candidates)
+    for p in tried:
+        if p.exists():
+            return p, True
+    return tried[0], False
+
+
+def candidate_paths(file_name: str, *, candidates: list[Path]) -> list[Path]:
+    """Every local path :func:`remap_file_name` tries for ``file_name``, in order (for error messages).
+
+    >>> [p.as_posix() for p in candidate_paths("/a/b/test/img/1.png", candidates=[Path("r")])]
+    ['r/test/img/1.png', 'r/img/1.png', 'r/1.png']
+    """
+    fn = PurePosixPath(file_name.replace("\\", "/"))
     if fn.is_absolute():
         parts = fn.parts
         tails = [PurePosixPath(*parts[i:]) for i in range(max(1, len(parts) - 3), len(parts))]
     else:
         tails = [fn, PurePosixPath(fn.name)] if len(fn.parts) > 1 else [fn]
-    tried = [Path(root) / tail for tail in tails for root in candidates]
-    for p in tried:
-        if p.exists():
-            return p, True
-    return tried[0], False
+    return [Path(root) / tail for tail in tails for root in candidates]
 
 
 def _split_from(*names: str) -> str | None:

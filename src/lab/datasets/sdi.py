@@ -10,10 +10,11 @@ import numpy as np
 
 from ..masks import mask_to_polygons
 from .archive import iter_annotation_files
-from .records import (_LIGHT_SUFFIX, AnnotationError, LoadResult, _parse_json, _split_from, locate_record,
-                      remap_file_name, validate_record)
+from .records import (_LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, _parse_json, _split_from,
+                      candidate_paths, locate_record, remap_file_name, validate_record)
 
-__all__ = ["SDI_TEST_COUNTS", "load_sdi", "read_instance_mask", "instances_from_mask"]
+__all__ = ["SDI_TEST_COUNTS", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
+           "read_instance_mask", "instances_from_mask"]
 
 #: what the published StrawDI_Db1 test-split key-point file (imanlab ``test.zip``, see
 #: ``data/raw/sdi_keypoints/README.md``) holds: the stages check they read all of it
@@ -26,6 +27,7 @@ def load_sdi(
     images: str | os.PathLike | None = None,
     skip_bad: bool = False,
     check_images: bool | None = None,
+    label_min_iou: float | None = None,
 ) -> LoadResult:
     """Read StrawDI-layout annotations (a ``.zip``, a folder of JSONs, or a data-set root).
 
@@ -35,9 +37,16 @@ def load_sdi(
     the local image root (StrawDI_Db1 root or the Dataset-2 root); default: the
     annotations folder (or its parent when it is a ``json`` folder). With
     ``check_images`` (default: True when ``images`` is given) a referenced image that
-    does not exist is an error. ``split`` comes from a ``train``/``val``/``test`` folder
-    in the image or annotation path; records carry ``label_file`` when a StrawDI
-    instance mask ``<split>/label/N.png`` sits next to the image.
+    does not exist is an error naming every path tried; without, it is counted in
+    :attr:`LoadResult.missing_images`. ``split`` comes from a ``train``/``val``/``test``
+    folder in the image or annotation path.
+
+    Label-mask truth: where a StrawDI instance mask ``<split>/label/N.png`` sits next to the
+    image, each annotation k (0-based) takes grey level k + 1 of it as its mask
+    (:func:`attach_label_masks`: ``mask_rle``, ``label_iou``, holes kept); a level missing,
+    an extra level or a polygon-vs-label IoU below ``label_min_iou`` is an
+    :class:`AnnotationError` naming the label file (or the file is skipped with ``skip_bad``).
+    ``label_min_iou`` None: the label masks are not read (``label_file`` is still recorded).
     """
     annotations = Path(annotations)
     if check_images is None:
@@ -59,21 +68,115 @@ def load_sdi(
                 cands += [json_dir, json_dir.parent]
             path, exists = remap_file_name(str(rec["file_name"]), candidates=cands)
             if check_images and not exists:
-                raise AnnotationError(name, f"referenced image {rec['file_name']!r} not found (looked for {path})")
+                tried = ", ".join(str(p) for p in candidate_paths(str(rec["file_name"]), candidates=cands))
+                raise AnnotationError(name, f"referenced image {rec['file_name']!r} not found (looked for {tried})")
+            label = path.parent.parent / "label" / path.name
+            if label.exists() and label_min_iou is not None:
+                attach_label_masks(rec, label, min_iou=label_min_iou)
         except AnnotationError as exc:
             if not skip_bad:
                 raise
             result.skipped.append((exc.path, exc.problem))
             continue
+        if not exists:
+            result.missing_images.append(name)
         stem = PurePosixPath(member).stem
         locate_record(rec, path=path, available=exists, source=name, split=_split_from(str(rec["file_name"]), member),
                       group=_LIGHT_SUFFIX.sub("", stem) if "illumination" in rec or _LIGHT_SUFFIX.search(stem) else stem)
-        label = path.parent.parent / "label" / path.name
         if label.exists():
             rec["label_file"] = str(label)
         result.records.append(rec)
     return result
 
+
+def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: float) -> dict:
+    """Give every annotation of ``rec`` its StrawDI label-mask instance, in place.
+
+    Level k + 1 of ``label_file`` (:func:`read_instance_mask`) is annotation k (the imanlab
+    JSONs list the berries in label order). Each annotation gets ``mask_rle`` (compressed
+    COCO RLE of the level, counts as str, holes kept), ``mask_area`` (pixels),
+    ``mask_bbox`` [x0, y0, x1, y1] (x1, y1 exclusive) and ``label_iou`` (IoU of its JSON
+    polygons, as pycocotools rasterises them, with the level). Raises
+    :class:`AnnotationError` naming ``label_file`` for a size that differs from the record,
+    a level count that differs from the annotations, or an IoU below ``min_iou``.
+    """
+    from pycocotools import mask as mask_util
+
+    from ..masks import to_rle
+
+    mask = read_instance_mask(label_file)
+    h, w = int(rec["height"]), int(rec["width"])
+    if mask.shape != (h, w):
+        raise AnnotationError(label_file, f"label size {mask.shape[1]}x{mask.shape[0]} differs from the "
+                                          f"annotation's {w}x{h}")
+    levels = sorted(int(v) for v in np.unique(mask) if v)
+    n = len(rec["annotations"])
+    if levels != list(range(1, n + 1)):
+        raise AnnotationError(label_file, f"grey levels {levels} do not match the {n} annotations "
+                                          f"(expected levels 1..{n}, level k = annotation k - 1)")
+    for k, ann in enumerate(rec["annotations"]):
+        m = np.asfortranarray((mask == k + 1).astype(np.uint8))
+        rle = mask_util.encode(m)
+        poly = to_rle(ann["segmentation"], h, w)
+        iou = float(mask_util.iou([poly], [rle], [0])[0][0])
+        if iou < min_iou:
+            raise AnnotationError(label_file, f"level {k + 1} overlaps annotation {k}'s polygon with IoU {iou:.2f} "
+                                              f"< {min_iou} (label and JSON disagree)")
+        ys, xs = np.nonzero(m)
+        ann["mask_rle"] = {"size": [h, w], "counts": rle["counts"].decode("ascii")}
+        ann["mask_area"] = int(m.sum())
+        ann["mask_bbox"] = [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1]
+        ann["label_iou"] = iou
+    return rec
+
+
+def sdi_root_splits(root: str | os.PathLike) -> dict[str, dict]:
+    """The splits of a real StrawDI_Db1 root, found from the root alone.
+
+    For each of ``train``, ``val``, ``test``: annotations in ``<root>/<split>/json/`` or the
+    imanlab ``<root>/<split>.zip``; pictures in ``<root>/<split>/img/`` (None when absent);
+    label masks in ``<root>/<split>/label/`` (None when absent). Returns
+    ``{split: {"annotations", "images", "labels"}}`` for the splits whose annotations exist;
+    FileNotFoundError naming the root when it is missing or holds no split.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: StrawDI root not found (convert.sdi_root)")
+    out = {}
+    for split in SPLITS:
+        ann = root / split / "json"
+        ann = ann if ann.is_dir() else root / f"{split}.zip"
+        if not ann.exists():
+            continue
+        img, lab = root / split / "img", root / split / "label"
+        out[split] = {"annotations": ann, "images": img if img.is_dir() else None,
+                      "labels": lab if lab.is_dir() else None}
+    if not out:
+        raise FileNotFoundError(f"{root}: no StrawDI split found (looked for <split>/json/ and <split>.zip, "
+                                f"split in {', '.join(SPLITS)})")
+    return out
+
+
+def load_sdi_root(root: str | os.PathLike, *, skip_bad: bool = False, label_min_iou: float) -> LoadResult:
+    """Every split of a real StrawDI root (:func:`sdi_root_splits`) through :func:`load_sdi`.
+
+    A split with an ``img/`` folder checks that every picture exists (a missing one is an
+    error); a split without pictures is read as annotations only (each record's
+    ``image_available`` false, counted in ``missing_images``). Label masks give the truth where
+    they exist (:func:`attach_label_masks`). Records carry their split folder as ``split``.
+    """
+    root = Path(root)
+    result = LoadResult()
+    for split, where in sdi_root_splits(root).items():
+        part = load_sdi(where["annotations"], images=root, skip_bad=skip_bad,
+                        check_images=where["images"] is not None, label_min_iou=label_min_iou)
+        for rec in part.records:
+            rec["split"] = split
+        result.records += part.records
+        result.junk += part.junk
+        result.skipped += part.skipped
+        result.missing_images += part.missing_images
+    return result
 
 
 def read_instance_mask(path: str | os.PathLike) -> np.ndarray:

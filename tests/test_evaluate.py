@@ -1,0 +1,143 @@
+"""``python -m lab evaluate`` and the sim-to-real stage's functions on a model built in seconds
+(random weights: the scores are whatever they are, the plumbing is what is tested)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from _datasets_fixtures import make_strawdi_root
+from lab import detection as D
+from lab.__main__ import main as lab_main
+from lab.detection import offline
+from lab.datasets import coco_image_root
+from lab.params import load_config
+from lab.schema import OKS_SIGMAS
+
+#: a small R50-FPN at 128 px: built and saved, never trained
+SMALL = {"INPUT.MIN_SIZE_TEST": 96, "INPUT.MAX_SIZE_TEST": 128, "MODEL.RPN.PRE_NMS_TOPK_TEST": 64,
+         "MODEL.RPN.POST_NMS_TOPK_TEST": 16, "TEST.DETECTIONS_PER_IMAGE": 8, "MODEL.ROI_HEADS.SCORE_THRESH_TEST": 0.0}
+
+DCFG = load_config(D.DetectionConfig, None, section="detection")
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    """A trained-model folder as the detection stage leaves it: model_final.pth + config.yaml."""
+    from detectron2.checkpoint import DetectionCheckpointer
+    from detectron2.modeling import build_model
+
+    out = tmp_path_factory.mktemp("models") / "R50-FPN_dataset2"
+    out.mkdir()
+    D.register_heads()
+    d2 = D.build_config("R50-FPN", DCFG, dataset="dataset2", overrides=SMALL, output_dir=out)
+    DetectionCheckpointer(build_model(d2), save_dir=str(out)).save("model_final")
+    (out / "config.yaml").write_text(d2.dump())
+    return out
+
+
+@pytest.fixture(scope="module")
+def real_coco(tmp_path_factory):
+    """The real-layout fixture converted by the CLI (val: 2 pictures, label-mask truth)."""
+    tmp = tmp_path_factory.mktemp("real")
+    root = make_strawdi_root(tmp / "StrawDI_Db1", per_split={"val": 2})
+    out = tmp / "coco" / "val.json"
+    out.parent.mkdir()
+    assert lab_main(["convert", "--format", "sdi", "--root", str(root), "--out", str(out)]) == 0
+    return out
+
+
+def test_evaluate_cli_from_another_folder(model, real_coco, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # file_name resolves through info.image_root, not the working directory
+    rc = lab_main(["evaluate", "--model", str(model), "--coco", str(real_coco), "--out", "m.json",
+                   "--results", "r.json"])
+    assert rc == 0, capsys.readouterr().err
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["backbone"] == "R50-FPN" and m["trained_on"] == "dataset2" and m["n_eval_images"] == 2
+    assert set(m["scores"]) >= {"table3", "coco", "p2", "picking"} and "picking_rows" not in m["scores"]
+    assert m["scores"]["p2"]["all"]["n_images"] == 2 and m["split"] is None  # one CLI file: no single split
+    results = json.loads((tmp_path / "r.json").read_text())
+    assert results and {r["category_id"] for r in results} <= {1, 2} and {r["image_id"] for r in results} <= {1, 2}
+    assert all(len(r["keypoints"]) == 15 and isinstance(r["segmentation"]["counts"], str) for r in results)
+    assert "box AP:" in capsys.readouterr().out
+
+
+def test_evaluate_scores_as_the_stage_does(model, real_coco):
+    """Same results in, same numbers out: evaluate_model's scores are evaluation_metrics' own."""
+    metrics, results = offline.evaluate_model(model, real_coco, cfg=DCFG, progress=False)
+    gt = D.load_coco(real_coco)
+    again = D.evaluation_metrics(gt, results, DCFG, image_root=coco_image_root(real_coco), oks_sigmas=list(OKS_SIGMAS))
+    again.pop("picking_rows")
+    assert json.dumps(again, sort_keys=True, default=str) == json.dumps(metrics["scores"], sort_keys=True, default=str)
+    assert offline.headline(metrics["scores"])["box AP"] == metrics["scores"]["coco"]["bbox"]["AP"]
+
+
+def test_evaluate_errors_name_the_file_and_write_nothing(model, real_coco, tmp_path, capsys):
+    coco = json.loads(real_coco.read_text())
+    bad = {"cats.json": dict(coco, categories=coco["categories"] + [{"id": 3, "name": "flower"}]),
+           "kps.json": dict(coco, annotations=[dict(a, keypoints=a["keypoints"][:12]) for a in coco["annotations"]]),
+           "nopics.json": dict(coco, info=dict(coco["info"], image_root="absent"))}
+    expect = {"cats.json": "3 categories", "kps.json": "5 key-points, the split has [4]", "nopics.json": "not found"}
+    for name, d in bad.items():
+        (real_coco.parent / name).write_text(json.dumps(d))
+        out = tmp_path / f"{name}.out"
+        assert lab_main(["evaluate", "--model", str(model), "--coco", str(real_coco.parent / name),
+                         "--out", str(out)]) == 1
+        err = capsys.readouterr().err
+        assert name in err and expect[name] in err and not out.exists(), err
+    assert lab_main(["evaluate", "--model", str(tmp_path / "nomodel"), "--coco", str(real_coco),
+                     "--out", str(tmp_path / "x.json")]) == 1
+    assert "nomodel" in capsys.readouterr().err
+
+
+def test_sim_to_real_skipped_without_pictures_and_run_with(model, real_coco, tmp_path):
+    from lab import conversion as cv
+
+    cfg = load_config(offline.SimToRealConfig, None, section="sim2real")
+    cfg.coco_root, cfg.backbones, cfg.max_images = str(tmp_path / "coco"), ["R50-FPN"], 1
+    cfg.results_dir = str(tmp_path / "sim2real")
+    dcfg = load_config(D.DetectionConfig, None, section="detection")
+    dcfg.models_dir, dcfg.metrics_dir = str(model.parent), str(tmp_path / "metrics")
+    # the default root: annotations only -> skipped, with how to turn it on
+    root = make_strawdi_root(tmp_path / "S", per_split={"val": 1, "test": 1}, pictures=False)
+    cv.convert_sources({"sdi": {"format": "sdi-root", "root": str(root)}}, out_dir=cfg.coco_root, fractions={"test": 1},
+                       seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3)
+    m = offline.sim_to_real(cfg, dcfg, progress=False)
+    assert m["skipped"] and "convert.sdi_root" in m["how_to_enable"] and len(offline.gap_table(m)) == 0
+    assert json.loads((tmp_path / "sim2real" / "skipped.json").read_text()) == m  # the stage's out exists
+    # only test has pictures: it is used, and the note says why
+    root = make_strawdi_root(tmp_path / "S2", per_split={"test": 1})
+    cv.convert_sources({"sdi": {"format": "sdi-root", "root": str(root)}}, out_dir=cfg.coco_root, fractions={"test": 1},
+                       seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3)
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "metrics" / "03_detectron2_R50-FPN_dataset2.json").write_text(json.dumps(
+        {"coco": {"bbox": {"AP": 40.0}}, "p2": {"all": {"map50": 60.0}}}))
+    m = offline.sim_to_real(cfg, dcfg, progress=False)
+    assert not m["skipped"] and m["split"] == "test" and "val has no pictures" in m["note"]
+    t = offline.gap_table(m)
+    row = t.loc[("R50-FPN", "box AP")]
+    assert row["renders"] == 40.0 and row["gap"] == pytest.approx(row["real"] - 40.0)
+    assert sorted(p.name for p in (tmp_path / "sim2real").iterdir()) == ["R50-FPN_dataset2_on_sdi_test.json"]
+    assert not list(model.glob("sim2real*"))  # nothing written into the detection stage's out
+    (title, image), = offline.real_examples(cfg, dcfg, m, score_thresh=0.0)
+    assert title.startswith("R50-FPN on real test 1.png") and image.shape == (60, 80, 3)
+    assert offline.real_examples(cfg, dcfg, offline.skipped_metrics("x"), score_thresh=0.0) == []
+
+
+def test_stage_notebook_skips_cleanly_without_real_pictures(tmp_path):
+    """The default pipeline: no real pictures -> a report saying how to turn the stage on."""
+    from lab import conversion as cv
+    from lab.config import project_root
+    from lab.pipeline import run_notebook
+
+    root = make_strawdi_root(tmp_path / "S", per_split={"test": 1}, pictures=False)
+    cv.convert_sources({"sdi": {"format": "sdi-root", "root": str(root)}}, out_dir=tmp_path / "coco",
+                       fractions={"test": 1}, seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3)
+    html = run_notebook(project_root() / "notebooks" / "06_sim_to_real.ipynb", tmp_path / "06.html",
+                        section="sim2real", progress=False,
+                        parameters={"coco_root": str(tmp_path / "coco"), "metrics": str(tmp_path / "m.json"),
+                                    "results_dir": str(tmp_path / "res")})
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["skipped"] and "no real pictures" in m["reason"] and (tmp_path / "res" / "skipped.json").is_file()
+    assert "To turn this stage on" in html.read_text() and "convert.sdi_root" in html.read_text()
