@@ -290,6 +290,10 @@ robot:
   port: 50000                    # never 29999 / 30001-30004 (the controller's own ports; refused)
   max_request_bytes: 65536       # larger request bodies get HTTP 413
   connection_timeout_s: 60.0     # idle keep-alive connections are closed after this
+  request_timeout_s: 5.0         # a whole request (first byte to last) must arrive within this
+  max_connections: 100           # concurrent connections; more are answered HTTP 503 (backlog 1024)
+  lease_s: 120.0                 # a claimed target returns to the queue after this without a report
+  log: data/robot/pick_log.jsonl # pick log (JSON Lines, append-only): replayed on restart, same frames only
   model: annotations             # a trained model folder (lab.detection) or "annotations" (dry run)
   frames: *dataset1  # a Dataset-1 folder, a folder of pictures, or camera:N (OpenCV device N)
   # intrinsics: a camera.json path or fx fy cx cy width height (+ k1..k3); here: synth.camera's
@@ -305,6 +309,7 @@ robot:
   require_visible: true          # skip berries whose picking point is occluded
   depth_window_px: 2             # median of valid depth in a (2w+1)^2 window at the picking point
   depth_range_m: [0.10, 2.0]     # depth outside this counts as a hole
+  min_valid_px: 13               # fewer valid pixels of the (2w+1)^2 = 25 depth window: berry skipped
   approach: berry                # tool z: detector's approach axis (else view ray) | view
   approach_offset_m: 0.08        # approach pose = picking point - offset * approach axis
   duplicate_distance_m: 0.02     # a target this close to one already accepted is skipped

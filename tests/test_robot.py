@@ -29,6 +29,7 @@ T_RIG = [0.05, 0.0, 0.45]                                        # 0.45 m above 
 # a complete robot section, the fixture of every test (params.yaml's own is checked below)
 PARAMS = {
     "host": "127.0.0.1", "port": 0, "max_request_bytes": 16384, "connection_timeout_s": 5.0,
+    "request_timeout_s": 2.0, "max_connections": 100, "lease_s": 60.0, "log": "unused.jsonl", "min_valid_px": 8,
     "model": "annotations", "frames": "unused", "camera": CAM, "extrinsics": {"R": R_RIG, "T": T_RIG},
     "classes": ["pluckable"], "min_score": 0.5, "require_visible": True, "depth_window_px": 2,
     "depth_range_m": [0.10, 2.0], "approach": "berry", "approach_offset_m": 0.08, "duplicate_distance_m": 0.02,
@@ -256,7 +257,7 @@ def test_fill_queue_depth_window_and_range_come_from_the_config(tmp_path):
     assert counts["queued"] == 1
     z_cam = np.array([(u - CAM["cx"]) / CAM["fx"] * 0.5, (v - CAM["cy"]) / CAM["fy"] * 0.5, 0.5])
     assert np.allclose(q.claim().position, R_DEFAULT @ z_cam + T_DEFAULT, atol=1e-12)
-    q, counts = run(depth_window_px=0)                 # only the hole: no depth
+    q, counts = run(depth_window_px=0, min_valid_px=1)  # only the hole: no depth
     assert counts["rejected"] == 1 and "no valid depth" in q.rejected[0].reason
     q, counts = run(depth_range_m=[0.6, 2.0])          # 0.5 m counts as a hole
     assert counts["rejected"] == 1
@@ -283,7 +284,8 @@ def _filled_queue(folder):
 
 def test_fill_queue_from_dataset1_frames(tmp_path):
     q, counts = _filled_queue(_write_frames(tmp_path / "frames"))
-    assert counts == {"frames": 3, "instances": 9, "queued": 4, "rejected": 2, "filtered": 2, "duplicates": 1}
+    assert counts == {"frames": 3, "instances": 9, "queued": 4, "rejected": 2, "filtered": 2, "duplicates": 1,
+                      "logged": 0}
     reasons = [r.reason for r in q.rejected]
     assert any("outside the envelope" in r for r in reasons) and any("no valid depth" in r for r in reasons)
 
@@ -308,7 +310,7 @@ def test_controller_client_drains_queue_in_order_in_metres(tmp_path):
             assert env.contains(list(pick.values())) and env.contains(list(appr.values()))
             assert t["class"] == "pluckable" and t["source"].startswith("s00")
             assert c.report_result(t["id"], "picked") is True
-        assert c.get_next_pose() == robot.EMPTY_POSE
+        assert c.get_next_pose() == robot.P2_EMPTY_POSE
         assert c.targets_pending() == 0
         c("close")()
     assert q.results == {1: "picked", 2: "picked", 3: "picked", 4: "picked"}
@@ -323,7 +325,8 @@ def test_urscript_call_sequence_and_p2_get_next_pose(server):
     assert np.allclose(_xyz(c.get_approach_pose(tid)), [0.32, 0.0, 0.4])
     assert np.allclose(_xyz(c.get_picking_pose(tid)), [0.4, 0.0, 0.4])
     assert c.report_result(tid, "unreachable")
-    assert np.allclose(_xyz(c.get_next_pose()), b.position)  # P2's call: metres, not mm
+    p2 = c.get_next_pose()                                 # P2's call, P2's answer: [x, y, z, 0, 0, 0] mm
+    assert np.allclose(p2, [*(1000 * np.array(b.position)), 0, 0, 0])
     assert c.get_next_target_id() == -1
     assert c.get_next_target()["id"] == -1
     assert sorted(c.system.listMethods()) == sorted(robot.METHODS)
@@ -570,7 +573,7 @@ def test_serve_end_to_end_with_extrinsics_file(tmp_path):
     frames = _write_frames(tmp_path / "frames")
     extr = tmp_path / "extr.yaml"
     extr.write_text("R: [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]\nT: [0.05, 0.0, 0.45]\n")
-    cfg = _cfg(frames=str(frames), extrinsics=str(extr))
+    cfg = _cfg(frames=str(frames), extrinsics=str(extr), log=str(tmp_path / "pick_log.jsonl"))
     ready = threading.Event()
     box = {}
 

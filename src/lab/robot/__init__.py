@@ -14,26 +14,36 @@ Pieces (pure functions first, sockets and files at the edges):
 - :class:`Envelope`: the workspace safety envelope (axis-aligned box in the base frame,
   minimum and optional maximum distance from the base origin). No pose outside it and no
   NaN / infinite value is ever queued, so none is ever served.
-- :class:`TargetQueue`: thread-safe FIFO of :class:`Target` s; duplicates (picking position
-  within ``duplicate_distance_m`` of a target already accepted this session) are skipped;
-  every rejection is logged with its reason and kept in ``queue.rejected``.
-- :class:`TargetServer`: threaded XML-RPC server (standard library, HTTP/1.1 keep-alive),
-  bounded request size (413 beyond ``max_request_bytes``), idle connections closed after
-  ``connection_timeout_s``; refuses the controller's own ports (29999, 30001-30004).
+- :class:`TargetQueue`: thread-safe FIFO of :class:`Target` s with *leases*: a claimed
+  target comes back (under a new id) after ``lease_s`` without a report or on
+  ``release_target``; duplicates (within ``duplicate_distance_m`` of a target accepted from
+  another frame) are skipped; every rejection is logged with its reason.
+- :class:`PickLog`: append-only JSON Lines of every target, claim, release, report and
+  refusal, flushed per event; a restart replays it (picked berries never again, unfinished
+  ones queued again, old ids refused as stale).
+- :class:`TargetServer`: threaded XML-RPC server (standard library, HTTP/1.1 keep-alive,
+  IPv4 or IPv6), backlog :data:`LISTEN_BACKLOG`, at most ``max_connections`` connections
+  (HTTP 503 beyond), bounded request size (413) and time (``request_timeout_s`` for a whole
+  request, ``connection_timeout_s`` idle), DOCTYPE / entities refused, echoes bounded;
+  refuses the controller's own ports (29999, 30001-30004).
 - The picking loop: :func:`iter_frames` (a Dataset-1 folder read through
   :mod:`lab.datasets`, or a folder of pictures) -> a detector (:class:`AnnotationDetector`
   or :class:`ModelDetector`, any callable ``frame -> list[Instance]``) -> picking points ->
-  3-D camera frame from depth (:func:`lab.camera.depth_at`, :func:`lab.camera.backproject_depth`)
-  -> base frame via :func:`camera_pose` (a :class:`lab.camera.RigidTransform`) ->
-  :meth:`TargetQueue.offer`.
+  3-D camera frame from depth (:func:`lab.camera.depth_at` over at least ``min_valid_px``
+  valid pixels, :func:`lab.camera.backproject_depth`) -> base frame via :func:`camera_pose`
+  (a :class:`lab.camera.RigidTransform`) -> :meth:`TargetQueue.offer`. One frame:
+  :func:`frame_targets` (rgb, depth, camera -> :class:`Candidate` s).
 
 XML-RPC methods (see :data:`METHODS`):
 
 =========================== ==============================================================
-``get_next_pose()``         next target's picking pose struct; :data:`EMPTY_POSE` (all
-                            zeros) when none is queued. P2-compatible; the zero pose can
-                            never be a real target because the envelope keeps every
-                            target at least ``min_distance_m`` from the base origin.
+``get_next_pose()``         P2's call, P2's answer: ``[x, y, z, 0, 0, 0]`` in **mm** (picking
+                            point, base frame); :data:`P2_EMPTY_POSE` (z = -1e6 mm, 1 km
+                            below the base: unreachable, never a motion) when none. The
+                            target counts as done (:data:`P2_STATUS`) at this client's next
+                            ``get_next_pose()`` unless reported first.
+``get_last_target_id()``    id of the target this client last got from ``get_next_pose()``
+                            (still claimed), else -1: a P2 program can report it.
 ``get_next_target()``       ``{id, approach, picking, class, score, source}``; ``id`` = -1
                             and both poses = :data:`EMPTY_POSE` when the queue is empty.
 ``get_next_target_id()``    claims the next target and returns its id (-1 when empty) --
@@ -42,18 +52,23 @@ XML-RPC methods (see :data:`METHODS`):
 ``get_approach_pose(id)``   approach pose of a claimed target.
 ``get_picking_pose(id)``    picking pose of a claimed target.
 ``report_result(id, s)``    ``s`` in :data:`RESULT_STATUSES`; returns True.
+``release_target(id)``      give a claimed target back; returns the id it is queued under.
 ``targets_pending()``       number of targets still queued (not yet claimed).
 ``system.listMethods()``    the names above.
 =========================== ==============================================================
 
-Errors are XML-RPC faults with the codes ``FAULT_*`` of :mod:`lab.robot.server` (an unknown method, wrong
-argument count or types, an unknown or already reported id); an oversized request body is
-answered with HTTP 413 (``xmlrpc.client.ProtocolError`` on the client). The server keeps
-answering after any of them.
+Errors are XML-RPC faults with the codes ``FAULT_*`` of :mod:`lab.robot.protocol`: 1 unknown
+method, 2 bad arguments, 3 unknown / not claimed / already reported id, 4 stale id (an
+earlier run, an expired lease, a released target), 5 not an XML-RPC call (malformed,
+DOCTYPE / entity declarations), 6 internal error (logged; the message names nothing
+inside). An oversized body is answered HTTP 413, no Content-Length 411, over the connection
+cap 503 (``xmlrpc.client.ProtocolError`` on the client). The server keeps answering after
+any of them. Doubles are written as plain decimals (the XML-RPC spec has no exponent).
 
 Layout (one job a file): ``config`` (schema of the ``robot`` section of params.yaml),
 ``geometry`` (envelope, camera pose, tool rotation, pose structs), ``frames`` (frame
-sources), ``detectors``, ``queue``, ``server``, ``loop`` (:func:`fill_queue`, :func:`serve`),
+sources), ``detectors``, ``queue`` (leases), ``picklog``, ``protocol`` (XML-RPC parsing,
+faults, doubles), ``server``, ``loop`` (:func:`frame_targets`, :func:`fill_queue`, :func:`serve`),
 ``cli`` (``python -m lab serve``). Every value comes from params.yaml through
 :class:`RobotConfig`; the CLI's flags replace keys of that section before it is validated.
 """
@@ -62,29 +77,56 @@ from .cli import add_arguments, config_from_args, main
 from .config import Approach, EnvelopeConfig, RobotConfig
 from .detectors import AnnotationDetector, Instance, ModelDetector, make_detector
 from .frames import Frame, frame_source, iter_camera_frames, iter_frames
-from .geometry import EMPTY_POSE, Envelope, camera_pose, load_extrinsics, pose_struct, pose_vector, tool_rotation
-from .loop import build_loop, fill_queue, serve
-from .queue import RESULT_STATUSES, Rejection, Target, TargetQueue
-from .server import (
+from .geometry import (
+    EMPTY_POSE,
+    P2_EMPTY_POSE,
+    Envelope,
+    camera_pose,
+    load_extrinsics,
+    p2_pose,
+    pose_struct,
+    pose_vector,
+    tool_rotation,
+)
+from .loop import Candidate, build_loop, fill_queue, frame_targets, serve, valid_depth_px
+from .picklog import LogState, PickLog, replay
+from .protocol import (
     FAULT_BAD_ARGUMENTS,
+    FAULT_BAD_REQUEST,
+    FAULT_INTERNAL,
+    FAULT_STALE_TARGET,
     FAULT_UNKNOWN_METHOD,
     FAULT_UNKNOWN_TARGET,
-    METHODS,
-    RESERVED_PORTS,
-    TargetServer,
 )
+from .queue import P2_STATUS, RESULT_STATUSES, Rejection, Target, TargetQueue, TargetRefused
+from .server import LISTEN_BACKLOG, METHODS, RESERVED_PORTS, TargetServer, check_port
 
 __all__ = [
     "RobotConfig",
     "EnvelopeConfig",
     "Approach",
     "EMPTY_POSE",
+    "P2_EMPTY_POSE",
     "RESULT_STATUSES",
+    "P2_STATUS",
     "RESERVED_PORTS",
+    "LISTEN_BACKLOG",
     "METHODS",
     "FAULT_UNKNOWN_METHOD",
     "FAULT_BAD_ARGUMENTS",
     "FAULT_UNKNOWN_TARGET",
+    "FAULT_STALE_TARGET",
+    "FAULT_BAD_REQUEST",
+    "FAULT_INTERNAL",
+    "check_port",
+    "p2_pose",
+    "TargetRefused",
+    "PickLog",
+    "LogState",
+    "replay",
+    "Candidate",
+    "frame_targets",
+    "valid_depth_px",
     "Envelope",
     "camera_pose",
     "load_extrinsics",

@@ -9,7 +9,8 @@ import sys
 
 from ..params import load_config
 from .config import RobotConfig
-from .loop import build_loop, serve
+from .loop import build_loop, serve, summary_line
+from .server import check_port
 
 __all__ = ["add_arguments", "main", "config_from_args"]
 
@@ -47,7 +48,9 @@ def config_from_args(args: argparse.Namespace) -> RobotConfig:
 
     params = dict(load_params("robot", path=args.params))
     params.update({k: getattr(args, k) for k in _OVERRIDES if getattr(args, k) is not None})
-    return load_config(RobotConfig, params, section="robot", path=args.params)
+    cfg = load_config(RobotConfig, params, section="robot", path=args.params)
+    check_port(cfg.port)
+    return cfg
 
 
 def main(args: argparse.Namespace) -> int:
@@ -62,8 +65,12 @@ def main(args: argparse.Namespace) -> int:
             log.info("dry run: %s", counts)
             return 0
         out = serve(cfg, exit_when_done=args.exit_when_done, max_seconds=args.max_seconds)
-    except (OSError, ValueError) as exc:  # a bad section, camera, extrinsics or frames source: named, no traceback
-        print(f"serve: {exc}", file=sys.stderr)
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        # a bad section, port, address, camera, extrinsics, frames source or pick log: named, no traceback
+        print(f"serve: {exc.args[0] if isinstance(exc, KeyError) and exc.args else exc}", file=sys.stderr)
         return 1
-    log.info("served %d target(s); results %s", len(out["served"]), out["results"])
+    except KeyboardInterrupt:  # before the server started
+        print("serve: interrupted", file=sys.stderr)
+        return 130
+    print(f"serve: summary {summary_line(out)}", flush=True)
     return 0

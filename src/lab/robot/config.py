@@ -45,6 +45,10 @@ class RobotConfig:
     port: int = MISSING                     # never one of the controller's own ports
     max_request_bytes: int = MISSING        # larger request bodies get HTTP 413
     connection_timeout_s: float = MISSING   # idle keep-alive connections are closed after this
+    request_timeout_s: float = MISSING      # a whole request (first byte to last) must arrive within this
+    max_connections: int = MISSING          # concurrent connections; more are answered HTTP 503
+    lease_s: float = MISSING                # a claimed target returns to the queue after this without a report
+    log: str = MISSING                      # the pick log (JSON Lines, append-only), replayed on restart
     model: str = MISSING                    # a trained model folder (lab.detection) or "annotations"
     frames: str = MISSING                   # a frames folder, or "camera:N" (OpenCV device N)
     camera: Any = MISSING                   # camera.json path or {fx fy cx cy width height [k1..k3]}
@@ -54,6 +58,7 @@ class RobotConfig:
     require_visible: bool = MISSING         # skip berries whose picking point is occluded
     depth_window_px: int = MISSING          # half window of the depth median at the picking point
     depth_range_m: list[float] = MISSING    # [lo, hi]: depth outside counts as a hole
+    min_valid_px: int = MISSING             # fewer valid depth pixels in the window: the berry is skipped
     approach: Approach = MISSING
     approach_offset_m: float = MISSING      # approach pose = picking point - offset * axis
     duplicate_distance_m: float = MISSING   # a target this close to an accepted one is skipped

@@ -22,16 +22,26 @@ from .config import EnvelopeConfig
 
 __all__ = [
     "EMPTY_POSE",
+    "P2_EMPTY_POSE",
     "Envelope",
     "camera_pose",
     "load_extrinsics",
     "tool_rotation",
     "pose_vector",
     "pose_struct",
+    "p2_pose",
 ]
 
-#: sentinel pose struct served when no target is queued (never a valid target: see Envelope)
-EMPTY_POSE: dict[str, float] = {"x": 0.0, "y": 0.0, "z": 0.0, "rx": 0.0, "ry": 0.0, "rz": 0.0}
+#: z of the empty-queue sentinel, metres: 1 km below the robot base. No arm reaches it (movel
+#: fails before any motion, is_within_safety_limits() is False), no envelope contains it, and
+#: it stays out of reach when a P2 program divides P2's millimetres by 1000 (-1 km -> -1 m).
+_EMPTY_Z_M = -1000.0
+
+#: pose struct served when no target is queued (never a target: far outside every envelope)
+EMPTY_POSE: dict[str, float] = {"x": 0.0, "y": 0.0, "z": _EMPTY_Z_M, "rx": 0.0, "ry": 0.0, "rz": 0.0}
+
+#: P2's ``get_next_pose()`` answer when no target is queued: [x, y, z, 0, 0, 0] in millimetres
+P2_EMPTY_POSE: list[float] = [0.0, 0.0, _EMPTY_Z_M * 1000.0, 0.0, 0.0, 0.0]
 
 _POSE_KEYS = ("x", "y", "z", "rx", "ry", "rz")
 
@@ -45,7 +55,7 @@ class Envelope:
 
     box_min, box_max : (3,) corners of an axis-aligned box; min_distance_m : the smallest
     allowed distance from the base origin (keeps the arm off its own column and makes the
-    all-zero :data:`EMPTY_POSE` impossible as a target); max_distance_m : reach, or None.
+    base origin unreachable as a target); max_distance_m : reach, or None.
 
     >>> env = Envelope((0.1, -0.5, 0.0), (0.8, 0.5, 0.9), 0.2, None)
     >>> env.contains([0.4, 0.0, 0.4]), env.violation([0.0, 0.0, 0.0])
@@ -198,3 +208,16 @@ def pose_struct(pose: Sequence[float]) -> dict[str, float]:
     if not all(math.isfinite(a) for a in v):
         raise ValueError(f"non-finite pose {v}")
     return dict(zip(_POSE_KEYS, v))
+
+
+def p2_pose(pose: Sequence[float]) -> list[float]:
+    """P2's answer for a target: ``[x, y, z, 0, 0, 0]``, position in **millimetres**, base
+    frame, no orientation (P2's robot program divides by 1000 and sets its own).
+
+    >>> p2_pose([0.4, 0.0, 0.3, 3.14, 0.0, 0.0])
+    [400.0, 0.0, 300.0, 0.0, 0.0, 0.0]
+    """
+    xyz = [round(float(a) * 1000.0, 6) for a in np.asarray(pose, dtype=float).ravel()[:3]]
+    if len(xyz) != 3 or not all(math.isfinite(a) for a in xyz):
+        raise ValueError(f"p2_pose needs a finite position, got {xyz}")
+    return [*xyz, 0.0, 0.0, 0.0]

@@ -1,11 +1,21 @@
 """The picking loop: frames -> detector -> picking points -> 3-D (depth) -> base frame ->
-:class:`TargetQueue`; and :func:`serve`, which runs it behind a :class:`TargetServer`."""
+:class:`TargetQueue`; and :func:`serve`, which runs it behind a :class:`TargetServer` with
+its pick log.
+
+:func:`frame_targets` is the loop for one frame (RGB, depth, camera) -> :class:`Candidate` s,
+pure: the detection benchmark calls it; :func:`fill_queue` runs it over frames into a queue.
+"""
 
 from __future__ import annotations
 
+import json
 import logging
 import math
+import signal
+import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Iterable, Optional
 
 import numpy as np
@@ -14,86 +24,205 @@ from ..camera import CameraModel, RigidTransform, as_camera, backproject_depth, 
 from .config import Approach, RobotConfig
 from .detectors import Instance, make_detector
 from .frames import Frame, frame_source
-from .geometry import camera_pose
+from .geometry import Envelope, camera_pose, pose_vector
+from .picklog import PickLog
 from .queue import TargetQueue
 from .server import TargetServer
 
-__all__ = ["fill_queue", "build_loop", "serve"]
+__all__ = ["Candidate", "frame_targets", "valid_depth_px", "fill_queue", "build_loop", "serve", "summary_line"]
 
 log = logging.getLogger(__name__)
 
 Detector = Callable[[Frame], list[Instance]]
 
 
+@dataclass(frozen=True)
+class Candidate:
+    """One detected berry of a frame, and what the robot loop makes of it.
+
+    source : ``<stem>#<j>``; picking_px : (u, v) pixels; depth_px : valid depth pixels behind
+    its 3-D point (-1: the detector's own point); position, axis : (3,) base frame, m / unit
+    (None without depth); picking, approach : (6,) UR poses (m, rad) or None; skip : None for
+    a target, else "filtered: ..." (class, score, occluded) or the reason it is rejected.
+    """
+
+    source: str
+    frame: str
+    class_name: str
+    score: float
+    picking_px: tuple[float, float]
+    depth_px: int
+    position: Optional[tuple[float, float, float]]
+    axis: Optional[tuple[float, float, float]]
+    picking: Optional[tuple[float, ...]]
+    approach: Optional[tuple[float, ...]]
+    skip: Optional[str]
+
+    @property
+    def is_target(self) -> bool:
+        return self.skip is None
+
+
+def valid_depth_px(depth, uv, *, half_window: int, depth_range_m=None, depth_scale: float = 0.001) -> int:
+    """How many pixels of the (2w+1)^2 window at ``uv`` are valid depth, by the rule of
+    :func:`lab.camera.depth_at` (finite, > 0, inside ``depth_range_m``); 0 off the image.
+
+    >>> d = np.zeros((10, 10), np.uint16); d[4:7, 4:7] = 500
+    >>> valid_depth_px(d, (5, 5), half_window=2)
+    9
+    """
+    u, v = float(uv[0]), float(uv[1])
+    if not (math.isfinite(u) and math.isfinite(v)):
+        return 0
+    h, w = depth.shape[:2]
+    iu, iv = int(round(u)), int(round(v))
+    if not (0 <= iu < w and 0 <= iv < h):
+        return 0
+    k = max(int(half_window), 0)
+    patch = np.asarray(depth[max(iv - k, 0): iv + k + 1, max(iu - k, 0): iu + k + 1], dtype=float) * depth_scale
+    ok = np.isfinite(patch) & (patch > 0)
+    if depth_range_m is not None:
+        lo, hi = depth_range_m
+        ok &= (patch >= lo) & (patch <= hi)
+    return int(ok.sum())
+
+
+def _check_depth_params(cfg: RobotConfig) -> None:
+    window = (2 * cfg.depth_window_px + 1) ** 2
+    if not 1 <= cfg.min_valid_px <= window:
+        raise ValueError(f"robot.min_valid_px {cfg.min_valid_px} must be 1..{window}, the pixels of the "
+                         f"depth window (2 x depth_window_px {cfg.depth_window_px} + 1)^2")
+
+
+def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_cam: RigidTransform,
+                envelope: Envelope, cfg: RobotConfig) -> list[Candidate]:
+    approach = Approach(cfg.approach)
+    out = []
+    for j, inst in enumerate(detector(frame)):
+        base = dict(source=f"{frame.stem}#{j}", frame=frame.stem, class_name=inst.class_name,
+                    score=float(inst.score), picking_px=tuple(float(a) for a in inst.picking_point))
+        none = dict(position=None, axis=None, picking=None, approach=None)
+        if inst.class_name not in cfg.classes:
+            out.append(Candidate(**base, depth_px=0, **none, skip=f"filtered: class {inst.class_name}"))
+            continue
+        if not inst.score >= cfg.min_score:
+            out.append(Candidate(**base, depth_px=0, **none, skip=f"filtered: score {inst.score:.3f}"))
+            continue
+        if cfg.require_visible and not inst.visible:
+            out.append(Candidate(**base, depth_px=0, **none, skip="filtered: picking point occluded"))
+            continue
+        if inst.point_cam is not None:
+            p_cam, n = np.asarray(inst.point_cam, dtype=float), -1
+        elif frame.depth is None:
+            out.append(Candidate(**base, depth_px=0, **none, skip="no depth for this frame (RGB only)"))
+            continue
+        else:
+            n = valid_depth_px(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
+                               depth_range_m=cfg.depth_range_m)
+            window = (2 * cfg.depth_window_px + 1) ** 2
+            if n == 0:
+                out.append(Candidate(**base, depth_px=0, **none,
+                                     skip=f"no valid depth at picking point {base['picking_px']}"))
+                continue
+            if n < cfg.min_valid_px:
+                out.append(Candidate(**base, depth_px=n, **none,
+                                     skip=f"depth from {n} of {window} pixels at picking point {base['picking_px']}, "
+                                          f"fewer than min_valid_px {cfg.min_valid_px}"))
+                continue
+            z = depth_at(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
+                         depth_range_m=cfg.depth_range_m)
+            p_cam = backproject_depth(camera, np.asarray([inst.picking_point], dtype=float), np.array([z]))[0]
+        use_own = approach is Approach.berry and inst.approach_axis is not None
+        axis_cam = np.asarray(inst.approach_axis, dtype=float) if use_own else p_cam
+        p = T_base_cam.apply(p_cam)
+        a = T_base_cam.apply_vector(axis_cam)
+        geo = dict(position=tuple(float(v) for v in p), axis=tuple(float(v) for v in a), picking=None, approach=None)
+        na = float(np.linalg.norm(a))
+        if not (np.all(np.isfinite(p)) and math.isfinite(na) and na > 1e-9):
+            out.append(Candidate(**base, depth_px=n, **geo, skip=f"non-finite position {p.tolist()} or axis"))
+            continue
+        a = a / na
+        picking = pose_vector(p, a)
+        appr = pose_vector(p - cfg.approach_offset_m * a, a)
+        why = next((f"{name} pose outside the envelope: {w}" for name, pose in (("picking", picking), ("approach", appr))
+                    if (w := envelope.violation(pose))), None)
+        geo.update(picking=tuple(float(v) for v in picking), approach=tuple(float(v) for v in appr))
+        out.append(Candidate(**base, depth_px=n, **geo, skip=why))
+    return out
+
+
+def frame_targets(rgb: np.ndarray, depth: Optional[np.ndarray], camera: CameraModel, *, detector: Detector,
+                  T_base_cam: RigidTransform, cfg: RobotConfig, stem: str = "frame") -> list[Candidate]:
+    """The robot loop on one frame: every berry ``detector`` finds, as a :class:`Candidate`.
+
+    rgb : (H, W, 3) uint8; depth : (H, W) uint16 mm, or None; camera : its intrinsics;
+    ``T_base_cam`` the camera pose in the robot base frame; cfg : the typed ``robot``
+    section (classes, min_score, require_visible, depth window / range / ``min_valid_px``,
+    approach, approach offset, envelope). A berry's 3-D point is the detector's own
+    (``point_cam``) or the median depth of its window, taken only from at least
+    ``cfg.min_valid_px`` valid pixels. Candidates with ``skip`` None are the targets;
+    the duplicate filter across frames is the queue's (:meth:`TargetQueue.offer`).
+    """
+    _check_depth_params(cfg)
+    frame = Frame(stem=stem, rgb=rgb, depth=depth, path=Path(stem))
+    return _candidates(frame, detector, camera, T_base_cam, Envelope.from_config(cfg.envelope), cfg)
+
+
 def fill_queue(queue: TargetQueue, frames: Iterable[Frame], detector: Detector, camera: CameraModel,
                T_base_cam: RigidTransform, *, cfg: RobotConfig, progress: bool = True) -> dict:
-    """Frames -> detector -> picking points -> 3-D -> base frame -> ``queue``.
+    """Frames -> :func:`frame_targets` -> ``queue``.
 
-    An instance's 3-D picking point is the detector's own (``point_cam``) or comes from
-    the frame's depth at its pixel (:func:`lab.camera.depth_at` with ``cfg.depth_window_px``
-    and ``cfg.depth_range_m``, then :func:`lab.camera.backproject_depth`); without either,
-    the instance is rejected ("no depth"). ``cfg.approach`` berry: the tool follows the
-    instance's approach axis when the detector gives one, else the viewing ray through the
-    picking point; view: always the viewing ray. Instances not in ``cfg.classes`` or under
-    ``cfg.min_score`` are filtered, and with ``cfg.require_visible`` so is an instance whose
-    picking point is occluded (or estimated): its depth is the occluder's (on synthetic
-    Dataset-1: median 3-D error 57 mm against 1.2 mm when seen) and a hidden peduncle cannot
-    be cut. ``T_base_cam`` maps camera points into the robot base. Returns counts: frames,
-    instances, queued, rejected, filtered (class / score / occluded), duplicates.
+    Filtered candidates (class, score, occluded: an occluded picking point's depth is the
+    occluder's -- on synthetic Dataset-1 a median 3-D error of 57 mm against 1.2 mm when
+    seen) are counted; rejected ones (no depth, too few valid depth pixels, outside the
+    envelope) are logged with their reason (:meth:`TargetQueue.reject`); targets are
+    offered, and the queue skips duplicates (never within one frame) and sources already in
+    its pick log. Returns counts: frames, instances, queued, rejected, filtered,
+    duplicates, logged.
     """
     from tqdm import tqdm
 
-    approach = Approach(cfg.approach)
-    counts = {"frames": 0, "instances": 0, "queued": 0, "rejected": 0, "filtered": 0, "duplicates": 0}
+    _check_depth_params(cfg)
+    envelope = Envelope.from_config(cfg.envelope)
+    counts = {"frames": 0, "instances": 0, "queued": 0, "rejected": 0, "filtered": 0, "duplicates": 0, "logged": 0}
     for frame in tqdm(frames, desc="frames", unit="frame", disable=not progress):
         counts["frames"] += 1
-        for j, inst in enumerate(detector(frame)):
+        for c in _candidates(frame, detector, camera, T_base_cam, envelope, cfg):
             counts["instances"] += 1
-            source = f"{frame.stem}#{j}"
-            if inst.class_name not in cfg.classes or not inst.score >= cfg.min_score or (
-                    cfg.require_visible and not inst.visible):
+            if c.skip is not None and c.skip.startswith("filtered"):
                 counts["filtered"] += 1
-                continue
-            n_rej = len(queue.rejected)
-            if inst.point_cam is not None:
-                p_cam = np.asarray(inst.point_cam, dtype=float)
-            elif frame.depth is None:
-                queue.reject(source, "no depth for this frame (RGB only)")
+            elif c.skip is not None:
+                queue.reject(c.source, c.skip, c.position)
                 counts["rejected"] += 1
-                continue
             else:
-                z = depth_at(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
-                             depth_range_m=cfg.depth_range_m)
-                if not math.isfinite(z):
-                    queue.reject(source, f"no valid depth at picking point {tuple(inst.picking_point)}")
+                before = dict(queue.skips)
+                t = queue.offer(c.position, c.axis, class_name=c.class_name, score=c.score, source=c.source,
+                                frame=c.frame)
+                if t is not None:
+                    counts["queued"] += 1
+                elif queue.skips["logged"] > before.get("logged", 0):
+                    counts["logged"] += 1
+                elif queue.skips["duplicate"] > before.get("duplicate", 0):
+                    counts["duplicates"] += 1
+                else:
                     counts["rejected"] += 1
-                    continue
-                p_cam = backproject_depth(camera, np.asarray([inst.picking_point], dtype=float), np.array([z]))[0]
-            use_own = approach is Approach.berry and inst.approach_axis is not None
-            axis_cam = np.asarray(inst.approach_axis, dtype=float) if use_own else p_cam
-            t = queue.offer(T_base_cam.apply(p_cam), T_base_cam.apply_vector(axis_cam),
-                            class_name=inst.class_name, score=inst.score, source=source)
-            if t is not None:
-                counts["queued"] += 1
-            elif len(queue.rejected) > n_rej:
-                counts["rejected"] += 1
-            else:
-                counts["duplicates"] += 1
     return counts
 
 
-def build_loop(cfg: RobotConfig, *, detector: Optional[Detector] = None
+def build_loop(cfg: RobotConfig, *, detector: Optional[Detector] = None, log: Optional[PickLog] = None
                ) -> tuple[TargetQueue, Callable[[bool], dict]]:
-    """An empty queue for ``cfg`` and ``fill(progress)``, which runs the picking loop into it.
+    """A queue for ``cfg`` (restored from ``log`` when given, or later through
+    :meth:`TargetQueue.attach_log`) and ``fill(progress)``, which runs the picking loop into it.
 
     The camera (:func:`lab.camera.as_camera` of ``cfg.camera``), its pose in the base frame
     (:func:`~lab.robot.geometry.camera_pose` of ``cfg.extrinsics``) and the detector
     (``cfg.model``, unless ``detector`` is given) are read here, before any frame.
     """
+    _check_depth_params(cfg)
     camera = as_camera(cfg.camera)
     T_base_cam = camera_pose(cfg.extrinsics)
-    queue = TargetQueue.from_config(cfg)
     detector = detector or make_detector(cfg.model, camera=camera)
+    queue = TargetQueue.from_config(cfg, log=log)
 
     def fill(progress: bool = True) -> dict:
         return fill_queue(queue, frame_source(cfg.frames, camera=camera), detector, camera, T_base_cam,
@@ -102,33 +231,69 @@ def build_loop(cfg: RobotConfig, *, detector: Optional[Detector] = None
     return queue, fill
 
 
+def _interrupt(signum, _frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def serve(cfg: RobotConfig, *, detector: Optional[Detector] = None, exit_when_done: bool = False,
           max_seconds: Optional[float] = None, on_ready: Optional[Callable[[TargetServer], None]] = None,
           progress: bool = True) -> dict:
     """Run the picking loop into a queue and serve it until interrupted.
 
-    cfg : the typed ``robot`` section. With ``exit_when_done`` the server stops once the
-    loop has finished and every target has been claimed and reported; ``max_seconds``
-    bounds the run. ``on_ready(server)`` is called once the server listens. Returns the
-    fill counts plus ``served``, ``results`` and ``rejections``.
+    cfg : the typed ``robot`` section. Camera, extrinsics, detector and the listen address
+    are checked first; only then is the pick log ``cfg.log`` opened (and its earlier runs
+    restored), so bad input writes nothing. With ``exit_when_done`` the server stops once
+    the loop has finished and every target has been claimed and reported; ``max_seconds``
+    bounds the run; SIGINT and (in the main thread) SIGTERM stop it cleanly. Either way the
+    summary (:meth:`TargetQueue.summary`) ends the pick log as a ``stop`` event.
+    ``on_ready(server)`` is called once the server listens. Returns the fill counts plus
+    ``served``, ``results``, ``rejections``, ``summary`` and ``stopped`` (why it stopped).
     """
     queue, fill = build_loop(cfg, detector=detector)
-    t0 = time.monotonic()
-    with TargetServer.from_config(queue, cfg) as server:
-        log.info("serving picking targets on %s (XML-RPC, HTTP/1.1)", server.url)
-        if on_ready:
-            on_ready(server)
-        counts = fill(progress)
-        log.info("picking loop done: %s; %d target(s) queued", counts, queue.pending())
-        try:
-            while True:
-                if exit_when_done and queue.pending() == 0 and queue.in_flight() == 0:
-                    break
-                if max_seconds is not None and time.monotonic() - t0 > max_seconds:
-                    log.info("max_seconds reached; stopping")
-                    break
-                time.sleep(0.05)
-        except KeyboardInterrupt:
-            log.info("interrupted; stopping")
+    server = TargetServer.from_config(queue, cfg)        # binds: a bad address fails here
+    try:
+        picklog = PickLog(cfg.log, frames=str(cfg.frames), model=str(cfg.model))
+    except BaseException:
+        server.server_close()
+        raise
+    old_term = None
+    if threading.current_thread() is threading.main_thread():
+        old_term = signal.signal(signal.SIGTERM, _interrupt)
+    counts: dict = {}
+    stopped = "done"
+    try:
+        queue.attach_log(picklog)
+        t0 = time.monotonic()
+        with server:
+            log.info("serving picking targets on %s (XML-RPC, HTTP/1.1); pick log %s, run %d",
+                     server.url, picklog.path, picklog.run)
+            if on_ready:
+                on_ready(server)
+            try:
+                counts = fill(progress)
+                log.info("picking loop done: %s; %d target(s) queued", counts, queue.pending())
+                while True:
+                    if exit_when_done and queue.pending() == 0 and queue.in_flight() == 0:
+                        break
+                    if max_seconds is not None and time.monotonic() - t0 > max_seconds:
+                        stopped = "max_seconds"
+                        log.info("max_seconds reached; stopping")
+                        break
+                    time.sleep(0.05)
+            except KeyboardInterrupt as exc:
+                stopped = f"interrupted ({exc or 'SIGINT'})"
+                log.info("%s; stopping", stopped)
+        summary = {**queue.summary(), "stopped": stopped}
+        picklog.append({"e": "stop", "summary": summary})
+    finally:
+        picklog.close()
+        server.server_close()
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     return {**counts, "served": list(queue.served), "results": queue.results,
-            "rejections": [r.reason for r in queue.rejected]}
+            "rejections": [r.reason for r in queue.rejected], "summary": summary, "stopped": stopped}
+
+
+def summary_line(out: dict) -> str:
+    """The one-line JSON summary ``python -m lab serve`` prints when it stops."""
+    return json.dumps(out["summary"], sort_keys=True)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections import deque
-from dataclasses import dataclass
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, replace
 from typing import Optional, Sequence
 
 import numpy as np
@@ -14,13 +15,18 @@ import numpy as np
 from ..schema import CLASSES
 from .config import RobotConfig
 from .geometry import Envelope, pose_struct, pose_vector
+from .picklog import LogState, PickLog
 
-__all__ = ["RESULT_STATUSES", "Target", "Rejection", "TargetQueue"]
+__all__ = ["RESULT_STATUSES", "P2_STATUS", "Target", "Rejection", "TargetRefused", "TargetQueue"]
 
 log = logging.getLogger(__name__)
 
 #: what ``report_result`` accepts
 RESULT_STATUSES: tuple[str, ...] = ("picked", "failed", "unreachable", "skipped")
+
+#: the result of a target handed out by P2's ``get_next_pose()`` and never reported: it counts as
+#: done (outcome unknown) when the same client asks ``get_next_pose()`` again
+P2_STATUS = "served"
 
 
 @dataclass(frozen=True)
@@ -33,6 +39,7 @@ class Target:
     class_name: str = CLASSES[0]
     score: float = 1.0
     source: str = ""
+    frame: str = ""        # the frame it was detected in (duplicates never merge within one)
 
     @property
     def position(self) -> tuple[float, float, float]:
@@ -56,44 +63,110 @@ class Rejection:
     position: Optional[tuple[float, ...]] = None
 
 
+class TargetRefused(KeyError):
+    """A call naming a target that is not claimed now. ``stale``: the id was valid once
+    (an earlier run, an expired lease, a release) -- the robot must not trust it."""
+
+    def __init__(self, target_id: int, why: str, *, stale: bool):
+        super().__init__(target_id)
+        self.target_id, self.why, self.stale = target_id, why, stale
+
+    def __str__(self) -> str:
+        return self.why
+
+
 class TargetQueue:
     """Thread-safe FIFO of targets, filled by the picking loop, drained by the server.
 
-    A target moves pending -> claimed (served) -> reported. :meth:`offer` refuses, with a
-    logged reason, any target whose picking or approach pose is outside ``envelope`` or not
-    finite, and skips any within ``duplicate_distance_m`` of a target already accepted in
-    this session -- pending, being picked or reported: the same berry seen in a later frame
-    is offered once, whatever the timing of the robot (start a new session to retry
-    berries that failed).
+    A target moves pending -> claimed (a lease of ``lease_s`` seconds) -> reported. A lease
+    that runs out, or :meth:`release`, puts the target back at the head of the queue under a
+    *new* id, so a late report for the old id is refused (:class:`TargetRefused`, stale)
+    instead of being taken for another claim. :meth:`offer` refuses, with a logged reason,
+    any target whose picking or approach pose is outside ``envelope`` or not finite, and
+    skips one within ``duplicate_distance_m`` of a target accepted from *another* frame
+    (two berries seen in one frame are two berries), and one whose source is already in the
+    pick log. With a :class:`~lab.robot.picklog.PickLog`, every change is logged and the
+    log's earlier runs are restored first (:meth:`restore`): reported targets are never
+    served again, unfinished ones are queued again under new ids.
 
     >>> q = TargetQueue(Envelope((0.1, -0.5, 0.0), (0.8, 0.5, 0.9), 0.2, None),
-    ...                 approach_offset_m=0.08, duplicate_distance_m=0.02)
-    >>> q.offer([0.4, 0.0, 0.4], [1, 0, 0]).approach[:3]
+    ...                 approach_offset_m=0.08, duplicate_distance_m=0.02, lease_s=60.0)
+    >>> q.offer([0.4, 0.0, 0.4], [1, 0, 0], frame="a").approach[:3]
     (0.32, 0.0, 0.4)
-    >>> q.offer([0.41, 0.0, 0.4], [1, 0, 0]) is None, q.pending()  # 1 cm away: the same berry
+    >>> q.offer([0.41, 0.0, 0.4], [1, 0, 0], frame="b") is None, q.pending()  # the same berry again
     (True, 1)
     """
 
-    def __init__(self, envelope: Envelope, *, approach_offset_m: float, duplicate_distance_m: float):
+    def __init__(self, envelope: Envelope, *, approach_offset_m: float, duplicate_distance_m: float,
+                 lease_s: float, log: Optional[PickLog] = None, clock=time.monotonic):
         if not (approach_offset_m >= 0 and duplicate_distance_m >= 0):
             raise ValueError("approach_offset_m and duplicate_distance_m must be >= 0")
+        if not (math.isfinite(lease_s) and lease_s > 0):
+            raise ValueError(f"lease_s must be > 0 seconds (got {lease_s})")
         self.envelope = envelope
         self.approach_offset_m = float(approach_offset_m)
         self.duplicate_distance_m = float(duplicate_distance_m)
-        self._lock = threading.Lock()
+        self.lease_s = float(lease_s)
+        self._log: Optional[PickLog] = None
+        self._clock = clock
+        self._lock = threading.RLock()
         self._pending: deque[Target] = deque()
-        self._claimed: dict[int, Target] = {}
+        self._claimed: dict[int, tuple[Target, float, str]] = {}   # id -> (target, deadline, client)
         self._results: dict[int, str] = {}
-        self._positions: list[tuple[int, tuple[float, float, float]]] = []  # every target accepted
+        self._history: dict[int, str] = {}     # ids no longer valid -> why
+        self._positions: list[tuple[int, str, tuple[float, float, float]]] = []  # (id, frame, position)
+        self._sources: set[str] = set()        # sources already in the pick log
+        self._p2_last: dict[str, int] = {}     # client -> id handed out by get_next_pose
         self._next_id = 1
+        self.run = 1
         self.rejected: list[Rejection] = []
         self.served: list[int] = []
+        self.skips: Counter = Counter()        # duplicate / logged
+        self.refusals = 0
+        self.requeued = 0
+        if log is not None:
+            self.attach_log(log)
+
+    def attach_log(self, log: PickLog) -> None:
+        """Log every change to ``log`` from now on, after restoring its earlier runs
+        (:meth:`restore`); only on a queue that has not queued anything yet."""
+        with self._lock:
+            if self._log is not None or self._next_id != 1 or self._positions:
+                raise ValueError("attach_log: the queue already has a log or targets")
+            self._log = log
+            self.run = log.run
+            self.restore(log.previous)
 
     @classmethod
-    def from_config(cls, cfg: RobotConfig) -> "TargetQueue":
-        """An empty queue with the envelope, approach offset and duplicate distance of ``cfg``."""
+    def from_config(cls, cfg: RobotConfig, *, log: Optional[PickLog] = None) -> "TargetQueue":
+        """An empty queue with the envelope, approach offset, duplicate distance and lease of ``cfg``."""
         return cls(Envelope.from_config(cfg.envelope), approach_offset_m=cfg.approach_offset_m,
-                   duplicate_distance_m=cfg.duplicate_distance_m)
+                   duplicate_distance_m=cfg.duplicate_distance_m, lease_s=cfg.lease_s, log=log)
+
+    def _write(self, event: dict) -> None:
+        if self._log is not None:
+            self._log.append(event)
+
+    # -- restart
+    def restore(self, state: LogState) -> None:
+        """Take over a pick log's earlier runs: ids continue after the largest logged one,
+        reported targets stay done, unfinished ones (pending or claimed when the server
+        stopped) are queued again under new ids, and every old id is refused as stale."""
+        with self._lock:
+            self._next_id = max(self._next_id, state.max_id + 1)
+            for tid in sorted(state.targets):
+                ev = state.targets[tid]
+                t = Target(tid, tuple(ev["picking"]), tuple(ev["approach"]), str(ev["class"]), float(ev["score"]),
+                           str(ev["source"]), str(ev["frame"]))
+                self._sources.add(t.source)
+                self._positions.append((t.id, t.frame, tuple(t.position)))
+                if ev["state"] == "reported":
+                    self._history[tid] = f"target {tid} was reported {ev['status']} in an earlier run"
+                elif ev["state"] == "retired":
+                    self._history[tid] = f"target {tid} is stale: {ev['why']}"
+                else:
+                    self._requeue(t, f"from run {ev.get('run', '?')}, unfinished when that server stopped",
+                                  front=False)
 
     # -- producer side
     def reject(self, source: str, reason: str, position=None) -> None:
@@ -101,14 +174,17 @@ class TargetQueue:
         pos = None if position is None else tuple(float(a) for a in np.asarray(position, dtype=float).ravel())
         with self._lock:
             self.rejected.append(Rejection(source, reason, pos))
+            self._write({"e": "reject", "source": source, "reason": reason})
         log.warning("rejected target from %s: %s", source or "?", reason)
 
     def offer(self, position: Sequence[float], axis: Optional[Sequence[float]] = None, *,
-              class_name: str = CLASSES[0], score: float = 1.0, source: str = "") -> Optional[Target]:
+              class_name: str = CLASSES[0], score: float = 1.0, source: str = "",
+              frame: str = "") -> Optional[Target]:
         """Queue a target at ``position`` (3,) m, base frame, approached along ``axis`` (3,).
 
-        axis None -> straight down (base -z). Returns the queued :class:`Target`, or None
-        when refused (the reason is logged and appended to :attr:`rejected`).
+        axis None -> straight down (base -z). ``frame`` names the frame it was seen in (""
+        unknown: it may merge with any). Returns the queued :class:`Target`, or None when
+        refused (reason logged, appended to :attr:`rejected`) or skipped (:attr:`skips`).
         """
         p = np.asarray(position, dtype=float).ravel()
         a = np.array([0.0, 0.0, -1.0]) if axis is None else np.asarray(axis, dtype=float).ravel()
@@ -130,59 +206,149 @@ class TargetQueue:
                 self.reject(source, f"{name} pose outside the envelope: {why}", p)
                 return None
         with self._lock:
-            for tid, pos in self._positions:
+            if source and source in self._sources:
+                self.skips["logged"] += 1
+                log.info("skipped %s: already in the pick log", source)
+                return None
+            for tid, fr, pos in self._positions:
                 d = math.dist(pos, p)
-                if d < self.duplicate_distance_m:
-                    dup = tid
-                    break
-            else:
-                dup = None
-                target = Target(self._next_id, tuple(float(v) for v in picking),
-                                tuple(float(v) for v in approach), class_name, float(score), source)
-                self._next_id += 1
-                self._pending.append(target)
-                self._positions.append((target.id, tuple(float(v) for v in p)))
-        if dup is not None:
-            log.info("skipped duplicate from %s: %.3f m from target %d", source or "?", d, dup)
-            return None
+                if d < self.duplicate_distance_m and not (frame and fr == frame):
+                    self.skips["duplicate"] += 1
+                    log.info("skipped duplicate from %s: %.3f m from target %d", source or "?", d, tid)
+                    return None
+            target = Target(self._next_id, tuple(float(v) for v in picking), tuple(float(v) for v in approach),
+                            class_name, float(score), source, frame)
+            self._next_id += 1
+            self._pending.append(target)
+            self._positions.append((target.id, frame, tuple(float(v) for v in p)))
+            if source:
+                self._sources.add(source)
+            self._log_target(target)
         return target
 
+    def _log_target(self, t: Target, requeued_from: Optional[int] = None) -> None:
+        ev = {"e": "target", "id": t.id, "run": self.run, "source": t.source, "frame": t.frame,
+              "picking": list(t.picking), "approach": list(t.approach), "class": t.class_name, "score": t.score}
+        if requeued_from is not None:
+            ev["requeued_from"] = requeued_from
+        self._write(ev)
+
+    def _requeue(self, t: Target, why: str, *, front: bool = True) -> Target:
+        new = replace(t, id=self._next_id)
+        self._next_id += 1
+        self._history[t.id] = f"target {t.id} is stale: {why}; it was queued again as target {new.id}"
+        if front:
+            self._pending.appendleft(new)
+        else:
+            self._pending.append(new)
+        self.requeued += 1
+        self._write({"e": "release", "id": t.id, "why": why, "new_id": new.id})
+        self._log_target(new, requeued_from=t.id)
+        log.info("target %d back in the queue as target %d: %s", t.id, new.id, why)
+        return new
+
+    def _expire(self) -> None:
+        now = self._clock()
+        gone = sorted((tid for tid, (_, deadline, _) in self._claimed.items() if deadline <= now), reverse=True)
+        for tid in gone:  # newest first to the head: the oldest ends up first
+            t, _, client = self._claimed.pop(tid)
+            self._requeue(t, f"its lease of {self.lease_s:g} s ran out without a report (client {client or '?'})")
+
     # -- consumer side
-    def claim(self) -> Optional[Target]:
-        """Pop the oldest pending target and mark it claimed; None when empty."""
+    def claim(self, *, client: str = "", via: str = "claim", p2: bool = False) -> Optional[Target]:
+        """Pop the oldest pending target and lease it to ``client``; None when empty.
+
+        ``p2``: P2's ``get_next_pose()``: the target this client got from its previous
+        ``get_next_pose()``, if still claimed, counts as done with :data:`P2_STATUS`.
+        """
         with self._lock:
+            self._expire()
+            if p2:
+                prev = self._p2_last.pop(client, None)
+                if prev is not None and prev in self._claimed:
+                    self._finish(prev, P2_STATUS)
             if not self._pending:
                 return None
             t = self._pending.popleft()
-            self._claimed[t.id] = t
+            self._claimed[t.id] = (t, self._clock() + self.lease_s, client)
             self.served.append(t.id)
+            if p2:
+                self._p2_last[client] = t.id
+            self._write({"e": "claim", "id": t.id, "via": via, "client": client, "lease_s": self.lease_s})
         return t
+
+    def last_p2_target(self, client: str = "") -> int:
+        """Id of the target ``client`` last got from ``get_next_pose()`` while still claimed, else -1."""
+        with self._lock:
+            self._expire()
+            tid = self._p2_last.get(client, -1)
+            return tid if tid in self._claimed else -1
+
+    def _refuse(self, target_id: int, what: str) -> TargetRefused:
+        if target_id in self._results:
+            why, stale = f"target {target_id} was already reported ({self._results[target_id]})", False
+        elif target_id in self._history:
+            why, stale = self._history[target_id], True
+        elif any(t.id == target_id for t in self._pending):
+            why, stale = f"target {target_id} is queued, not claimed", False
+        else:
+            why, stale = f"target {target_id} is unknown", False
+        self.refusals += 1
+        self._write({"e": "refused", "id": target_id, "call": what, "why": why})
+        log.warning("refused %s(%d): %s", what, target_id, why)
+        return TargetRefused(target_id, why, stale=stale)
 
     def claimed(self, target_id: int) -> Target:
+        """The claimed target ``target_id``; :class:`TargetRefused` if it is not claimed now."""
         with self._lock:
-            t = self._claimed.get(target_id)
-        if t is None:
-            raise KeyError(target_id)
-        return t
+            self._expire()
+            entry = self._claimed.get(target_id)
+            if entry is None:
+                raise self._refuse(target_id, "pose")
+            return entry[0]
+
+    def _finish(self, target_id: int, status: str) -> None:
+        self._claimed.pop(target_id)
+        self._results[target_id] = status
+        self._write({"e": "report", "id": target_id, "status": status})
 
     def report(self, target_id: int, status: str) -> None:
+        """Record ``status`` (one of :data:`RESULT_STATUSES`) for a claimed target."""
         if status not in RESULT_STATUSES:
-            raise ValueError(f"status must be one of {', '.join(RESULT_STATUSES)}, got {status!r}")
+            raise ValueError(f"status must be one of {', '.join(RESULT_STATUSES)}, got {str(status)[:40]!r}")
         with self._lock:
-            t = self._claimed.pop(target_id, None)
-            if t is None:
-                raise KeyError(target_id)
-            self._results[target_id] = status
+            self._expire()
+            if target_id not in self._claimed:
+                raise self._refuse(target_id, "report_result")
+            self._finish(target_id, status)
+
+    def release(self, target_id: int) -> int:
+        """Give a claimed target back (a robot that will not pick it); returns its new id."""
+        with self._lock:
+            self._expire()
+            if target_id not in self._claimed:
+                raise self._refuse(target_id, "release_target")
+            t, _, client = self._claimed.pop(target_id)
+            return self._requeue(t, f"released by client {client or '?'}").id
 
     def pending(self) -> int:
         with self._lock:
+            self._expire()
             return len(self._pending)
 
     def in_flight(self) -> int:
         with self._lock:
+            self._expire()
             return len(self._claimed)
 
     @property
     def results(self) -> dict[int, str]:
         with self._lock:
             return dict(self._results)
+
+    def summary(self) -> dict:
+        """Counts of this run: served, results by status, pending, in flight, requeued, refusals, rejected."""
+        with self._lock:
+            return {"run": self.run, "served": len(self.served), "results": dict(Counter(self._results.values())),
+                    "pending": len(self._pending), "in_flight": len(self._claimed), "requeued": self.requeued,
+                    "refused": self.refusals, "rejected": len(self.rejected), "skipped": dict(self.skips)}

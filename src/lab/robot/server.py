@@ -1,28 +1,54 @@
-"""The XML-RPC target server: threaded, HTTP/1.1 keep-alive, bounded requests, whitelisted
-methods (see :data:`METHODS`); faults ``FAULT_*`` for bad calls, HTTP 413 for oversized bodies.
+"""The XML-RPC target server: threaded, HTTP/1.1 keep-alive, strict and bounded.
+
+Whitelisted methods (:data:`METHODS`), faults ``FAULT_*`` of :mod:`lab.robot.protocol`;
+HTTP 411 / 413 for bodies without a length or too large, 503 beyond ``max_connections``
+open connections. A connection idle for ``connection_timeout_s`` is closed, and so is one
+whose request (first byte to last) takes longer than ``request_timeout_s`` -- a client
+dripping one byte a second holds nothing. Listen backlog :data:`LISTEN_BACKLOG`; IPv4 or
+IPv6 (``host`` "::1" / "::").
 """
 
 from __future__ import annotations
 
+import errno
 import inspect
 import logging
+import socket
 import threading
+import time
 import xmlrpc.client
 from socketserver import ThreadingMixIn
 from typing import Callable, Optional
 from xmlrpc.server import SimpleXMLRPCRequestHandler, SimpleXMLRPCServer
 
 from .config import RobotConfig
-from .geometry import EMPTY_POSE, pose_struct
-from .queue import RESULT_STATUSES, Target, TargetQueue
+from .geometry import EMPTY_POSE, P2_EMPTY_POSE, p2_pose, pose_struct
+from .protocol import (
+    FAULT_BAD_ARGUMENTS,
+    FAULT_BAD_REQUEST,
+    FAULT_INTERNAL,
+    FAULT_STALE_TARGET,
+    FAULT_UNKNOWN_METHOD,
+    FAULT_UNKNOWN_TARGET,
+    BadRequest,
+    dump_response,
+    parse_request,
+    short,
+)
+from .queue import RESULT_STATUSES, Target, TargetQueue, TargetRefused
 
 __all__ = [
     "RESERVED_PORTS",
     "METHODS",
+    "LISTEN_BACKLOG",
     "FAULT_UNKNOWN_METHOD",
     "FAULT_BAD_ARGUMENTS",
     "FAULT_UNKNOWN_TARGET",
+    "FAULT_STALE_TARGET",
+    "FAULT_BAD_REQUEST",
+    "FAULT_INTERNAL",
     "TargetServer",
+    "check_port",
 ]
 
 log = logging.getLogger(__name__)
@@ -30,23 +56,50 @@ log = logging.getLogger(__name__)
 #: the UR controller's own ports (dashboard, primary/secondary/real-time, RTDE)
 RESERVED_PORTS: frozenset[int] = frozenset({29999, 30001, 30002, 30003, 30004})
 
-FAULT_UNKNOWN_METHOD = 1
-FAULT_BAD_ARGUMENTS = 2
-FAULT_UNKNOWN_TARGET = 3
+#: listen backlog (the kernel caps it at net.core.somaxconn)
+LISTEN_BACKLOG = 1024
 
 #: the XML-RPC method names a client may call
-METHODS: tuple[str, ...] = ("get_next_pose", "get_next_target", "get_next_target_id", "get_approach_pose",
-                            "get_picking_pose", "report_result", "targets_pending", "system.listMethods")
+METHODS: tuple[str, ...] = ("get_next_pose", "get_last_target_id", "get_next_target", "get_next_target_id",
+                            "get_approach_pose", "get_picking_pose", "report_result", "release_target",
+                            "targets_pending", "system.listMethods")
+
+
+def check_port(port) -> int:
+    """``port`` as an int in 0..65535 and not one of :data:`RESERVED_PORTS`; else ValueError."""
+    if type(port) is not int:
+        raise ValueError(f"port must be an integer, got {short(port)}")
+    if port in RESERVED_PORTS:
+        raise ValueError(f"port {port} is one of the UR controller's own ports "
+                         f"({', '.join(map(str, sorted(RESERVED_PORTS)))}); choose another (params robot.port)")
+    if not 0 <= port <= 65535:
+        raise ValueError(f"port {port} out of range 0-65535 (params robot.port)")
+    return port
 
 
 class _Handler(SimpleXMLRPCRequestHandler):
     protocol_version = "HTTP/1.1"   # keep-alive, as the UR controller (and P2) use
     rpc_paths = ("/", "/RPC2")
+    disable_nagle_algorithm = True  # headers and body go out as two writes: no 40 ms delayed-ACK stall
     _DRAIN_LIMIT = 8 * 1024 * 1024  # read and drop at most this much of an oversized body
 
-    def setup(self):
-        self.timeout = self.server.connection_timeout_s
-        super().setup()
+    def handle(self):
+        """Requests until the client closes, idles past ``connection_timeout_s``, or one
+        request takes longer than ``request_timeout_s`` from its first byte."""
+        self.close_connection = False
+        while not self.close_connection:
+            self.connection.settimeout(self.server.connection_timeout_s)
+            try:
+                if not self.rfile.peek(1):          # the client closed
+                    return
+            except OSError:                         # idle timeout, reset
+                return
+            self.connection.settimeout(self.server.request_timeout_s)
+            token = self.server._watch(self.connection)
+            try:
+                self.handle_one_request()
+            finally:
+                self.server._unwatch(token)
 
     def _refuse(self, code: int, message: str) -> None:
         body = message.encode()
@@ -82,6 +135,7 @@ class _Handler(SimpleXMLRPCRequestHandler):
             self.rfile.read(size)  # the stdlib answers 404 unread, breaking keep-alive
             self.report_404()
             return
+        self.server._tls.client = self.client_address[0]
         super().do_POST()
 
     def decode_request_content(self, data):
@@ -97,52 +151,98 @@ class _Handler(SimpleXMLRPCRequestHandler):
         log.debug("%s - %s", self.client_address[0], format % args)
 
 
+#: a refused connection is read from for at most this long before it is closed
+_LINGER_S = 1.0
+_MAX_LINGERING = 4096
+
+
+def _drain(sock) -> bool:
+    """Read what a non-blocking socket holds; True once the peer closed (or it failed)."""
+    try:
+        while True:
+            if not sock.recv(65536):
+                return True
+    except BlockingIOError:
+        return False
+    except OSError:
+        return True
+
+
+def _busy_answer(message: str) -> bytes:
+    body = message.encode()
+    return (b"HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain\r\nConnection: close\r\n"
+            b"Content-Length: " + str(len(body)).encode() + b"\r\n\r\n" + body)
+
+
 class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
     """Threaded XML-RPC server (HTTP/1.1) serving a :class:`TargetQueue`.
 
-    ``port=0`` picks a free port (see :attr:`port`). Refuses :data:`RESERVED_PORTS`.
-    Use as a context manager or call :meth:`start` / :meth:`stop`.
+    ``port=0`` picks a free port (see :attr:`port`). Refuses :data:`RESERVED_PORTS`; an
+    address that cannot be listened on is a ValueError naming it. Use as a context manager
+    or call :meth:`start` / :meth:`stop`.
     """
 
     daemon_threads = True
     block_on_close = False
     allow_reuse_address = True
+    request_queue_size = LISTEN_BACKLOG
 
-    def __init__(self, queue: TargetQueue, host: str, port: int, *,
-                 max_request_bytes: int, connection_timeout_s: float):
-        port = int(port)
-        if port in RESERVED_PORTS:
-            raise ValueError(f"port {port} is one of the UR controller's own ports "
-                             f"({', '.join(map(str, sorted(RESERVED_PORTS)))}); choose another (params robot.port)")
-        if not 0 <= port <= 65535:
-            raise ValueError(f"port {port} out of range")
+    def __init__(self, queue: TargetQueue, host: str, port: int, *, max_request_bytes: int,
+                 connection_timeout_s: float, request_timeout_s: float, max_connections: int):
+        port = check_port(port)
         if int(max_request_bytes) < 1024:
             raise ValueError("max_request_bytes must be at least 1024")
+        if not (connection_timeout_s > 0 and request_timeout_s > 0 and int(max_connections) >= 1):
+            raise ValueError("connection_timeout_s and request_timeout_s must be > 0, max_connections >= 1")
         self.queue = queue
         self.max_request_bytes = int(max_request_bytes)
         self.connection_timeout_s = float(connection_timeout_s)
+        self.request_timeout_s = float(request_timeout_s)
+        self.max_connections = int(max_connections)
         self.calls = 0
+        self.busy_refusals = 0
         self._calls_lock = threading.Lock()
+        self._conn_lock = threading.Lock()
+        self._active = 0
+        self._lingering: dict[socket.socket, float] = {}   # refused connections -> close time
+        self._deadlines: dict[int, tuple[float, socket.socket]] = {}
+        self._tls = threading.local()
         self._thread: Optional[threading.Thread] = None
         self._api: dict[str, Callable] = {
             "get_next_pose": self.get_next_pose,
+            "get_last_target_id": self.get_last_target_id,
             "get_next_target": self.get_next_target,
             "get_next_target_id": self.get_next_target_id,
             "get_approach_pose": self.get_approach_pose,
             "get_picking_pose": self.get_picking_pose,
             "report_result": self.report_result,
+            "release_target": self.release_target,
             "targets_pending": self.targets_pending,
             "system.listMethods": self.list_methods,
         }
         self._signatures = {name: inspect.signature(f) for name, f in self._api.items()}
-        super().__init__((host, port), requestHandler=_Handler, logRequests=False,
-                         allow_none=False, bind_and_activate=True)
+        try:
+            family = socket.getaddrinfo(host, port, 0, socket.SOCK_STREAM, 0, socket.AI_PASSIVE)[0][0]
+        except (socket.gaierror, UnicodeError) as exc:
+            raise ValueError(f"cannot listen on {host!r}: not an address of this machine ({exc}) "
+                             "(params robot.host)") from None
+        self.address_family = family
+        try:
+            super().__init__((host, port), requestHandler=_Handler, logRequests=False,
+                             allow_none=False, bind_and_activate=True)
+        except OSError as exc:
+            hint = {errno.EADDRINUSE: "another server on that port? choose another robot.port",
+                    errno.EACCES: "ports below 1024 need privileges; choose another robot.port",
+                    errno.EADDRNOTAVAIL: "not an address of this machine (params robot.host)"}.get(exc.errno, "")
+            raise ValueError(f"cannot listen on {host}:{port}: {exc.strerror or exc}"
+                             + (f" ({hint})" if hint else "")) from None
 
     @classmethod
     def from_config(cls, queue: TargetQueue, cfg: RobotConfig) -> "TargetServer":
-        """A server for ``queue`` on ``cfg.host:cfg.port`` with its request limits."""
+        """A server for ``queue`` on ``cfg.host:cfg.port`` with its request and connection limits."""
         return cls(queue, cfg.host, cfg.port, max_request_bytes=cfg.max_request_bytes,
-                   connection_timeout_s=cfg.connection_timeout_s)
+                   connection_timeout_s=cfg.connection_timeout_s, request_timeout_s=cfg.request_timeout_s,
+                   max_connections=cfg.max_connections)
 
     @property
     def host(self) -> str:
@@ -154,15 +254,108 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{host}:{self.port}"
 
-    # -- dispatch: whitelist, argument count and types checked before the call
+    # -- connections: a cap, a whole-request deadline, no tracebacks on stderr
+    def process_request(self, request, client_address):
+        with self._conn_lock:
+            busy = self._active >= self.max_connections
+            if not busy:
+                self._active += 1
+        if busy:
+            self._refuse_busy(request)
+            return
+        super().process_request(request, client_address)
+
+    def process_request_thread(self, request, client_address):
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            with self._conn_lock:
+                self._active -= 1
+
+    def shutdown_request(self, request):
+        if request in self._lingering:   # a refused connection, closed later by service_actions
+            return
+        super().shutdown_request(request)
+
+    def _refuse_busy(self, request) -> None:
+        """HTTP 503 to a connection over the cap, on the accepting thread (no thread for it):
+        answer, half-close, and keep reading what the client sends until it closes or
+        :data:`_LINGER_S` passes (:meth:`service_actions`), so it reads the 503, not a reset."""
+        self.busy_refusals += 1
+        try:
+            request.setblocking(False)
+            _drain(request)
+            request.send(_busy_answer(f"server busy: {self.max_connections} connections open "
+                                      "(robot.max_connections); retry"))
+            request.shutdown(socket.SHUT_WR)
+        except OSError:
+            request.close()
+            return
+        with self._conn_lock:
+            if len(self._lingering) >= _MAX_LINGERING:   # a flood: the oldest goes now
+                old = next(iter(self._lingering))
+                self._lingering.pop(old)
+                old.close()
+            self._lingering[request] = time.monotonic() + _LINGER_S
+
+    def _watch(self, sock) -> int:
+        with self._conn_lock:
+            self._deadlines[id(sock)] = (time.monotonic() + self.request_timeout_s, sock)
+        return id(sock)
+
+    def _unwatch(self, token: int) -> None:
+        with self._conn_lock:
+            self._deadlines.pop(token, None)
+
+    def service_actions(self):
+        """Between requests and every poll: shut the connections past their request deadline."""
+        now = time.monotonic()
+        with self._conn_lock:
+            late = [k for k, (deadline, _) in self._deadlines.items() if deadline <= now]
+            socks = [self._deadlines.pop(k)[1] for k in late]
+        for sock in socks:
+            log.warning("closing a connection whose request took longer than %g s", self.request_timeout_s)
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        with self._conn_lock:
+            done = [r for r, deadline in self._lingering.items() if deadline <= now or _drain(r)]
+            for r in done:
+                self._lingering.pop(r)
+        for r in done:
+            r.close()
+
+    def handle_error(self, request, client_address):
+        log.debug("connection from %s ended with an error", client_address, exc_info=True)
+
+    # -- dispatch: parse strictly, whitelist, check arguments, never leak internals
+    def _marshaled_dispatch(self, data, dispatch_method=None, path=None):
+        try:
+            params, method = parse_request(data)
+            result = self._dispatch(method, params)
+        except BadRequest as exc:
+            result = xmlrpc.client.Fault(FAULT_BAD_REQUEST, str(exc))
+        except xmlrpc.client.Fault as fault:
+            result = fault
+        except Exception:  # noqa: BLE001 -- logged here, the client gets a code, not our internals
+            log.exception("internal error answering a call")
+            result = xmlrpc.client.Fault(FAULT_INTERNAL, "internal server error (logged on the server)")
+        try:
+            return dump_response(result)
+        except (TypeError, ValueError, OverflowError):
+            log.exception("cannot marshal an answer")
+            return dump_response(xmlrpc.client.Fault(FAULT_INTERNAL, "internal server error (logged on the server)"))
+
     def _dispatch(self, method, params):
         with self._calls_lock:
             self.calls += 1
         func = self._api.get(method)
         if func is None:
-            raise xmlrpc.client.Fault(FAULT_UNKNOWN_METHOD, f'unknown method "{method}" '
+            raise xmlrpc.client.Fault(FAULT_UNKNOWN_METHOD, f"unknown method {short(method)} "
                                       f"(have: {', '.join(sorted(self._api))})")
         try:
             self._signatures[method].bind(*params)
@@ -170,37 +363,50 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
             raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS, f"{method}: {exc}") from None
         return func(*params)
 
+    @property
+    def _client(self) -> str:
+        return getattr(self._tls, "client", "")
+
     @staticmethod
     def _check_id(target_id) -> int:
         if type(target_id) is not int:
-            raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS,
-                                      f"target_id must be an integer, got {type(target_id).__name__}")
+            raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS, f"target_id must be an integer, got {short(target_id)}")
         return target_id
+
+    @staticmethod
+    def _fault(exc: TargetRefused) -> xmlrpc.client.Fault:
+        return xmlrpc.client.Fault(FAULT_STALE_TARGET if exc.stale else FAULT_UNKNOWN_TARGET, exc.why)
 
     def _claimed(self, target_id) -> Target:
         try:
             return self.queue.claimed(self._check_id(target_id))
-        except KeyError:
-            raise xmlrpc.client.Fault(FAULT_UNKNOWN_TARGET,
-                                      f"target {target_id} is not claimed (unknown or already reported)") from None
+        except TargetRefused as exc:
+            raise self._fault(exc) from None
 
-    def _served(self, t: Optional[Target], how: str) -> None:
+    def _claim(self, how: str, *, p2: bool = False) -> Optional[Target]:
+        t = self.queue.claim(client=self._client, via=how, p2=p2)
         if t is not None:
-            p = t.picking
             log.info("served target %d (%s) via %s: picking p[%.4f, %.4f, %.4f, %.4f, %.4f, %.4f] m/rad",
-                     t.id, t.source, how, *p)
+                     t.id, t.source, how, *t.picking)
+        return t
 
     # -- the XML-RPC methods
-    def get_next_pose(self) -> dict:
-        """Next target's picking pose struct (m, rad, base frame); EMPTY_POSE when none."""
-        t = self.queue.claim()
-        self._served(t, "get_next_pose")
-        return pose_struct(t.picking) if t else dict(EMPTY_POSE)
+    def get_next_pose(self) -> list:
+        """P2's call, P2's answer: the next target's picking point ``[x, y, z, 0, 0, 0]`` in
+        millimetres, base frame; :data:`P2_EMPTY_POSE` (1 km below the base) when none. The
+        target this client got from its previous ``get_next_pose()`` counts as done
+        (:data:`~lab.robot.queue.P2_STATUS`) unless reported; :meth:`get_last_target_id`
+        names it for a program that reports."""
+        t = self._claim("get_next_pose", p2=True)
+        return p2_pose(t.picking) if t else list(P2_EMPTY_POSE)
+
+    def get_last_target_id(self) -> int:
+        """Id of the target this client last got from ``get_next_pose()`` (still claimed), else -1."""
+        return self.queue.last_p2_target(self._client)
 
     def get_next_target(self) -> dict:
         """{id, approach, picking, class, score, source}; id -1 and EMPTY_POSE poses when none."""
-        t = self.queue.claim()
-        self._served(t, "get_next_target")
+        t = self._claim("get_next_target")
         if t is None:
             return {"id": -1, "approach": dict(EMPTY_POSE), "picking": dict(EMPTY_POSE),
                     "class": "", "score": 0.0, "source": ""}
@@ -208,8 +414,7 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
 
     def get_next_target_id(self) -> int:
         """Claim the next target; its id, or -1 when none is queued."""
-        t = self.queue.claim()
-        self._served(t, "get_next_target_id")
+        t = self._claim("get_next_target_id")
         return -1 if t is None else t.id
 
     def get_approach_pose(self, target_id) -> dict:
@@ -222,14 +427,20 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
         self._check_id(target_id)
         if not isinstance(status, str) or status not in RESULT_STATUSES:
             raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS,
-                                      f"status must be one of {', '.join(RESULT_STATUSES)}, got {status!r}")
+                                      f"status must be one of {', '.join(RESULT_STATUSES)}, got {short(status)}")
         try:
             self.queue.report(target_id, status)
-        except KeyError:
-            raise xmlrpc.client.Fault(FAULT_UNKNOWN_TARGET,
-                                      f"target {target_id} is not claimed (unknown or already reported)") from None
+        except TargetRefused as exc:
+            raise self._fault(exc) from None
         log.info("target %d: %s", target_id, status)
         return True
+
+    def release_target(self, target_id) -> int:
+        """Give a claimed target back to the queue; returns the id it is queued under now."""
+        try:
+            return self.queue.release(self._check_id(target_id))
+        except TargetRefused as exc:
+            raise self._fault(exc) from None
 
     def targets_pending(self) -> int:
         return self.queue.pending()
@@ -239,7 +450,7 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
 
     # -- lifecycle
     def start(self) -> "TargetServer":
-        self._thread = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.1},
+        self._thread = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.05},
                                         name=f"lab.robot:{self.port}", daemon=True)
         self._thread.start()
         return self
@@ -249,6 +460,10 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
             self.shutdown()
             self._thread.join(timeout=5)
             self._thread = None
+        with self._conn_lock:
+            lingering, self._lingering = list(self._lingering), {}
+        for r in lingering:
+            r.close()
         self.server_close()
 
     def __enter__(self) -> "TargetServer":

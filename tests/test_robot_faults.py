@@ -1,0 +1,637 @@
+"""lab.robot under faults: leases, the pick log across kill -9, P2's call, connection bursts,
+slow and hostile clients, depth support, CLI edges.
+
+Loopback only; every server stops by itself; subprocesses (a server to kill -9, a client to
+kill mid-pick) are killed in ``finally``. The measured figures are printed (``pytest -s``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import xmlrpc.client
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lab import robot
+from lab.camera import CameraModel
+from lab.params import load_config
+
+from test_robot import CAM, PARAMS, _cfg, _proxy, _rig, _write_frames, server  # noqa: F401 (fixture)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# A zygote: imports lab.robot once, then forks on command (it has no threads, so forking is
+# safe): "server LOG N LEASE_S HOST" -> a server process replaying the pick log LOG and
+# offering N fixed targets; "client PORT" -> a controller-like client that claims one target
+# and hangs mid-pick. It answers "PID PORT" / "PID CLAIMED_ID". The test kills them -9.
+ZYGOTE = r"""
+import os, sys, time, xmlrpc.client
+from lab.robot import Envelope, PickLog, TargetQueue, TargetServer
+
+def server(w, log_path, n, lease_s, host):
+    picklog = PickLog(log_path, frames="fault-test", model="fixed")
+    queue = TargetQueue(Envelope((0.15, -0.45, 0.05), (0.80, 0.45, 0.85), 0.2, 0.85), approach_offset_m=0.08,
+                        duplicate_distance_m=0.02, lease_s=float(lease_s), log=picklog)
+    for i in range(int(n)):  # a grid 3 cm apart: no duplicates; after a restart every source is in the log
+        queue.offer([0.35 + 0.03 * (i % 10), -0.2 + 0.03 * (i // 10), 0.4], [1, 0, 0], source=f"f{i}#0",
+                    frame=f"f{i}")
+    srv = TargetServer(queue, host, 0, max_request_bytes=16384, connection_timeout_s=5.0, request_timeout_s=2.0,
+                       max_connections=100)
+    srv.start()
+    os.write(w, str(srv.port).encode())
+    while True:
+        time.sleep(3600)
+
+def client(w, port):
+    c = xmlrpc.client.ServerProxy(f"http://127.0.0.1:{port}/RPC2")
+    os.write(w, str(c.get_next_target_id()).encode())
+    time.sleep(60)
+
+for line in sys.stdin:
+    while True:
+        try:
+            if os.waitpid(-1, os.WNOHANG)[0] == 0:
+                break
+        except ChildProcessError:
+            break
+    cmd, *args = line.split()
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.close(r)
+            (server if cmd == "server" else client)(w, *args)
+        finally:
+            os._exit(1)
+    os.close(w)
+    answer = os.read(r, 64).decode()
+    os.close(r)
+    print(pid, answer or "failed", flush=True)
+"""
+
+
+def _env():
+    # one BLAS thread: the zygote forks, and a fork keeps only the calling thread
+    return {**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(ROOT / "src"), "OPENBLAS_NUM_THREADS": "1",
+            "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class _Zygote:
+    def __init__(self):
+        self.proc = subprocess.Popen([sys.executable, "-c", ZYGOTE], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True, env=_env())
+        self.pids: set[int] = set()
+
+    def _ask(self, line):
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        pid, answer = self.proc.stdout.readline().split()
+        self.pids.add(int(pid))
+        if answer == "failed":
+            raise AssertionError(f"zygote could not run {line!r}")
+        return int(pid), int(answer)
+
+    def server(self, log, n, lease_s, host="127.0.0.1"):
+        """(pid, port) of a new server process."""
+        return self._ask(f"server {log} {n} {lease_s} {host}")
+
+    def client(self, port):
+        """(pid, claimed id) of a client process hanging mid-pick."""
+        return self._ask(f"client {port}")
+
+    def kill9(self, pid):
+        os.kill(pid, signal.SIGKILL)
+        self.pids.discard(pid)
+
+    def close(self):
+        for pid in list(self.pids):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self.proc.stdin.close()
+        self.proc.wait(10)
+        self.proc.stdout.close()
+
+
+@pytest.fixture(scope="module")
+def zygote():
+    z = _Zygote()
+    yield z
+    z.close()
+
+
+def _client(port, host="127.0.0.1"):
+    return xmlrpc.client.ServerProxy(f"http://{host}:{port}/RPC2")
+
+
+def _log_events(path):
+    return [json.loads(s) for s in Path(path).read_text().splitlines()]
+
+
+# --------------------------------------------------------------------------- leases and the pick log
+
+
+class _Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def _queue(clock=None, log=None, lease_s=10.0):
+    return robot.TargetQueue(robot.Envelope.from_config(_cfg().envelope), approach_offset_m=0.08,
+                             duplicate_distance_m=0.02, lease_s=lease_s, log=log, clock=clock or _Clock())
+
+
+def test_lease_returns_a_claimed_target_under_a_new_id_and_the_old_id_is_stale():
+    clock = _Clock()
+    q = _queue(clock)
+    a = q.offer([0.4, 0.0, 0.4], [1, 0, 0], source="f0#0", frame="f0")
+    b = q.offer([0.5, 0.0, 0.4], [1, 0, 0], source="f0#1", frame="f0")
+    t = q.claim(client="robot")
+    assert t.id == a.id and q.pending() == 1 and q.in_flight() == 1
+    clock.t = 9.9
+    assert q.in_flight() == 1
+    clock.t = 10.0                                          # lease_s = 10 s without a report
+    assert q.in_flight() == 0 and q.pending() == 2
+    again = q.claim()
+    assert again.id not in (a.id, b.id) and again.position == a.position   # back first, new id
+    with pytest.raises(robot.TargetRefused) as exc:
+        q.report(a.id, "picked")
+    assert exc.value.stale and "lease of 10 s ran out" in exc.value.why and f"target {again.id}" in exc.value.why
+    new = q.release(again.id)                               # the robot gives it back explicitly
+    with pytest.raises(robot.TargetRefused, match="released"):
+        q.report(again.id, "picked")
+    assert q.claim().id == new
+    q.report(new, "picked")
+    with pytest.raises(robot.TargetRefused, match="already reported") as exc:
+        q.report(new, "picked")
+    assert not exc.value.stale and q.results == {new: "picked"}
+
+
+def test_pick_log_restart_serves_pending_never_picked_and_refuses_old_ids(tmp_path):
+    path = tmp_path / "robot" / "pick_log.jsonl"
+    with robot.PickLog(path, frames="F", model="m") as log1:
+        q = _queue(log=log1)
+        for i in range(3):
+            q.offer([0.4 + 0.05 * i, 0.0, 0.4], [1, 0, 0], source=f"s{i}#0", frame=f"s{i}")
+        picked, claimed = q.claim(), q.claim()
+        q.report(picked.id, "picked")
+        q.reject("s9#0", "depth from 3 of 25 pixels")
+        assert claimed.id == 2
+    # the restart: same source
+    with robot.PickLog(path, frames="F", model="m") as log2:
+        assert log2.run == 2
+        q2 = _queue(log=log2)
+        assert q2.pending() == 2 and q2.in_flight() == 0
+        got = [q2.claim(), q2.claim()]
+        assert [t.source for t in got] == ["s1#0", "s2#0"] and min(t.id for t in got) > 3   # ids go on
+        assert q2.claim() is None                                                          # s0 never again
+        with pytest.raises(robot.TargetRefused, match="earlier run") as exc:
+            q2.report(picked.id, "picked")
+        assert exc.value.stale
+        with pytest.raises(robot.TargetRefused, match="unfinished") as exc:
+            q2.report(claimed.id, "picked")
+        assert exc.value.stale
+        # the loop offers the same berries again: skipped, they are in the log
+        assert q2.offer([0.4, 0.0, 0.4], [1, 0, 0], source="s0#0", frame="s0") is None
+        assert q2.skips["logged"] == 1
+    kinds = [e["e"] for e in _log_events(path)]
+    assert kinds.count("run") == 2 and "reject" in kinds and kinds.count("refused") == 2
+    with pytest.raises(ValueError, match="pick log of frames 'F', not 'G'"):
+        robot.PickLog(path, frames="G", model="m")
+    # a torn last line (a kill -9 mid-write) is cut; a torn line inside is an error naming it
+    with open(path, "a") as fh:
+        fh.write('{"e": "claim", "id"')
+    with robot.PickLog(path, frames="F", model="m") as log3:
+        assert log3.run == 3
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:2] + ["{oops"] + lines[2:]) + "\n")
+    with pytest.raises(ValueError, match=r"pick_log.jsonl: line 3 is not a pick-log event"):
+        robot.PickLog(path, frames="F", model="m")
+
+
+def test_kill_client_and_kill9_server_20_cycles_lose_and_duplicate_nothing(tmp_path, zygote):
+    """Per cycle: a client process claims a target and is killed -9 mid-pick (its lease
+    returns the target); this client picks two; it claims one more and the server process
+    is killed -9 before the report; after the restart that report is refused as stale."""
+    n, cycles, lease_s = 80, 20, 0.3
+    log = tmp_path / "pick_log.jsonl"
+    pid, port = zygote.server(log, n, lease_s)
+    stale_refused = lease_returns = 0
+    t0 = time.perf_counter()
+    for _ in range(cycles):
+        cpid, killed_id = zygote.client(port)
+        zygote.kill9(cpid)
+        with _client(port) as c:
+            for _ in range(2):
+                tid = c.get_next_target_id()
+                assert tid > 0
+                assert c.report_result(tid, "picked")
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:   # the lease of the killed client runs out
+                if any(e["e"] == "release" and e["id"] == killed_id for e in _log_events(log)):
+                    lease_returns += 1
+                    break
+                c.targets_pending()              # any call lets the server notice
+                time.sleep(0.05)
+            in_flight = c.get_next_target_id()
+        zygote.kill9(pid)
+        pid, port = zygote.server(log, n, lease_s)
+        with _client(port) as c:
+            with pytest.raises(xmlrpc.client.Fault) as exc:
+                c.report_result(in_flight, "picked")
+        assert exc.value.faultCode == robot.FAULT_STALE_TARGET, exc.value.faultString
+        stale_refused += 1
+    with _client(port) as c:
+        while (tid := c.get_next_target_id()) != -1:
+            assert c.report_result(tid, "picked")
+    zygote.kill9(pid)
+    elapsed = time.perf_counter() - t0
+    events = _log_events(log)
+    source = {e["id"]: e["source"] for e in events if e["e"] == "target"}
+    reports = [source[e["id"]] for e in events if e["e"] == "report"]
+    picked_at = {}
+    for k, e in enumerate(events):
+        if e["e"] == "report":
+            picked_at.setdefault(source[e["id"]], k)
+    served_after_pick = [source[e["id"]] for k, e in enumerate(events)
+                         if e["e"] == "claim" and source[e["id"]] in picked_at and k > picked_at[source[e["id"]]]]
+    lost = n - len(set(reports))
+    twice = len(reports) - len(set(reports))
+    print(f"\nfault cycles: {cycles} client kills -9 + {cycles} server kills -9 in {elapsed:.1f} s: "
+          f"{lost} lost, {twice} reported twice, {len(served_after_pick)} served after picked, "
+          f"{lease_returns} lease returns, {stale_refused} stale reports refused")
+    assert lost == 0 and twice == 0 and served_after_pick == []
+    assert stale_refused == cycles and lease_returns == cycles
+    assert sum(e["e"] == "run" for e in events) == cycles + 1
+
+
+def test_p2_get_next_pose_is_reportable_and_ends_exit_when_done(tmp_path):
+    frames = _write_frames(tmp_path / "frames")
+    cfg = _cfg(frames=str(frames), log=str(tmp_path / "pick_log.jsonl"))
+    ready, box = threading.Event(), {}
+
+    def on_ready(srv):
+        box["server"] = srv
+        ready.set()
+
+    th = threading.Thread(target=lambda: box.setdefault("out", robot.serve(
+        cfg, exit_when_done=True, max_seconds=15, on_ready=on_ready, progress=False)), daemon=True)
+    th.start()
+    assert ready.wait(5)
+    c = _proxy(box["server"])
+    while c.targets_pending() < 4:            # the loop fills the queue
+        time.sleep(0.02)
+    poses = []
+    while (pose := c.get_next_pose()) != robot.P2_EMPTY_POSE:
+        assert len(pose) == 6 and pose[3:] == [0.0, 0.0, 0.0] and 100 < abs(pose[0]) < 1000   # mm, as P2
+        poses.append(pose)
+        if len(poses) == 2:                   # a program that reports
+            tid = c.get_last_target_id()
+            assert tid == 2 and c.report_result(tid, "failed")
+            assert c.get_last_target_id() == -1
+    c("close")()
+    th.join(10)
+    assert not th.is_alive() and box["out"]["stopped"] == "done"   # exit_when_done fired
+    assert len(poses) == 4
+    assert box["out"]["results"] == {1: "served", 2: "failed", 3: "served", 4: "served"}
+    assert robot.P2_EMPTY_POSE[2] <= -1e6     # 1 km below the base, -1 m after P2's /1000
+    assert not robot.Envelope.from_config(cfg.envelope).contains(list(robot.EMPTY_POSE.values()))
+
+
+# --------------------------------------------------------------------------- load and hostile clients
+
+
+def _call_bytes(method, *params):
+    body = xmlrpc.client.dumps(params, method).encode()
+    return (f"POST /RPC2 HTTP/1.1\r\nHost: x\r\nContent-Type: text/xml\r\nContent-Length: {len(body)}\r\n\r\n"
+            ).encode() + body
+
+
+def _read_response(sock) -> bytes:
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        if not chunk:
+            return data
+        data += chunk
+    head, _, rest = data.partition(b"\r\n\r\n")
+    size = int(re.search(rb"Content-Length: (\d+)", head, re.I).group(1))
+    while len(rest) < size:
+        chunk = sock.recv(65536)
+        if not chunk:
+            break
+        rest += chunk
+    return head + b"\r\n\r\n" + rest
+
+
+def _raw(server, request: bytes, family=socket.AF_INET) -> bytes:
+    with socket.create_connection((server.host, server.port), timeout=5) as s:
+        s.sendall(request)
+        return _read_response(s)
+
+
+def _burst(port, n):
+    """n non-blocking connects at once, each sending one call: (latencies s, errors)."""
+    sel = selectors.DefaultSelector()
+    request = _call_bytes("targets_pending")
+    t_start, lat, errors, buf = {}, [], [], {}
+    for k in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setblocking(False)
+        t_start[k] = time.perf_counter()
+        s.connect_ex(("127.0.0.1", port))
+        sel.register(s, selectors.EVENT_WRITE, k)
+    deadline = time.monotonic() + 10
+    while sel.get_map() and time.monotonic() < deadline:
+        for key, ev in sel.select(timeout=0.5):
+            s, k = key.fileobj, key.data
+            try:
+                if ev & selectors.EVENT_WRITE:
+                    s.sendall(request)
+                    sel.modify(s, selectors.EVENT_READ, k)
+                    buf[k] = b""
+                    continue
+                chunk = s.recv(65536)
+                buf[k] += chunk
+                if chunk and not buf[k].endswith(b"</methodResponse>\n"):
+                    continue
+                if not buf[k].startswith(b"HTTP/1.1 200"):
+                    errors.append(buf[k][:40])
+                else:
+                    lat.append(time.perf_counter() - t_start[k])
+            except OSError as exc:
+                errors.append(repr(exc))
+            sel.unregister(s)
+            s.close()
+    for key in list(sel.get_map().values()):
+        errors.append("timeout")
+        sel.unregister(key.fileobj)
+        key.fileobj.close()
+    sel.close()
+    return lat, errors
+
+
+def test_64_simultaneous_connects_no_resets_p99(tmp_path, zygote):
+    pid, port = zygote.server(tmp_path / "log.jsonl", 4, 60.0)
+    try:
+        _burst(port, 4)                                   # warm up
+        lat, errors = [], []
+        for _ in range(3):
+            lt, er = _burst(port, 64)
+            lat += lt
+            errors += er
+    finally:
+        zygote.kill9(pid)
+    p50, p99 = np.percentile(lat, [50, 99]) * 1000
+    print(f"\n3 x 64 simultaneous connects: {len(errors)} errors/resets, p50 {p50:.1f} ms, p99 {p99:.1f} ms, "
+          f"max {max(lat) * 1000:.1f} ms (connect + one call, server in its own process)")
+    assert errors == [] and len(lat) == 192
+    assert p99 <= 100     # target 50 ms (44 ms measured at load 7 on 2 cores); 2x slack for a shared runner
+
+
+def test_connection_cap_answers_503_and_idle_sockets_are_cheap():
+    cfg = _cfg(max_connections=4)
+    with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg) as srv:
+        t0 = time.perf_counter()
+        idle = [socket.create_connection((srv.host, srv.port), timeout=5) for _ in range(200)]
+        opened = time.perf_counter() - t0
+        try:
+            deadline = time.monotonic() + 5
+            while srv.busy_refusals < 196 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            answers = []
+            for s in idle[4:]:                       # the over-cap ones: HTTP 503, then closed
+                answers.append(_read_response(s)[:12])
+            assert set(answers) == {b"HTTP/1.1 503"}
+        finally:
+            for s in idle:
+                s.close()
+        print(f"\n200 idle sockets opened in {opened * 1000:.0f} ms; 196 answered 503 (max_connections 4)")
+        assert opened < 2.0
+        with _proxy(srv) as c:                       # the slots come back once the idle ones close
+            assert c.targets_pending() == 0
+
+
+def test_request_deadline_closes_a_dripping_client():
+    cfg = _cfg(request_timeout_s=0.5, connection_timeout_s=5.0)
+    with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg) as srv:
+        request = _call_bytes("targets_pending")
+        with socket.create_connection((srv.host, srv.port), timeout=5) as s:
+            t0 = time.perf_counter()
+            closed = None
+            for b in request:
+                try:
+                    s.sendall(bytes([b]))
+                except OSError:
+                    closed = time.perf_counter() - t0
+                    break
+                time.sleep(0.1)
+                s.setblocking(False)
+                try:
+                    if s.recv(1) == b"":
+                        closed = time.perf_counter() - t0
+                        break
+                except BlockingIOError:
+                    pass
+                except OSError:
+                    closed = time.perf_counter() - t0
+                    break
+                finally:
+                    s.setblocking(True)
+        print(f"\na client sending 1 byte / 0.1 s was closed after {closed:.2f} s (request_timeout_s 0.5)")
+        assert closed is not None and closed < 0.5 + 0.4
+        with _proxy(srv) as c:
+            assert c.targets_pending() == 0
+
+
+BOMB = ('<?xml version="1.0"?><!DOCTYPE m [<!ENTITY a "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa">'
+        '<!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;"><!ENTITY c "&b;&b;&b;&b;&b;&b;&b;&b;&b;&b;">'
+        '<!ENTITY d "&c;&c;&c;&c;&c;&c;&c;&c;&c;&c;"><!ENTITY e "&d;&d;&d;&d;&d;&d;&d;&d;&d;&d;">]>'
+        '<methodCall><methodName>report_result</methodName><params><param><value><int>1</int></value></param>'
+        '<param><value><string>&e;&e;&e;&e;&e;&e;</string></value></param></params></methodCall>')
+
+
+def test_entity_bomb_refused_and_every_answer_is_bounded(server):
+    t = server.queue.offer([0.4, 0.0, 0.4], [1, 0, 0])
+    body = BOMB.encode()
+    req = (f"POST /RPC2 HTTP/1.1\r\nHost: x\r\nContent-Length: {len(body)}\r\n\r\n").encode() + body
+    resp = _raw(server, req)
+    assert len(resp) <= 2 * len(req) + 4096
+    with pytest.raises(xmlrpc.client.Fault) as exc:
+        xmlrpc.client.loads(resp.partition(b"\r\n\r\n")[2])
+    assert exc.value.faultCode == robot.FAULT_BAD_REQUEST and "DOCTYPE" in exc.value.faultString
+    long = "x" * 6000
+    calls = [("get_next_target_id",), ("get_approach_pose", t.id), ("get_picking_pose", t.id),
+             ("get_next_target",), ("get_next_pose",), ("get_last_target_id",), ("targets_pending",),
+             ("report_result", t.id, long), ("report_result", long, "picked"), ("release_target", long),
+             ("release_target", t.id), ("get_picking_pose", 10**9), ("system.listMethods",), (long,),
+             ("get_next_pose", long, long)]
+    worst = 0.0
+    for method, *args in calls:
+        req = _call_bytes(method, *args)
+        resp = _raw(server, req)
+        assert resp.startswith(b"HTTP/1.1 200"), resp[:60]
+        assert len(resp) <= 2 * len(req) + 4096, (method, len(req), len(resp))
+        worst = max(worst, (len(resp) - 2 * len(req)))
+    print(f"\nresponse bytes - 2 x request bytes: at most {worst:.0f} over {len(calls)} calls (bound 4096)")
+
+
+def test_faults_name_no_python_internals_and_doubles_have_no_exponent(server, monkeypatch):
+    def boom():
+        raise RuntimeError("secret internals")
+
+    monkeypatch.setitem(server._api, "targets_pending", boom)
+    c = _proxy(server)
+    with pytest.raises(xmlrpc.client.Fault) as exc:
+        c.targets_pending()
+    assert exc.value.faultCode == robot.FAULT_INTERNAL and "RuntimeError" not in exc.value.faultString
+    with pytest.raises(xmlrpc.client.Fault) as exc:
+        c.no_such_method()
+    assert exc.value.faultCode == robot.FAULT_UNKNOWN_METHOD
+    # a straight-down approach has rotation components of ~1e-17: written as plain decimals
+    t = server.queue.offer([0.4, 0.0, 0.4], [0, 0, -1])
+    req = _call_bytes("get_next_target")
+    body = _raw(server, req).partition(b"\r\n\r\n")[2]
+    doubles = re.findall(rb"<double>([^<]*)</double>", body)
+    assert doubles and not any(b"e" in d.lower() for d in doubles)
+    got = xmlrpc.client.loads(body)[0][0]
+    assert got["id"] == t.id and np.allclose(list(got["picking"].values()), t.picking, atol=0)
+    c("close")()
+
+
+def test_ipv6_loopback_binds():
+    if not socket.has_ipv6:
+        pytest.skip("no IPv6 in this Python")
+    cfg = _cfg(host="::1")
+    try:
+        srv = robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg)
+    except ValueError as exc:
+        pytest.skip(f"no ::1 on this machine ({exc})")
+    with srv:
+        assert srv.url.startswith("http://[::1]:")
+        with xmlrpc.client.ServerProxy(srv.url) as c:
+            assert c.targets_pending() == 0
+
+
+def test_cli_port_errors_are_one_line(tmp_path, capsys):
+    from lab.__main__ import main
+
+    import yaml
+
+    frames = _write_frames(tmp_path / "frames")
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
+    try:
+        for port, msg in ((29999, "controller's own ports"), (30002, "controller's own ports"),
+                          (70000, "out of range"), (busy.getsockname()[1], "in use")):
+            p = tmp_path / "params.yaml"
+            p.write_text(yaml.safe_dump({"robot": {**PARAMS, "frames": str(frames), "port": port,
+                                                   "log": str(tmp_path / "log.jsonl")}}))
+            assert main(["serve", "--params", str(p), "--max-seconds", "1"]) == 1
+            err = capsys.readouterr().err.strip()
+            assert err.startswith("serve: ") and msg in err and "\n" not in err and "Traceback" not in err, err
+            assert not (tmp_path / "log.jsonl").exists()     # bad input writes nothing
+    finally:
+        busy.close()
+
+
+def test_sigterm_flushes_the_log_and_prints_the_summary(tmp_path):
+    import yaml
+
+    frames = _write_frames(tmp_path / "frames")
+    log = tmp_path / "pick_log.jsonl"
+    p = tmp_path / "params.yaml"
+    p.write_text(yaml.safe_dump({"robot": {**PARAMS, "frames": str(frames), "log": str(log)}}))
+    proc = subprocess.Popen([sys.executable, "-m", "lab", "serve", "--params", str(p)], cwd=tmp_path, env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = None
+        deadline = time.monotonic() + 30
+        while port is None and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            m = re.search(r"picking loop done", line)
+            if m:
+                port = True
+        assert port, "server did not start"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=5)
+    assert proc.returncode == 0, err[-500:]
+    summary = json.loads(out.split("serve: summary ", 1)[1])
+    assert summary["stopped"].startswith("interrupted") and summary["pending"] == 4
+    events = _log_events(log)
+    assert events[-1]["e"] == "stop" and events[-1]["summary"] == summary
+
+
+# --------------------------------------------------------------------------- depth and duplicates
+
+
+def test_depth_needs_min_valid_px_and_same_frame_berries_never_merge(tmp_path):
+    depth = np.zeros((480, 640), np.uint16)
+    depth[198:203, 298:318] = 300          # berries A (u 300) and B (u 315): 25 of 25 valid each
+    depth[300:302, 100:102] = 280          # berry C: 4 of 25 valid
+    cam = CameraModel.from_params(CAM)
+    insts = [robot.Instance((300.0, 200.0)), robot.Instance((315.0, 200.0)), robot.Instance((100.0, 300.0))]
+    cfg = _cfg(min_valid_px=13)
+    cands = robot.frame_targets(np.zeros((480, 640, 3), np.uint8), depth, cam, detector=lambda f: insts,
+                                T_base_cam=_rig(), cfg=cfg, stem="s0")
+    assert [c.is_target for c in cands] == [True, True, False]
+    assert cands[0].depth_px == 25 and cands[2].depth_px == 4
+    assert "depth from 4 of 25 pixels" in cands[2].skip and "min_valid_px 13" in cands[2].skip
+    # A and B 7 mm apart at 0.3 m: closer than duplicate_distance_m 0.02, but two berries of one frame
+    assert np.linalg.norm(np.subtract(cands[0].position, cands[1].position)) < cfg.duplicate_distance_m
+    q = robot.TargetQueue.from_config(cfg)
+    frame = robot.Frame("s0", np.zeros((480, 640, 3), np.uint8), depth, tmp_path / "s0_rgb.png")
+    frame1 = robot.Frame("s1", frame.rgb, depth, tmp_path / "s1_rgb.png")
+    counts = robot.fill_queue(q, [frame, frame1], lambda f: insts, cam, _rig(), cfg=cfg, progress=False)
+    # same frame: A and B both queued; the next frame: both duplicates; C skipped with its reason
+    assert counts["queued"] == 2 and counts["duplicates"] == 2 and counts["rejected"] == 2
+    assert all("min_valid_px" in r.reason for r in q.rejected)
+    served = []
+    while (t := q.claim()) is not None:
+        served.append(t)
+    assert all(t.frame == "s0" for t in served)
+    with pytest.raises(ValueError, match="min_valid_px 30 must be 1..25"):
+        robot.frame_targets(frame.rgb, depth, cam, detector=lambda f: insts, T_base_cam=_rig(),
+                            cfg=_cfg(min_valid_px=30))
+
+
+def test_params_yaml_has_the_fault_keys():
+    cfg = load_config(robot.RobotConfig, None, section="robot")
+    assert cfg.lease_s > 0 and cfg.max_connections >= 64 and cfg.min_valid_px >= 1 and cfg.log.endswith(".jsonl")
+    assert cfg.request_timeout_s < cfg.connection_timeout_s
+    assert robot.LISTEN_BACKLOG >= 128
+
+
+def test_urscript_globals_top_level_whole_path_checked():
+    script = (ROOT / "robot" / "pick_strawberries.script").read_text()
+    code = [ln for ln in script.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    top = {m.group(1) for ln in code if (m := re.match(r"([A-Z_]+)\s*=", ln))}
+    used = set(re.findall(r"\b([A-Z][A-Z_]{2,})\b", "\n".join(code)))
+    assert {"GRIP_WAIT", "SERVER_URL", "TRANSIT_V", "APPROACH_V"} <= top and used <= top, used - top
+    assert not any(re.match(r"\s+[A-Z_]+\s*=", ln) for ln in code)   # no setting assigned in a function
+    cycle = script[script.index("def pick_strawberries():"):]
+    first_move = cycle.index("movel(")
+    for pose in set(re.findall(r"movel\((\w+)", cycle)):
+        assert f"is_within_safety_limits({pose})" in cycle[:first_move], pose
+    assert "grasp_detected()" in cycle and 'rpc_factory("xmlrpc", SERVER_URL)' in cycle.split("while True:")[1]
+    assert "is_empty_pose(" in cycle[:first_move] and "How it was checked" in script
