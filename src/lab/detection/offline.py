@@ -176,7 +176,7 @@ def evaluate_model(model_dir: str | os.PathLike, coco_json: str | os.PathLike, *
     results, ms = [], []
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from tqdm import tqdm
 
         bar = tqdm(total=len(images), desc=f"{Path(model_dir).name} on {coco_json.name}", unit="img")
     for im in images:
