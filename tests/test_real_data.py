@@ -162,3 +162,25 @@ def test_dvc_tracks_the_configured_real_root(tmp_path):
     (root / "val" / "json" / "1.json").unlink()  # a real annotation deleted
     out = run("status").stdout
     assert "changed deps" in out and "StrawDI_Db1" in out
+
+
+@pytest.mark.slow
+def test_conversion_notebook_with_a_real_root(tmp_path):
+    """The stage with a real StrawDI root set (about 20 s): val and test with label-mask truth, the
+    polygon-vs-label IoU in the metrics and the report, every split registered."""
+    from _datasets_fixtures import make_dataset2, make_dyson
+    from lab.pipeline import run_notebook
+
+    root = make_strawdi_root(tmp_path / "StrawDI_Db1", per_split={"val": 2, "test": 1})
+    html = run_notebook(project_root() / "notebooks" / "02_dataset_conversion.ipynb", tmp_path / "02.html",
+                        section="convert", progress=False,
+                        parameters={"dataset1_root": str(make_dyson(tmp_path / "d1", n=2)),
+                                    "dataset2_root": str(make_dataset2(tmp_path / "d2", n=2)),
+                                    "sdi_root": str(root), "out_dir": str(tmp_path / "coco"),
+                                    "metrics": str(tmp_path / "m.json")})
+    m = json.loads((tmp_path / "m.json").read_text())["sdi"]
+    assert (m["images_val"], m["images_test"], m["missing_images"]) == (2, 1, 0)
+    assert m["label_masks_val"] == 6 and m["label_iou_val"]["mean_iou"] == pytest.approx(m["label_iou_test"]["mean_iou"])
+    assert "Label masks against the JSON polygons" in html.read_text() and "mean_iou_small" in html.read_text()
+    val = json.loads((tmp_path / "coco" / "sdi" / "val.json").read_text())
+    assert all(isinstance(a["segmentation"], dict) for a in val["annotations"])

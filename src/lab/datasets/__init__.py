@@ -32,7 +32,7 @@ from .archive import is_junk, iter_annotation_files, junk_counts, junk_kind
 from .dataset1 import Dataset1Sample, dataset1_stems, load_dyson, read_dataset1_sample, read_depth, read_label
 from .detectron import register_coco_split, register_datasets
 from .records import SPLITS, AnnotationError, LoadResult, candidate_paths, parse_record, remap_file_name, validate_record
-from .sdi import (SDI_TEST_COUNTS, attach_label_masks, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,
+from .sdi import (SDI_TEST_COUNTS, SDI_TEST_SHA256, attach_label_masks, is_published_test_zip, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,
                   sdi_root_splits)
 from .coco_files import coco_image_root, resolve_image
 
@@ -49,6 +49,8 @@ __all__ = [
     "remap_file_name",
     "candidate_paths",
     "SDI_TEST_COUNTS",
+    "SDI_TEST_SHA256",
+    "is_published_test_zip",
     "load_sdi",
     "load_sdi_root",
     "sdi_root_splits",

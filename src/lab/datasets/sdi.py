@@ -13,12 +13,23 @@ from .archive import iter_annotation_files
 from .records import (_LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, _parse_json, _split_from,
                       candidate_paths, locate_record, remap_file_name, validate_record)
 
-__all__ = ["SDI_TEST_COUNTS", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
+__all__ = ["SDI_TEST_COUNTS", "SDI_TEST_SHA256", "is_published_test_zip", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
            "read_instance_mask", "instances_from_mask"]
 
 #: what the published StrawDI_Db1 test-split key-point file (imanlab ``test.zip``, see
 #: ``data/raw/sdi_keypoints/README.md``) holds: the stages check they read all of it
 SDI_TEST_COUNTS = {"images": 200, "berries": 1132, "pluckable": 152, "unpluckable": 980}
+#: SHA-256 of that published ``test.zip`` (:func:`is_published_test_zip`)
+SDI_TEST_SHA256 = "be8ffd5b78317b2a839136f706b02b12ab3534d2df6a3327a9acf14588765e96"
+
+
+def is_published_test_zip(path: str | os.PathLike) -> bool:
+    """True when ``path`` is the imanlab ``test.zip`` byte for byte (:data:`SDI_TEST_SHA256`), so
+    that :data:`SDI_TEST_COUNTS` must hold for it."""
+    import hashlib
+
+    path = Path(path)
+    return path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() == SDI_TEST_SHA256
 
 
 def load_sdi(
