@@ -79,6 +79,7 @@ stages:
       - synth2.workers
       - synth2.png_compression
       - synth2.render
+      - synth2.camera
       - synth2.light
     outs:
       - ${synth2.out_dir}

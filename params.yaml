@@ -61,20 +61,37 @@ synth2:
   illuminations: [normal, low, high]
   workers: 2                       # processes
   png_compression: 1               # zlib level (Huffman-only strategy)
-  render:
-    n_leaves: [4, 9]               # trifoliate leaves per picture
-    leaf_length_px: [150, 330]     # leaflet length
-    soil_fraction: [0.0, 0.3]      # soil strip width / picture width
-    dust_density: 0.0015           # dust specks per mulch pixel
-    n_drops: [8, 35]               # water drops on the mulch
-    unpluckable_shades: {green: 0.55, white: 0.3, blush: 0.15}
+  render:                          # domain randomisation: one draw per picture / object in each range
+    n_leaves: [3, 7]               # the plant's leaves behind the berries, grown from the berries' crowns
+    leaf_length_px: [110, 240]     # leaflet length
+    leaf_value: [95, 150]          # leaf albedo, HSV value
+    leaf_saturation: [120, 185]    # leaf albedo, HSV saturation
+    leaf_sheen: [40, 110]          # specular cuticle of the leaves, grey levels
+    mulch_grey: [95, 135]          # grey plastic mulch albedo
+    mulch_reflection: [60, 140]    # sunlit reflections on its folds
+    mulch_tint: [0.98, 1.0, 1.06]  # RGB factors: the film's grey has a cool cast
+    mulch_grain: 12.0              # per-pixel grain of the plastic (std, grey levels)
+    dust_density: 0.004            # dust specks per mulch pixel
+    n_streaks: [2, 8]              # dirt / dried-water streaks on the mulch
+    n_drops: [0, 12]               # water drops on the mulch
+    ripeness_pluckable: [0.8, 1.0]     # 0 green, 0.35 white, 0.65 blush, 1 red
+    ripeness_unpluckable: [0.0, 0.7]
+    shoulder_paleness: [0.0, 0.5]  # ripeness lost at the shoulders, under the calyx
     achene_spacing: 0.13           # achene pitch / berry width
+    n_speculars: [4, 12]           # small highlights per 1,000 berry pixels
     sepals: [6, 10]
     peduncle_width_px: [2.0, 6.0]
-  light:                           # out = gain*(in/255)^gamma*wb(T) + read + shot noise
-    normal: {gain: 1.0, gamma: 1.0, temperature_k: 5500.0, noise_sigma: 2.0, shot_noise: 2.0, jitter: 0.08}
-    low: {gain: 0.42, gamma: 1.2, temperature_k: 4200.0, noise_sigma: 4.5, shot_noise: 3.0, jitter: 0.1}
-    high: {gain: 1.65, gamma: 0.85, temperature_k: 6500.0, noise_sigma: 1.5, shot_noise: 2.5, jitter: 0.08}
+    occluder_margin_px: 3.0        # an occluding leaf overlaps the hidden part by this much
+    hidden_point_radius_px: 6.0    # an occluded key-point is covered this far around
+  camera:
+    background_defocus_px: [0.0, 0.5]  # Gaussian sigma, mulch and back leaves (behind the focus)
+    berry_defocus_px: [0.0, 0.4]   # Gaussian sigma, the whole picture (the berries' plane)
+    motion_blur_px: [0.0, 2.0]     # linear motion-blur length
+    jpeg_quality: [80, 95]
+  light:                           # exposure to a mean luma, white balance T, colour matrix, noise
+    normal: {target_luma: 115.0, jitter: 0.06, temperature_k: [5000.0, 6000.0], saturation: 1.22, noise_sigma: 3.0, shot_noise: 4.0}
+    low: {target_luma: 62.0, jitter: 0.1, temperature_k: [3800.0, 4800.0], saturation: 1.1, noise_sigma: 4.0, shot_noise: 4.0}
+    high: {target_luma: 165.0, jitter: 0.06, temperature_k: [6000.0, 7000.0], saturation: 1.22, noise_sigma: 2.0, shot_noise: 4.0}
 
 calibration:
   seed: 2022

@@ -115,9 +115,10 @@ def test_paint_order_far_to_near():
 
 def test_berry_painted_inside_its_polygon():
     rec = _record()
-    green_only = replace(CFG.render, unpluckable_shades={"green": 1.0, "white": 0.0, "blush": 0.0})
-    img = strawdi.render_scene(rec, rng=np.random.default_rng(0), render=green_only).astype(float)
-    assert img.shape == (240, 320, 3)
+    green_only = replace(CFG.render, ripeness_unpluckable=[0.0, 0.05], shoulder_paleness=[0.0, 0.0])
+    scene = strawdi.render_scene(rec, rng=np.random.default_rng(0), render=green_only, camera=CFG.camera)
+    img = scene.image
+    assert img.shape == (240, 320, 3) and scene.part.shape == scene.inst.shape == (240, 320)
     red = img[..., 0] - img[..., 1]
     inside = _mask(rec["annotations"][0], (240, 320))
     # a ring just outside the pluckable berry, away from its calyx, stem and the other berry
@@ -125,10 +126,11 @@ def test_berry_painted_inside_its_polygon():
     ring = grown & ~inside
     ring[:95] = False
     assert red[inside].mean() > red[ring].mean() + 30
-    # the lower half of the polygon (below the calyx) is red flesh, pixel by pixel
+    # the lower half of the polygon (below the calyx) is red flesh, pixel by pixel, and labelled so
     lower = inside.copy()
     lower[:120] = False
     assert np.mean(red[lower] > 30) > 0.9
+    assert (scene.part[lower] == strawdi.PARTS.index("flesh")).all() and (scene.inst[lower] == 0).all()
     # the (green) unpluckable berry is not red like the pluckable one
     inside_u = _mask(rec["annotations"][1], (240, 320))
     inside_u[:110] = False
@@ -136,12 +138,13 @@ def test_berry_painted_inside_its_polygon():
 
 
 def test_illumination_orders_brightness():
-    scene = strawdi.render_scene(_record(), rng=np.random.default_rng(3), render=CFG.render)
-    b = {lv: strawdi.mean_brightness(strawdi.apply_illumination(scene, lv, rng=np.random.default_rng(1), light=CFG.light))
+    scene = strawdi.render_scene(_record(), rng=np.random.default_rng(3), render=CFG.render, camera=CFG.camera).image
+    b = {lv: strawdi.mean_brightness(strawdi.apply_illumination(scene, lv, rng=np.random.default_rng(1),
+                                                                light=CFG.light, camera=CFG.camera))
          for lv in strawdi.ILLUMINATIONS}
     assert b["low"] < b["normal"] < b["high"]
     with pytest.raises(ValueError, match="unknown illumination"):
-        strawdi.apply_illumination(scene, "dusk", rng=np.random.default_rng(1), light=CFG.light)
+        strawdi.apply_illumination(scene, "dusk", rng=np.random.default_rng(1), light=CFG.light, camera=CFG.camera)
 
 
 def test_kelvin_to_rgb_warm_is_red():
@@ -220,11 +223,16 @@ def test_synthesize_is_atomic_on_error(tmp_path, monkeypatch):
 def test_config_validation_names_the_key():
     params = {"seed": 1, "annotations": "a.zip", "out_dir": "o", "metrics": "m.json", "limit": None,
               "illuminations": ["normal"], "workers": 1, "png_compression": 1,
-              "render": dict(vars(CFG.render)), "light": {k: dict(vars(v)) for k, v in CFG.light.items()}}
-    assert load_config(strawdi.Synth2Config, section="synth2", params=params).light["low"].gain == CFG.light["low"].gain
+              "render": dict(vars(CFG.render)), "camera": dict(vars(CFG.camera)),
+              "light": {k: dict(vars(v)) for k, v in CFG.light.items()}}
+    assert load_config(strawdi.Synth2Config, section="synth2", params=params).light["low"].target_luma == CFG.light["low"].target_luma
     with pytest.raises(ConfigError, match="synth2.*unknown key 'typo'"):
         load_config(strawdi.Synth2Config, section="synth2", params={**params, "typo": 1})
     with pytest.raises(ConfigError, match="synth2.*missing key.*dust_density"):
         load_config(strawdi.Synth2Config, section="synth2", params={**params, "render": {k: v for k, v in params["render"].items() if k != "dust_density"}})
+    with pytest.raises(ConfigError, match="jpeg_quality"):
+        load_config(strawdi.Synth2Config, section="synth2", params={**params, "camera": {**params["camera"], "jpeg_quality": [90, 80]}})
+    with pytest.raises(ConfigError, match="ripeness_pluckable"):
+        load_config(strawdi.Synth2Config, section="synth2", params={**params, "render": {**params["render"], "ripeness_pluckable": [0.5, 1.5]}})
     with pytest.raises(ConfigError, match="synth2.*missing key.*'seed'"):
         load_config(strawdi.Synth2Config, section="synth2", params={k: v for k, v in params.items() if k != "seed"})

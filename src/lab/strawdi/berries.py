@@ -1,16 +1,32 @@
-"""Painting one berry into its real polygon(s): flesh, achenes, gloss, calyx, peduncle."""
+"""Painting one berry: flesh by ripeness inside its real polygon, achenes, speculars, calyx, peduncle.
+
+Every painter writes the pixels it lands on into the scene's label maps (``part``, ``inst``:
+see :mod:`.occlusion`) and takes an ``allowed`` mask, so nothing is drawn over a berry's
+polygon (its visible part) unless the annotation says that part is hidden.
+"""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-from ..masks import segmentation_to_mask
 from ..schema import PLUCKABLE
 from .config import RenderConfig
-from .textures import _hsv_to_rgb, _smooth_noise
+from .occlusion import CALYX, FLESH, PEDUNCLE, keypoint
+from .textures import _HALF, LIGHT_DIR, _hsv_to_rgb, _integers, _normals, _smooth_noise, _uniform
 
-__all__ = ["paint_order"]
+__all__ = ["paint_order", "ripeness_albedo", "RIPENESS_STOPS"]
+
+#: the ripening continuum of a strawberry's flesh, display RGB under a neutral sun:
+#: (ripeness, colour) stops green -> white -> blush -> red, interpolated linearly
+RIPENESS_STOPS: tuple[tuple[float, tuple[float, float, float]], ...] = (
+    (0.0, (165.0, 190.0, 72.0)),    # green
+    (0.35, (240.0, 230.0, 155.0)),  # white
+    (0.65, (252.0, 160.0, 118.0)),  # blush
+    (1.0, (255.0, 70.0, 84.0)),     # red
+)
+_STOP_R = np.array([r for r, _ in RIPENESS_STOPS], np.float32)
+_STOP_C = np.array([c for _, c in RIPENESS_STOPS], np.float32)
 
 
 def paint_order(annotations: list[dict]) -> list[int]:
@@ -22,39 +38,25 @@ def paint_order(annotations: list[dict]) -> list[int]:
     return sorted(range(len(annotations)), key=lambda i: (float(annotations[i]["bbox"][3]), i))
 
 
-def _polys(ann: dict) -> list[np.ndarray]:
-    return [np.asarray(p, np.float64).reshape(-1, 2) for p in ann["segmentation"]]
+def ripeness_albedo(ripeness: np.ndarray) -> np.ndarray:
+    """(..., 3) float32 display RGB of the flesh at ``ripeness`` (0 green ... 1 red, clipped).
+
+    >>> ripeness_albedo(np.array([0.0, 1.0])).round().tolist()
+    [[165.0, 190.0, 72.0], [255.0, 70.0, 84.0]]
+    """
+    r = np.clip(np.asarray(ripeness, np.float32), 0, 1)
+    return np.stack([np.interp(r, _STOP_R, _STOP_C[:, k]) for k in range(3)], -1).astype(np.float32)
 
 
-
-_LIGHT_DIR = np.array([-0.45, -0.55, 0.70], np.float32) / np.linalg.norm([-0.45, -0.55, 0.70])
-
-
-def _berry_colours(cat: int, rng, cfg: RenderConfig) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """(flesh RGB, blush RGB, blush amount, gloss) for one berry."""
-    if cat == PLUCKABLE:
-        flesh = _hsv_to_rgb(rng.uniform(-3, 5), rng.uniform(205, 250), rng.uniform(150, 225))
-        blush = _hsv_to_rgb(rng.uniform(8, 16), rng.uniform(120, 190), 230)  # paler shoulders
-        return flesh, blush, float(rng.uniform(0, 0.35)), float(rng.uniform(0.7, 1.0))
-    shades = cfg.unpluckable_shades
-    names = list(shades)
-    p = np.array([shades[k] for k in names], float)
-    kind = names[int(rng.choice(len(names), p=p / p.sum()))]
-    if kind == "white":
-        flesh = _hsv_to_rgb(rng.uniform(22, 34), rng.uniform(25, 70), rng.uniform(205, 240))
-    else:
-        flesh = _hsv_to_rgb(rng.uniform(30, 42), rng.uniform(70, 140), rng.uniform(170, 225))
-    if kind == "blush":
-        return flesh, _hsv_to_rgb(rng.uniform(0, 8), rng.uniform(140, 210), 200), float(rng.uniform(0.4, 0.8)), 0.35
-    return flesh, flesh, 0.0, float(rng.uniform(0.2, 0.4))
+def _roi(pts: np.ndarray, pad: float, shape) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) of the box around ``pts`` grown by ``pad``, clipped to ``shape``."""
+    h, w = shape
+    x0, y0 = np.maximum(np.floor(pts.min(0) - pad).astype(int), 0)
+    x1, y1 = np.minimum(np.ceil(pts.max(0) + pad).astype(int) + 1, [w, h])
+    return int(x0), int(y0), int(x1), int(y1)
 
 
-def _kp(ann: dict, i: int) -> np.ndarray | None:
-    k = ann["keypoints"]
-    return np.array(k[3 * i : 3 * i + 2], np.float32) if k[3 * i + 2] > 0 else None
-
-
-def _paint_peduncle(img, top, pick, rng, cfg: RenderConfig, width) -> None:
+def _paint_peduncle(img, part, inst, i, top, pick, rng, width, allowed) -> None:
     """Thin green stem from the calyx through the picking point, curving on upwards."""
     d = pick - top
     n = float(np.linalg.norm(d))
@@ -62,127 +64,139 @@ def _paint_peduncle(img, top, pick, rng, cfg: RenderConfig, width) -> None:
         return
     u = d / n
     ext = n * rng.uniform(0.6, 1.6)
-    bend = np.array([-u[1], u[0]]) * rng.normal(0, 0.25) * ext
-    end = pick + u * ext + bend
+    end = pick + u * ext + np.array([-u[1], u[0]]) * rng.normal(0, 0.25) * ext
     t = np.linspace(0, 1, 12)[:, None]
-    seg1 = top + (pick - top) * t
     ctrl = pick + u * ext * 0.5
     seg2 = (1 - t) ** 2 * pick + 2 * (1 - t) * t * ctrl + t**2 * end
-    pts = np.round(np.vstack([seg1, seg2[1:]]) * 4).astype(np.int32)
-    col = _hsv_to_rgb(rng.uniform(36, 48), rng.uniform(110, 170), rng.uniform(110, 170))
+    line = np.vstack([top + (pick - top) * t, seg2[1:]])
     wpx = max(1, int(round(width)))
-    cv2.polylines(img, [pts], False, (col * 0.6).tolist(), wpx + 2, cv2.LINE_AA, 2)
-    cv2.polylines(img, [pts], False, col.tolist(), wpx, cv2.LINE_AA, 2)
-    if wpx >= 3:
-        cv2.polylines(img, [pts - np.int32([4, 0])], False, np.minimum(col * 1.35, 255).tolist(), 1, cv2.LINE_AA, 2)
+    x0, y0, x1, y1 = _roi(line, wpx + 3, part.shape)
+    if x1 - x0 < 1 or y1 - y0 < 1:
+        return
+    pts = np.round((line - [x0, y0]) * 4).astype(np.int32)
+    col = _hsv_to_rgb(rng.uniform(36, 48), rng.uniform(90, 150), rng.uniform(130, 190))
+    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.polylines(m, [pts], False, 1, wpx + 1, cv2.LINE_8, 2)
+    cv2.polylines(m, [pts - np.int32([max(1, wpx // 3) * 4, 0])], False, 2, max(1, wpx // 2), cv2.LINE_8, 2)
+    m[~allowed[y0:y1, x0:x1]] = 0
+    crop = img[y0:y1, x0:x1]
+    crop[m == 1] = col * 0.75
+    crop[m == 2] = np.minimum(col * 1.25, 255)
+    part[y0:y1, x0:x1][m > 0] = PEDUNCLE
+    inst[y0:y1, x0:x1][m > 0] = i
 
 
-def _paint_calyx(img, top, axis, size, rng, cfg: RenderConfig) -> None:
+def _paint_calyx(img, part, inst, i, top, axis, size, rng, cfg: RenderConfig, allowed) -> None:
     """Green sepals radiating from ``top``; ``axis`` is the unit vector top -> bottom."""
-    n = int(rng.integers(cfg.sepals[0], cfg.sepals[1] + 1))
+    n = _integers(rng, cfg.sepals)
     base = np.arctan2(-axis[1], -axis[0])  # pointing away from the flesh
-    col = _hsv_to_rgb(rng.uniform(38, 52), rng.uniform(140, 210), rng.uniform(90, 160))
+    col = _hsv_to_rgb(rng.uniform(38, 52), rng.uniform(120, 190), rng.uniform(110, 180))
+    x0, y0, x1, y1 = _roi(top[None], 0.45 * size + 2, part.shape)
+    if x1 - x0 < 1 or y1 - y0 < 1:
+        return
+    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    shades = [0.7]
     for k in range(n):
         ang = base + (k / max(n - 1, 1) - 0.5) * np.deg2rad(rng.uniform(200, 260)) + rng.normal(0, 0.12)
         length = size * rng.uniform(0.22, 0.42)
         wid = length * rng.uniform(0.18, 0.3)
         c, s = np.cos(ang), np.sin(ang)
         local = np.array([[0, -wid * 0.5], [length * 0.45, -wid], [length, 0], [length * 0.45, wid], [0, wid * 0.5]])
-        pts = top + local @ np.array([[c, s], [-s, c]])
-        p = np.round(pts * 4).astype(np.int32)
-        shade = col * rng.uniform(0.8, 1.15)
-        cv2.fillPoly(img, [p], shade.tolist(), cv2.LINE_AA, 2)
-        cv2.polylines(img, [p], True, (shade * 0.6).tolist(), 1, cv2.LINE_AA, 2)
-    cv2.circle(img, (int(top[0]), int(top[1])), max(2, int(size * 0.06)), (col * 0.8).tolist(), -1, cv2.LINE_AA)
+        p = np.round((top - [x0, y0] + local @ np.array([[c, s], [-s, c]])) * 4).astype(np.int32)
+        cv2.fillPoly(m, [p], k + 2, cv2.LINE_8, 2)
+        shades.append(float(rng.uniform(0.75, 1.15)))
+    cv2.circle(m, (int(top[0]) - x0, int(top[1]) - y0), max(2, int(size * 0.06)), 1, -1)
+    m[~allowed[y0:y1, x0:x1]] = 0
+    lut = np.array([[0, 0, 0]] + [col * v for v in shades], np.float32)
+    crop = img[y0:y1, x0:x1]
+    sel = m > 0
+    crop[sel] = lut[m[sel]]
+    part[y0:y1, x0:x1][sel] = CALYX
+    inst[y0:y1, x0:x1][sel] = i
 
 
-def _paint_berry(img, ann, rng, cfg: RenderConfig) -> None:
-    """Flesh inside the real polygon(s), then the calyx at the real top key-point (in place)."""
-    h, w = img.shape[:2]
-    polys = _polys(ann)
-    allp = np.vstack(polys)
-    x0, y0 = np.floor(allp.min(0)).astype(int) - 2
-    x1, y1 = np.ceil(allp.max(0)).astype(int) + 3
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-    if x1 - x0 < 2 or y1 - y0 < 2:
-        return
-    # the berry's pixels: lab.masks (pycocotools), the polygon -> mask of every stage
-    m = segmentation_to_mask([(p - [x0, y0]).ravel().tolist() for p in polys], y1 - y0, x1 - x0)
-    mask = m.astype(np.uint8)
-    if not m.any():
-        return
-    yy, xx = np.nonzero(m)
-    centroid = np.array([xx.mean() + x0, yy.mean() + y0], np.float32)
-    top, bottom, pick = _kp(ann, 1), _kp(ann, 2), _kp(ann, 0)
-    top_est = top if top is not None else allp[np.argmin(allp[:, 1])].astype(np.float32)
+def _geometry(ann, poly_pts):
+    """(top estimate, axis unit vector top -> bottom, length, width) of one berry."""
+    top, bottom = keypoint(ann, 1), keypoint(ann, 2)
+    top_est = top if top is not None else poly_pts[np.argmin(poly_pts[:, 1])].astype(np.float32)
     if bottom is None:
-        bottom = allp[np.argmax(((allp - top_est) ** 2).sum(1))].astype(np.float32)
+        bottom = poly_pts[np.argmax(((poly_pts - top_est) ** 2).sum(1))].astype(np.float32)
     axis = bottom - top_est
     length = float(np.linalg.norm(axis))
     axis = axis / length if length > 1 else np.array([0, 1], np.float32)
     normal = np.array([-axis[1], axis[0]], np.float32)
-    width = float(np.ptp((allp - centroid) @ normal)) if len(allp) > 2 else 10.0
-    size = max(width, 6.0)
+    centre = poly_pts.mean(0)
+    width = float(np.ptp((poly_pts - centre) @ normal)) if len(poly_pts) > 2 else 10.0
+    return top_est.astype(np.float32), axis.astype(np.float32), max(length, 1.0), max(width, 6.0)
 
-    if pick is not None and top is not None:
-        _paint_peduncle(img, top, pick, rng, cfg, np.clip(0.07 * size, *cfg.peduncle_width_px))
 
-    # dome height from the distance to the outline, its gradient gives a normal map
-    dt = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
+def _paint_flesh(img, part, inst, i, ann, poly_pts, visible, body, rng, cfg: RenderConfig) -> None:
+    """Flesh by ripeness inside ``visible`` (H, W bool: the berry's polygon), shaded on ``body``.
+
+    ``body`` (H, W bool) is the completed berry (polygon + what lies hidden): the dome and
+    its normal map come from it, so an occluded edge is not shaded like a silhouette.
+    """
+    h, w = part.shape
+    x0, y0, bw, bh = cv2.boundingRect(body.astype(np.uint8))
+    x1, y1 = x0 + bw, y0 + bh
+    m = visible[y0:y1, x0:x1]
+    if not m.any():
+        return
+    top, axis, length, width = _geometry(ann, poly_pts)
+    normal = np.array([-axis[1], axis[0]], np.float32)
+    dt = cv2.distanceTransform(body[y0:y1, x0:x1].astype(np.uint8), cv2.DIST_L2, 3)
     dtn = dt / (dt.max() + 1e-6)
     dome = np.sqrt(np.clip(1 - (1 - dtn) ** 2, 0, 1)).astype(np.float32)
-    gy, gx = np.gradient(cv2.GaussianBlur(dome, (0, 0), 1.0))
-    k = 0.5 * max(dt.max(), 1.0)
-    nrm = np.stack([-gx * k, -gy * k, np.ones_like(gx)], -1)
-    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
-    lambert = np.clip(nrm @ _LIGHT_DIR, 0, 1)
-    half = _LIGHT_DIR + np.array([0, 0, 1], np.float32)
-    half /= np.linalg.norm(half)
-    spec_base = np.clip(nrm @ half, 0, 1)
-
-    cat = int(ann["category_id"])
-    flesh, blush, blush_amt, gloss = _berry_colours(cat, rng, cfg)
-    # body-aligned coordinates in pixels: a along the axis from the top, b across
-    X = np.arange(x0, x1, dtype=np.float32)[None, :] - top_est[0]
-    Y = np.arange(y0, y1, dtype=np.float32)[:, None] - top_est[1]
-    a = X * axis[0] + Y * axis[1]
-    b = X * normal[0] + Y * normal[1]
-    s = np.clip(a / max(length, 1.0), 0, 1)
-    if cat == PLUCKABLE:
-        mix = blush_amt * np.clip(1 - s / 0.35, 0, 1)       # paler shoulders under the calyx
-    else:
-        mix = blush_amt * np.clip((s - 0.35) / 0.65, 0, 1)  # semi-ripe: red from the tip up
-    colour = flesh[None, None] * (1 - mix[..., None]) + blush[None, None] * mix[..., None]
-    colour = colour * (1 + 0.06 * _smooth_noise(rng, m.shape, 6))[..., None]
-
+    nrm = _normals(cv2.GaussianBlur(dome, (0, 0), 1.0), 0.5 * max(float(dt.max()), 1.0))
+    lam = np.clip(nrm @ LIGHT_DIR, 0, 1)
+    spec_base = np.clip(nrm @ _HALF, 0, 1)
+    X = np.arange(x0, x1, dtype=np.float32)[None, :] - top[0]
+    Y = np.arange(y0, y1, dtype=np.float32)[:, None] - top[1]
+    a, b = X * axis[0] + Y * axis[1], X * normal[0] + Y * normal[1]
+    s = np.clip(a / length, 0, 1)
+    ripe = PLUCKABLE == int(ann["category_id"])
+    r0 = _uniform(rng, cfg.ripeness_pluckable if ripe else cfg.ripeness_unpluckable)
+    # ripening runs from the tip up: the shoulders under the calyx are paler (white)
+    r = r0 - _uniform(rng, cfg.shoulder_paleness) * (1 - s) ** 2 + 0.15 * (s - 0.5) + 0.04 * _smooth_noise(rng, m.shape, 8)
+    colour = ripeness_albedo(r)
     # achenes on a jittered hexagonal lattice, compressed towards the silhouette
-    pitch = float(np.clip(cfg.achene_spacing * size, 2.5, 16))
+    pitch = float(np.clip(cfg.achene_spacing * width, 2.5, 14))
     fore = 0.45 + 0.55 * dome
-    jx = 0.25 * pitch * _smooth_noise(rng, m.shape, 2 * pitch)
-    jy = 0.25 * pitch * _smooth_noise(rng, m.shape, 2 * pitch)
-    qa, qb = (a + jx) / fore, b + jy
+    qa = (a + 0.25 * pitch * _smooth_noise(rng, m.shape, 2 * pitch)) / fore
+    qb = b + 0.25 * pitch * _smooth_noise(rng, m.shape, 2 * pitch)
     kk = 2 * np.pi / pitch
     f = sum(np.cos(kk * (qa * np.cos(t) + qb * np.sin(t))) for t in (0.0, 2 * np.pi / 3, 4 * np.pi / 3))
-    dot = np.clip((f - 2.2) / 0.5, 0, 1)
-    ring = np.clip((f - 1.0) / 0.8, 0, 1) * (1 - dot)
-    sun = (lambert * 0.75 + 0.25)[..., None]
-    out = colour * sun
-    if cat == PLUCKABLE:
-        out = out * (1 - 0.35 * ring[..., None])                                  # pits
-        out = out * (1 - dot[..., None]) + np.array([215, 180, 70], np.float32) * sun * dot[..., None]
-        spec = gloss * (spec_base ** 40) * 255 + 120 * gloss * (spec_base ** 8) * ring * (spec_base > 0.9)
-    else:
-        ach = flesh * np.array([0.8, 0.85, 0.55], np.float32)
-        out = out * (1 - dot[..., None]) + ach * sun * dot[..., None]
-        # raised: lit on the light side of each bump, shaded on the other
-        fs = sum(np.cos(kk * ((qa + 1.2) * np.cos(t) + (qb + 1.2) * np.sin(t))) for t in (0.0, 2 * np.pi / 3, 4 * np.pi / 3))
-        bump = np.clip((fs - 2.2) / 0.5, 0, 1) - dot
-        out = out * (1 + 0.25 * bump[..., None])
-        spec = gloss * (spec_base ** 20) * 160
-    out = out + spec[..., None]
+    dot = np.clip((f - 2.2) / 0.5, 0, 1)[..., None]
+    pit = np.clip((f - 0.9) / 0.9, 0, 1)[..., None] * (1 - dot)
+    sun = (0.65 + 0.6 * lam)[..., None]
+    ripeness = np.clip(r, 0, 1)[..., None]
+    out = colour * sun * (1 - (0.15 + 0.3 * ripeness) * pit)                     # pits, deeper when ripe
+    achene = np.float32([215, 190, 80]) * (0.6 + 0.4 * ripeness) + (1 - ripeness) * colour * 0.3
+    out = out * (1 - dot) + achene * sun * dot
+    # gloss: a broken main highlight and many small speculars on the pit rims
+    gloss = 0.5 + 0.5 * float(ripeness.mean())
+    spec = gloss * 150 * spec_base ** 50 * np.clip(0.6 + 0.6 * _smooth_noise(rng, m.shape, 3), 0, 1)
+    dots = np.zeros(m.shape, np.float32)
+    n_dots = int(_uniform(rng, cfg.n_speculars) * m.sum() / 1000)
+    if n_dots:
+        yy, xx = np.nonzero(m)
+        wgt = spec_base[yy, xx] ** 3 + 0.05
+        pick = rng.choice(len(yy), n_dots, p=wgt / wgt.sum())
+        dots[yy[pick], xx[pick]] = rng.uniform(400, 900, n_dots) * gloss
+        dots = cv2.GaussianBlur(dots, (0, 0), 0.7)
+    out = out + (spec + dots)[..., None]
     crop = img[y0:y1, x0:x1]
     crop[m] = out[m]
+    part[y0:y1, x0:x1][m] = FLESH
+    inst[y0:y1, x0:x1][m] = i
+
+
+def _paint_berry_parts(img, part, inst, i, ann, *, polys_mask, poly_pts, body, allowed, behind: bool,
+                       rng, cfg: RenderConfig) -> None:
+    """The peduncle and calyx of berry ``i`` (``behind``: the calyx goes behind the flesh)."""
+    top, pick = keypoint(ann, 1), keypoint(ann, 0)
+    _, axis, _, width = _geometry(ann, poly_pts)
+    if pick is not None and top is not None:
+        _paint_peduncle(img, part, inst, i, top, pick, rng, np.clip(0.07 * width, *cfg.peduncle_width_px), allowed)
     if top is not None:
-        _paint_calyx(img, top, axis, size, rng, cfg)
-
-
+        _paint_calyx(img, part, inst, i, top, axis, width, rng, cfg, allowed if behind else allowed | polys_mask)

@@ -32,9 +32,11 @@ from ..params import to_dict
 from ..schema import PLUCKABLE, UNPLUCKABLE
 from .config import Synth2Config
 from .illumination import ILLUMINATIONS, apply_illumination, mean_brightness
+from .occlusion import keypoints_drawn_visible, occluder_coverage
+from .realism import REAL_STRAWDI_PHOTOS, picture_statistics, realism_summary
 from .scene import render_scene
 
-__all__ = ["ATTRIBUTION", "read_sdi_annotations", "synthesize_dataset2", "dataset2_summary"]
+__all__ = ["ATTRIBUTION", "read_sdi_annotations", "render_source", "synthesize_dataset2", "dataset2_summary"]
 
 #: what every product of the annotations must carry (CC-BY-NC-SA)
 ATTRIBUTION = (
@@ -75,19 +77,35 @@ def _png_flags(level: int) -> list[int]:
     return [cv2.IMWRITE_PNG_COMPRESSION, int(level), cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
 
 
+def _key(record: dict) -> int:
+    return zlib.crc32(_stem(record).encode())
+
+
+def render_source(record: dict, cfg: Synth2Config):
+    """The neutral :class:`~lab.strawdi.scene.Scene` (picture and label maps) the stage
+    renders for one source ``record``: its draws derive from (``cfg.seed``, the file stem)."""
+    rng = np.random.default_rng([int(cfg.seed), _key(record), 0])
+    return render_scene(record, rng=rng, render=cfg.render, camera=cfg.camera)
+
+
 def _render_one(job: dict) -> list[dict]:
     """Render one source layout at every requested light, write PNG + JSON; return rows."""
     cv2.setNumThreads(1)
     rec, out, seed = job["record"], Path(job["out"]), int(job["cfg"].seed)
-    stem = _stem(rec)
-    key = zlib.crc32(stem.encode())
+    stem, key = _stem(rec), _key(rec)
     t0, c0 = time.perf_counter(), time.process_time()
-    scene = render_scene(rec, rng=np.random.default_rng([seed, key, 0]), render=job["cfg"].render)
+    cfg = job["cfg"]
+    scene = render_source(rec, cfg)
     t_render = time.perf_counter() - t0
+    anns = rec["annotations"]
+    n_hidden = sum(int(a["keypoints"][3 * j + 2]) == 1 for a in anns for j in range(5))
+    shown = len(keypoints_drawn_visible(scene.part, scene.inst, anns))
+    cover = occluder_coverage(scene.part, scene.inst, anns)
     rows = []
     for light in job["cfg"].illuminations:
         li = ILLUMINATIONS.index(light) if light in ILLUMINATIONS else len(ILLUMINATIONS)
-        img = apply_illumination(scene, light, rng=np.random.default_rng([seed, key, 1 + li]), light=job["cfg"].light)
+        img = apply_illumination(scene.image, light, rng=np.random.default_rng([seed, key, 1 + li]),
+                                 light=cfg.light, camera=cfg.camera)
         name = f"{stem}_{light}"
         rel_img = f"img/{name}.png"
         if not cv2.imwrite(str(out / rel_img), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), _png_flags(job["cfg"].png_compression)):
@@ -117,6 +135,11 @@ def _render_one(job: dict) -> list[dict]:
                 "n_pluckable": cats.count(PLUCKABLE),
                 "n_unpluckable": cats.count(UNPLUCKABLE),
                 "mean_brightness": mean_brightness(img),
+                "hidden_keypoints": n_hidden,
+                "hidden_drawn_visible": shown,
+                "occluded_berries": len(cover),
+                "min_occluder_cover": min((c["covered"] for c in cover), default=1.0),
+                "stats": picture_statistics(img, anns),
                 "render_s": t_render,
             }
         )
@@ -189,6 +212,7 @@ def synthesize_dataset2(cfg: Synth2Config, *, progress: bool = True) -> dict:
             "wall_seconds": wall,
             "workers": int(cfg.workers),
             "render": to_dict(cfg.render),
+            "camera": to_dict(cfg.camera),
             "light": {k: to_dict(cfg.light[k]) for k in lights},
             "images": rows,
         }
@@ -204,7 +228,8 @@ def dataset2_summary(index: dict, *, out_dir: str | os.PathLike, machine) -> tup
     """The stage's benchmark, brightness per light and metrics, from :func:`synthesize_dataset2`'s index.
 
     Returns ``(bench, mean_brightness {light: mean luma}, metrics)``; ``metrics`` is what
-    ``reports/metrics/00_synthesize_dataset2.json`` holds (``machine`` recorded in ``bench``).
+    ``reports/metrics/00_synthesize_dataset2.json`` holds (``machine`` recorded in ``bench``),
+    with the domain gap and the occlusion check of :func:`lab.strawdi.realism.realism_summary`.
     """
     import pandas as pd
 
@@ -238,4 +263,7 @@ def dataset2_summary(index: dict, *, out_dir: str | os.PathLike, machine) -> tup
         "workers": index["workers"],
         "disk_mb": float(bench["MB on disk"]),
     }
+    pooled, occlusion = realism_summary(index)
+    metrics["domain_gap"] = {"reference": REAL_STRAWDI_PHOTOS, **pooled}
+    metrics["occlusion"] = occlusion
     return bench, mean_b, metrics
