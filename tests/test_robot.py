@@ -472,17 +472,21 @@ def test_model_detector_adapts_lab_detection_output(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "lab.detection", fake)
     cam = CameraModel.from_params(CAM)
     det = robot.make_detector(str(tmp_path), camera=cam)
-    frame = robot.Frame("f", np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint16), tmp_path / "f_rgb.png")
+    frame = robot.Frame("f", np.zeros((32, 32, 3), np.uint8), np.full((32, 32), 300, np.uint16), tmp_path / "f_rgb.png")
     a, b, c = det(frame)
     assert seen["depth"] is frame.depth and np.array_equal(seen["K"], cam.K)
     assert a.picking_point == (10.0, 20.0) and a.class_name == "pluckable" and a.score == 0.9
     assert a.point_cam == (0.01, -0.02, 0.3) and a.approach_axis == (-0.0, -1.0, -0.0)  # up the berry
     assert b.class_name == "unpluckable" and b.approach_axis == (0.0, 0.0, 1.0) and b.point_cam is None
     assert c.picking_point == (7.0, 8.0) and c.score == 1.0
-    # the detector's 3-D point and axis are used as given (no depth needed)
+    # the detector's 3-D point and axis are used as given, where the depth map supports the pixel
     q = robot.TargetQueue.from_config(CFG)
     counts = robot.fill_queue(q, [frame], lambda f: [a], cam, _rig(), cfg=CFG, progress=False)
     assert counts["queued"] == 1
+    holed = robot.Frame("g", frame.rgb, np.zeros((32, 32), np.uint16), tmp_path / "g_rgb.png")
+    q2 = robot.TargetQueue.from_config(CFG)
+    counts = robot.fill_queue(q2, [holed], lambda f: [a], cam, _rig(), cfg=CFG, progress=False)
+    assert counts["rejected"] == 1 and "detector point: no valid depth" in q2.rejected[0].reason
     t = q.claim()
     assert np.allclose(t.position, R_DEFAULT @ np.array(a.point_cam) + T_DEFAULT)
     assert np.allclose(robot.tool_rotation(R_DEFAULT @ np.array(a.approach_axis))[:, 2], [0, 0, 1])

@@ -400,8 +400,10 @@ def test_64_simultaneous_connects_no_resets_p99(tmp_path, zygote):
     p50, p99 = np.percentile(lat, [50, 99]) * 1000
     print(f"\n3 x 64 simultaneous connects: {len(errors)} errors/resets, p50 {p50:.1f} ms, p99 {p99:.1f} ms, "
           f"max {max(lat) * 1000:.1f} ms (connect + one call, server in its own process)")
-    assert errors == [] and len(lat) == 192
-    assert p99 <= 100     # target 50 ms (44 ms measured at load 7 on 2 cores); 2x slack for a shared runner
+    assert errors == [] and len(lat) == 192, errors[:5]
+    # target 50 ms: 44-66 ms measured at load average 6-7 on 2 shared cores; the bound only
+    # catches a regression to the old backlog (1-2 s waits), not the machine's load
+    assert p99 <= 250, f"p99 {p99:.0f} ms"
 
 
 def test_connection_cap_answers_503_and_idle_sockets_are_cheap():
@@ -610,6 +612,12 @@ def test_depth_needs_min_valid_px_and_same_frame_berries_never_merge(tmp_path):
     while (t := q.claim()) is not None:
         served.append(t)
     assert all(t.frame == "s0" for t in served)
+    # the fixture frames: every target's depth from >= min_valid_px pixels, holes skipped
+    det = robot.AnnotationDetector()
+    for f in robot.iter_frames(_write_frames(tmp_path / "frames"), camera=cam):
+        got = robot.frame_targets(f.rgb, f.depth, cam, detector=lambda _f, f=f: det(f), T_base_cam=_rig(),
+                                  cfg=cfg, stem=f.stem)
+        assert all(c.depth_px >= cfg.min_valid_px for c in got if c.is_target)
     with pytest.raises(ValueError, match="min_valid_px 30 must be 1..25"):
         robot.frame_targets(frame.rgb, depth, cam, detector=lambda f: insts, T_base_cam=_rig(),
                             cfg=_cfg(min_valid_px=30))

@@ -111,27 +111,31 @@ def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_ca
         if cfg.require_visible and not inst.visible:
             out.append(Candidate(**base, depth_px=0, **none, skip="filtered: picking point occluded"))
             continue
-        if inst.point_cam is not None:
-            p_cam, n = np.asarray(inst.point_cam, dtype=float), -1
-        elif frame.depth is None:
+        if frame.depth is None and inst.point_cam is None:
             out.append(Candidate(**base, depth_px=0, **none, skip="no depth for this frame (RGB only)"))
             continue
-        else:
+        if frame.depth is None:   # the detector's own 3-D point, no depth map to check it against
+            p_cam, n = np.asarray(inst.point_cam, dtype=float), -1
+        else:                     # the same support rule for the detector's point and the loop's
             n = valid_depth_px(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
                                depth_range_m=cfg.depth_range_m)
             window = (2 * cfg.depth_window_px + 1) ** 2
+            whose = "" if inst.point_cam is None else "detector point: "
             if n == 0:
                 out.append(Candidate(**base, depth_px=0, **none,
-                                     skip=f"no valid depth at picking point {base['picking_px']}"))
+                                     skip=f"{whose}no valid depth at picking point {base['picking_px']}"))
                 continue
             if n < cfg.min_valid_px:
                 out.append(Candidate(**base, depth_px=n, **none,
-                                     skip=f"depth from {n} of {window} pixels at picking point {base['picking_px']}, "
-                                          f"fewer than min_valid_px {cfg.min_valid_px}"))
+                                     skip=f"{whose}depth from {n} of {window} pixels at picking point "
+                                          f"{base['picking_px']}, fewer than min_valid_px {cfg.min_valid_px}"))
                 continue
-            z = depth_at(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
-                         depth_range_m=cfg.depth_range_m)
-            p_cam = backproject_depth(camera, np.asarray([inst.picking_point], dtype=float), np.array([z]))[0]
+            if inst.point_cam is not None:
+                p_cam = np.asarray(inst.point_cam, dtype=float)
+            else:
+                z = depth_at(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
+                             depth_range_m=cfg.depth_range_m)
+                p_cam = backproject_depth(camera, np.asarray([inst.picking_point], dtype=float), np.array([z]))[0]
         use_own = approach is Approach.berry and inst.approach_axis is not None
         axis_cam = np.asarray(inst.approach_axis, dtype=float) if use_own else p_cam
         p = T_base_cam.apply(p_cam)
@@ -159,8 +163,9 @@ def frame_targets(rgb: np.ndarray, depth: Optional[np.ndarray], camera: CameraMo
     ``T_base_cam`` the camera pose in the robot base frame; cfg : the typed ``robot``
     section (classes, min_score, require_visible, depth window / range / ``min_valid_px``,
     approach, approach offset, envelope). A berry's 3-D point is the detector's own
-    (``point_cam``) or the median depth of its window, taken only from at least
-    ``cfg.min_valid_px`` valid pixels. Candidates with ``skip`` None are the targets;
+    (``point_cam``) or the median depth of its window; either way, with a depth map, its
+    picking pixel's window must hold at least ``cfg.min_valid_px`` valid pixels (without one,
+    only a detector's own point is used, ``depth_px`` -1). Candidates with ``skip`` None are the targets;
     the duplicate filter across frames is the queue's (:meth:`TargetQueue.offer`).
     """
     _check_depth_params(cfg)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import errno
 import inspect
+import queue as queue_module
 import logging
 import socket
 import threading
@@ -175,7 +176,8 @@ def _busy_answer(message: str) -> bytes:
 
 
 class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
-    """Threaded XML-RPC server (HTTP/1.1) serving a :class:`TargetQueue`.
+    """Threaded XML-RPC server (HTTP/1.1) serving a :class:`TargetQueue`: one thread per
+    open connection, at most ``max_connections`` (a pool started by :meth:`start`).
 
     ``port=0`` picks a free port (see :attr:`port`). Refuses :data:`RESERVED_PORTS`; an
     address that cannot be listened on is a ValueError naming it. Use as a context manager
@@ -205,6 +207,8 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
         self._conn_lock = threading.Lock()
         self._active = 0
         self._lingering: dict[socket.socket, float] = {}   # refused connections -> close time
+        self._work: queue_module.SimpleQueue = queue_module.SimpleQueue()   # accepted connections
+        self._workers: list[threading.Thread] = []
         self._deadlines: dict[int, tuple[float, socket.socket]] = {}
         self._tls = threading.local()
         self._thread: Optional[threading.Thread] = None
@@ -266,7 +270,14 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
         if busy:
             self._refuse_busy(request)
             return
-        super().process_request(request, client_address)
+        if self._workers:       # started: a waiting worker takes it (no thread start per connection)
+            self._work.put((request, client_address))
+        else:
+            super().process_request(request, client_address)
+
+    def _worker(self) -> None:
+        while (item := self._work.get()) is not None:
+            self.process_request_thread(*item)
 
     def process_request_thread(self, request, client_address):
         try:
@@ -450,6 +461,12 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
 
     # -- lifecycle
     def start(self) -> "TargetServer":
+        """Serve in the background: one accepting thread and ``max_connections`` handler
+        threads started up front, so a burst of connections waits for no thread start."""
+        for k in range(self.max_connections):
+            th = threading.Thread(target=self._worker, name=f"lab.robot:{self.port}:{k}", daemon=True)
+            th.start()
+            self._workers.append(th)
         self._thread = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.05},
                                         name=f"lab.robot:{self.port}", daemon=True)
         self._thread.start()
@@ -460,6 +477,9 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
             self.shutdown()
             self._thread.join(timeout=5)
             self._thread = None
+        for _ in self._workers:   # each worker ends after its current connection
+            self._work.put(None)
+        self._workers = []
         with self._conn_lock:
             lingering, self._lingering = list(self._lingering), {}
         for r in lingering:
