@@ -45,9 +45,22 @@ def _anchors(anns: list[dict]) -> np.ndarray:
     return np.array(pts, np.float32).reshape(-1, 2)
 
 
-def _paint_occluder(img, part, inst, need: np.ndarray, allowed: np.ndarray, rng, cfg: RenderConfig) -> None:
+def _visible_points(anns: list[dict], shape, radius: float) -> np.ndarray:
+    """(H, W) bool: disks of ``radius`` around every key-point marked visible (``v = 2``)."""
+    m = np.zeros(shape, np.uint8)
+    for a in anns:
+        for j in range(5):
+            p = keypoint(a, j, min_visibility=2)
+            if p is not None:
+                cv2.circle(m, (int(round(p[0])), int(round(p[1]))), max(1, int(round(radius))), 1, -1)
+    return m.astype(bool)
+
+
+def _paint_occluder(img, part, inst, need: np.ndarray, allowed: np.ndarray, keep_clear: np.ndarray, rng,
+                    cfg: RenderConfig) -> None:
     """A leaf in front, over ``need`` ((H, W) bool, grown by the margin), never over ``allowed``'s
-    complement (the berries' polygons): a leaflet laid along the hidden part, plus the part."""
+    complement (the berries' polygons): a leaflet laid along the hidden part, plus the part.
+    The leaflet stays off ``keep_clear`` (the visible key-points); the hidden part does not."""
     x0, y0, bw, bh = cv2.boundingRect(need.astype(np.uint8))
     ys, xs = np.nonzero(need[y0:y0 + bh, x0:x0 + bw])
     pts = np.stack([xs + x0, ys + y0], 1).astype(np.float32)
@@ -67,7 +80,7 @@ def _paint_occluder(img, part, inst, need: np.ndarray, allowed: np.ndarray, rng,
     outline = _leaflet(base, ang, length, width, int(rng.integers(12, 20)), rng)
     m8 = np.zeros(need.shape, np.uint8)
     cv2.fillPoly(m8, [np.round(outline * 4).astype(np.int32)], 1, cv2.LINE_8, 2)
-    mask = (m8.astype(bool) | grown) & allowed
+    mask = ((m8.astype(bool) & ~keep_clear) | grown) & allowed
     _shade_leaf(img, mask, base, ang, _leaf_colour(rng, cfg), rng, cfg)
     part[mask], inst[mask] = LEAF, -1
 
@@ -121,9 +134,10 @@ def render_scene(record: dict, *, rng: np.random.Generator, render: RenderConfig
             visible = (part == FLESH) & (inst == i)
             _paint_berry_parts(img, part, inst, i, anns[i], polys_mask=visible, poly_pts=pts[i], body=bodies[i],
                                allowed=free, behind=False, rng=rng, cfg=render)
-    # the leaves in front: over every hidden part, never over a polygon
+    # the leaves in front: over every hidden part, never over a polygon, off the visible key-points
+    keep_clear = _visible_points(anns, (h, w), render.hidden_point_radius_px)
     for i in order:
         need = hidden_mask(anns[i], bodies[i], polys[i], union, radius=render.hidden_point_radius_px)
         if need.any():
-            _paint_occluder(img, part, inst, need, free, rng, render)
+            _paint_occluder(img, part, inst, need, free, keep_clear, rng, render)
     return Scene(image=img, part=part, inst=inst)
