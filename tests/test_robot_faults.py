@@ -195,22 +195,28 @@ def test_pick_log_restart_serves_pending_never_picked_and_refuses_old_ids(tmp_pa
     # the restart: same source
     with robot.PickLog(path, frames="F", model="m") as log2:
         assert log2.run == 2
-        q2 = _queue(log=log2)
+        clock = _Clock()
+        q2 = _queue(clock, log=log2)
+        # s2 was pending: queued again; s1 was claimed 10 s lease ago: held, a robot may be there
+        assert q2.pending() == 1 and q2.in_flight() == 1
+        with pytest.raises(robot.TargetRefused, match="before this server restarted") as exc:
+            q2.report(claimed.id, "picked")
+        assert exc.value.stale
+        with pytest.raises(robot.TargetRefused, match="earlier run") as exc:
+            q2.report(picked.id, "picked")
+        assert exc.value.stale
+        clock.t = 10.0                                                                     # its lease ran out
         assert q2.pending() == 2 and q2.in_flight() == 0
         got = [q2.claim(), q2.claim()]
         assert [t.source for t in got] == ["s1#0", "s2#0"] and min(t.id for t in got) > 3   # ids go on
         assert q2.claim() is None                                                          # s0 never again
-        with pytest.raises(robot.TargetRefused, match="earlier run") as exc:
-            q2.report(picked.id, "picked")
-        assert exc.value.stale
-        with pytest.raises(robot.TargetRefused, match="unfinished") as exc:
+        with pytest.raises(robot.TargetRefused, match="lease of 10 s ran out"):
             q2.report(claimed.id, "picked")
-        assert exc.value.stale
         # the loop offers the same berries again: skipped, they are in the log
         assert q2.offer([0.4, 0.0, 0.4], [1, 0, 0], source="s0#0", frame="s0") is None
         assert q2.skips["logged"] == 1
     kinds = [e["e"] for e in _log_events(path)]
-    assert kinds.count("run") == 2 and "reject" in kinds and kinds.count("refused") == 2
+    assert kinds.count("run") == 2 and "reject" in kinds and kinds.count("refused") == 3
     with pytest.raises(ValueError, match="pick log of frames 'F', not 'G'"):
         robot.PickLog(path, frames="G", model="m")
     # a torn last line (a kill -9 mid-write) is cut; a torn line inside is an error naming it
@@ -227,7 +233,8 @@ def test_pick_log_restart_serves_pending_never_picked_and_refuses_old_ids(tmp_pa
 def test_kill_client_and_kill9_server_20_cycles_lose_and_duplicate_nothing(tmp_path, zygote):
     """Per cycle: a client process claims a target and is killed -9 mid-pick (its lease
     returns the target); this client picks two; it claims one more and the server process
-    is killed -9 before the report; after the restart that report is refused as stale."""
+    is killed -9 before the report; after the restart that report is refused as stale (the
+    target is held until its lease runs out, then served again under a new id)."""
     n, cycles, lease_s = 80, 20, 0.3
     log = tmp_path / "pick_log.jsonl"
     pid, port = zygote.server(log, n, lease_s)
@@ -256,6 +263,7 @@ def test_kill_client_and_kill9_server_20_cycles_lose_and_duplicate_nothing(tmp_p
                 c.report_result(in_flight, "picked")
         assert exc.value.faultCode == robot.FAULT_STALE_TARGET, exc.value.faultString
         stale_refused += 1
+    time.sleep(lease_s + 0.05)      # the target held since the last restart comes back
     with _client(port) as c:
         while (tid := c.get_next_target_id()) != -1:
             assert c.report_result(tid, "picked")
@@ -272,10 +280,19 @@ def test_kill_client_and_kill9_server_20_cycles_lose_and_duplicate_nothing(tmp_p
                          if e["e"] == "claim" and source[e["id"]] in picked_at and k > picked_at[source[e["id"]]]]
     lost = n - len(set(reports))
     twice = len(reports) - len(set(reports))
+    # served to two robots at once: a claim of a berry while an earlier claim's lease still ran
+    last_claim, overlapping = {}, 0
+    for e in events:
+        if e["e"] == "claim":
+            src = source[e["id"]]
+            if src in last_claim and e["t"] < last_claim[src] + lease_s - 0.002:   # t is rounded to 1 ms
+                overlapping += 1
+            last_claim[src] = e["t"]
     print(f"\nfault cycles: {cycles} client kills -9 + {cycles} server kills -9 in {elapsed:.1f} s: "
           f"{lost} lost, {twice} reported twice, {len(served_after_pick)} served after picked, "
-          f"{lease_returns} lease returns, {stale_refused} stale reports refused")
-    assert lost == 0 and twice == 0 and served_after_pick == []
+          f"{overlapping} served during a live lease, {lease_returns} lease returns, "
+          f"{stale_refused} stale reports refused")
+    assert lost == 0 and twice == 0 and served_after_pick == [] and overlapping == 0
     assert stale_refused == cycles and lease_returns == cycles
     assert sum(e["e"] == "run" for e in events) == cycles + 1
 

@@ -8,7 +8,7 @@ One event a line, ``{"e": KIND, "t": unix time, ...}``; kinds:
 ``target``  a queued target: ``id``, ``source`` (``<frame>#<j>``), ``frame``, ``picking`` and
             ``approach`` (6 floats, m / rad, base frame), ``class``, ``score``;
             ``requeued_from`` (an earlier id) when it is a returned target
-``claim``   ``id`` served (``via`` the XML-RPC method, ``client`` address, ``lease_s``)
+``claim``   ``id`` served (``via`` the XML-RPC method, ``client`` address, ``lease_s``, ``run``)
 ``release`` ``id`` back to the queue (``why``: lease expired, released, earlier run) as ``new_id``
 ``report``  ``id`` finished with ``status``
 ``refused`` a report / release / pose call refused: ``id``, ``why``
@@ -93,7 +93,9 @@ def _apply(state: LogState, ev: dict) -> None:
         state.targets[tid] = {**ev, "state": "pending"}
         state.max_id = max(state.max_id, tid)
     elif kind == "claim":
-        state.targets[int(ev["id"])]["state"] = "claimed"
+        t = state.targets[int(ev["id"])]
+        t["state"], t["claimed_at"], t["lease_s"] = "claimed", float(ev["t"]), float(ev["lease_s"])
+        t["claim_run"] = ev.get("run")
     elif kind == "release":
         t = state.targets[int(ev["id"])]
         t["state"], t["why"] = "retired", str(ev["why"])

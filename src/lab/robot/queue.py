@@ -112,6 +112,7 @@ class TargetQueue:
         self._lock = threading.RLock()
         self._pending: deque[Target] = deque()
         self._claimed: dict[int, tuple[Target, float, str]] = {}   # id -> (target, deadline, client)
+        self._held: dict[int, str] = {}        # claimed in an earlier run, lease still running -> why
         self._results: dict[int, str] = {}
         self._history: dict[int, str] = {}     # ids no longer valid -> why
         self._positions: list[tuple[int, str, tuple[float, float, float]]] = []  # (id, frame, position)
@@ -150,8 +151,9 @@ class TargetQueue:
     # -- restart
     def restore(self, state: LogState) -> None:
         """Take over a pick log's earlier runs: ids continue after the largest logged one,
-        reported targets stay done, unfinished ones (pending or claimed when the server
-        stopped) are queued again under new ids, and every old id is refused as stale."""
+        reported targets stay done, pending ones are queued again under new ids, claimed ones
+        stay held (served to nobody) until their lease runs out, then are queued again under
+        new ids; every old id -- held ones included -- is refused as stale."""
         with self._lock:
             self._next_id = max(self._next_id, state.max_id + 1)
             for tid in sorted(state.targets):
@@ -164,6 +166,12 @@ class TargetQueue:
                     self._history[tid] = f"target {tid} was reported {ev['status']} in an earlier run"
                 elif ev["state"] == "retired":
                     self._history[tid] = f"target {tid} is stale: {ev['why']}"
+                elif ev["state"] == "claimed" and (left := ev["claimed_at"] + ev["lease_s"] - time.time()) > 0:
+                    # a robot may still be at this berry: nobody else is sent there before its
+                    # lease runs out; then it is queued again under a new id
+                    self._claimed[tid] = (t, self._clock() + left, f"run {ev.get('claim_run', '?')}")
+                    self._held[tid] = (f"target {tid} is stale: claimed in run {ev.get('claim_run', '?')}, before "
+                                       "this server restarted; it returns to the queue when its lease runs out")
                 else:
                     self._requeue(t, f"from run {ev.get('run', '?')}, unfinished when that server stopped",
                                   front=False)
@@ -252,6 +260,7 @@ class TargetQueue:
         gone = sorted((tid for tid, (_, deadline, _) in self._claimed.items() if deadline <= now), reverse=True)
         for tid in gone:  # newest first to the head: the oldest ends up first
             t, _, client = self._claimed.pop(tid)
+            self._held.pop(tid, None)
             self._requeue(t, f"its lease of {self.lease_s:g} s ran out without a report (client {client or '?'})")
 
     # -- consumer side
@@ -274,7 +283,8 @@ class TargetQueue:
             self.served.append(t.id)
             if p2:
                 self._p2_last[client] = t.id
-            self._write({"e": "claim", "id": t.id, "via": via, "client": client, "lease_s": self.lease_s})
+            self._write({"e": "claim", "id": t.id, "via": via, "client": client, "lease_s": self.lease_s,
+                         "run": self.run})
         return t
 
     def last_p2_target(self, client: str = "") -> int:
@@ -285,7 +295,9 @@ class TargetQueue:
             return tid if tid in self._claimed else -1
 
     def _refuse(self, target_id: int, what: str) -> TargetRefused:
-        if target_id in self._results:
+        if target_id in self._held:
+            why, stale = self._held[target_id], True
+        elif target_id in self._results:
             why, stale = f"target {target_id} was already reported ({self._results[target_id]})", False
         elif target_id in self._history:
             why, stale = self._history[target_id], True
@@ -303,7 +315,7 @@ class TargetQueue:
         with self._lock:
             self._expire()
             entry = self._claimed.get(target_id)
-            if entry is None:
+            if entry is None or target_id in self._held:
                 raise self._refuse(target_id, "pose")
             return entry[0]
 
@@ -318,7 +330,7 @@ class TargetQueue:
             raise ValueError(f"status must be one of {', '.join(RESULT_STATUSES)}, got {str(status)[:40]!r}")
         with self._lock:
             self._expire()
-            if target_id not in self._claimed:
+            if target_id not in self._claimed or target_id in self._held:
                 raise self._refuse(target_id, "report_result")
             self._finish(target_id, status)
 
@@ -329,6 +341,7 @@ class TargetQueue:
             if target_id not in self._claimed:
                 raise self._refuse(target_id, "release_target")
             t, _, client = self._claimed.pop(target_id)
+            self._held.pop(target_id, None)
             return self._requeue(t, f"released by client {client or '?'}").id
 
     def pending(self) -> int:
