@@ -557,10 +557,12 @@ def test_cli_port_errors_are_one_line(tmp_path, capsys):
     busy.bind(("127.0.0.1", 0))
     busy.listen(1)
     try:
-        for port, msg in ((29999, "controller's own ports"), (30002, "controller's own ports"),
-                          (70000, "out of range"), (busy.getsockname()[1], "in use")):
+        for port, host, msg in ((29999, "127.0.0.1", "controller's own ports"),
+                                (30002, "127.0.0.1", "controller's own ports"), (70000, "127.0.0.1", "out of range"),
+                                (busy.getsockname()[1], "127.0.0.1", "in use"),
+                                (0, "256.1.1.1", "not an address of this machine")):
             p = tmp_path / "params.yaml"
-            p.write_text(yaml.safe_dump({"robot": {**PARAMS, "frames": str(frames), "port": port,
+            p.write_text(yaml.safe_dump({"robot": {**PARAMS, "frames": str(frames), "port": port, "host": host,
                                                    "log": str(tmp_path / "log.jsonl")}}))
             assert main(["serve", "--params", str(p), "--max-seconds", "1"]) == 1
             err = capsys.readouterr().err.strip()
