@@ -264,6 +264,8 @@ stages:
     deps:
       - notebooks/04_weight_ablation.ipynb
       - ${weight.data_dir}
+      - ${weight.predictions}
+      - ${weight.predictions_images}
       - src/lab/__init__.py
       - src/lab/__main__.py
       - src/lab/camera.py
@@ -288,9 +290,14 @@ stages:
       - weight.predictions_images
       - weight.match_iou
       - weight.score_min
+      - weight.score_min_fallback
+      - weight.e2e_min_berries
       - weight.limit_images
       - weight.n_jobs
       - weight.features
+      - weight.revolution
+      - weight.sweep
+      - weight.occluded_below
       - weight.seeds
       - weight.test_size
       - weight.methods

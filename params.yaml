@@ -229,6 +229,8 @@ weight:
   predictions_images: data/coco/dataset1/test.json
   match_iou: 0.5                 # predicted mask <-> true berry, for the weight label
   score_min: 0.5
+  score_min_fallback: 0.3        # end to end: when fewer than e2e_min_berries berries match at score_min (weak model)
+  e2e_min_berries: 20
   limit_images: 0                # 0 = all images
   n_jobs: 2
   features:
@@ -238,15 +240,27 @@ weight:
     sor_neighbors: 16            # Open3D statistical outlier removal (0 = off)
     sor_std: 3.0
     min_points: 20               # fewer valid points: the berry is skipped (counted)
-    rim: edge                    # mirror plane from the silhouette points' depths ("edge") or all points ("all")
+    rim: axis                    # mirror plane at the solid of revolution's axis depth ("axis"), or the rim_quantile of silhouette ("edge") / all ("all") depths
     rim_quantile: 0.95
-    hist_range: berry            # 12-bin depth histogram over the berry's own range, or [lo_mm, hi_mm]
+    hist_range: [200, 700]       # 12-bin depth histogram over a fixed metric range, mm ("berry": the berry's own min..max)
+    hist_points: all             # histogram of all the gated mask depths ("all") or of the cleaned <= max_points cloud ("cloud")
     pn_points: 256               # points per cloud for PointNet
     crop_px: 96                  # fixed pixel window for the two-stream CNN (keeps apparent size)
     cnn_px: 48
+  revolution:                    # solid of revolution about the top -> bottom key-point axis (lab.weight.revolution)
+    slice_px: 1.5                # slice width along the axis, px (>= 1.42, a pixel's footprint at 45 deg)
+    axis_refit: 0                # re-fits of the axis to the mask (0: the annotated key-points' axis; a re-fit drifts on occluded berries)
+    end_margin_px: 3.0           # slices run this far past the key-points
+    radius: hull                 # per slice the wider side of the axis, slices hidden on both sides bridged by the concave envelope
+    tilt: false                  # no lean fitted from the depth (overshoots on self-occluded berries)
+  sweep:
+    keypoint_px: [0, 2, 5, 10]   # key-point noise, sd per axis, px
+    axis_refit: 1                # with noisy key-points the axis is re-fitted to the mask (exact ones: revolution.axis_refit)
+    mask_px: [-2, -1, 1, 2]      # mask erosion (< 0) / dilation (> 0), px
+  occluded_below: 0.95           # report split by the true visible fraction
   seeds: [0, 1, 2, 3, 4]
   test_size: 0.3
-  methods: [rf_p1_pca, rf_p1, svr_p1_pca, svr_p1, rf_p1_pca_dist, rf_p1_pca_volume, rf_p1_pca_dist_volume, pointnet, cnn, oracle]
+  methods: [revolution, revolution_rf, revolution_nokp, rf_revolution_cues, rf_p1_pca_revolution, rf_p1_pca, rf_p1, svr_p1_pca, svr_p1, rf_p1_pca_dist, rf_p1_pca_volume, rf_p1_pca_dist_volume, pointnet, cnn, oracle]
   rf: {n_estimators: 300, max_depth: null, min_samples_leaf: 1, max_features: 1.0, n_jobs: 2}
   svr: {C: 10.0, epsilon: 0.05, gamma: scale}
   deep_seeds: 2                  # pointnet / cnn run on the first 2 splits only (CPU budget; null: all)

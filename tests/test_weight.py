@@ -85,12 +85,15 @@ def make_dataset(folder, *, n_images=6, seed=0, holes=0.02):
             cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             seg = [cc.reshape(-1).astype(float).tolist() for cc in cs if len(cc) >= 3]
             ys, xs = np.nonzero(m)
+            kp = np.zeros((5, 3))
+            for row, end in ((1, c - [0, r[1], 0]), (2, c + [0, r[1], 0])):  # top, bottom: the long (y) axis
+                kp[row] = [*(INTR.K @ end)[:2] / end[2], 2]
             vol = 4 / 3 * math.pi * np.prod(r) * 1e6
             dens = rng.normal(1.0, 0.03)
             wgt = vol * dens
             bid = 10 * i + k
             anns.append({"bbox": [int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())], "bbox_mode": 0,
-                         "segmentation": seg, "category_id": 0, "keypoints": [0] * 15, "berry_id": bid})
+                         "segmentation": seg, "category_id": 0, "keypoints": kp.ravel().tolist(), "berry_id": bid})
             labels.append([bid, wgt, 0, 0, 0, xs.mean(), ys.mean()])
             truth.append({"berry_id": bid, "volume_cm3": vol, "density_g_cm3": dens, "weight_g": wgt,
                           "distance_m": float(np.linalg.norm(c))})
@@ -136,7 +139,7 @@ def test_mirrored_shell_recovers_sphere_volume():
 def test_berry_features_on_rendered_ellipsoid():
     c, r = np.array([0.0, 0.0, 0.4]), np.array([0.015, 0.02, 0.015])
     depth, ids = _render_ellipsoids([(c, r)])
-    f = W.berry_features(depth, ids == 0, INTR, cfg=FEAT, seed=0)
+    f = W.berry_features(depth, ids == 0, INTR, cfg=FEAT, rev=CFG.revolution, seed=0)
     assert set(c for g in W.FEATURE_GROUPS.values() for c in g) <= set(f)
     vol_true = 4 / 3 * math.pi * np.prod(r) * 1e6
     # the visible part of a near ellipsoid is a little less than half and the steep
@@ -144,7 +147,8 @@ def test_berry_features_on_rendered_ellipsoid():
     assert 0.7 < f["hull_volume_cm3"] / vol_true < 1.05
     assert abs(f["pc1_y"]) > 0.9  # long axis is image-vertical
     assert 0.6 < f["mask_fill"] <= 0.8  # ellipse in its box: pi/4
-    assert sum(f[f"hist_{i:02d}"] for i in range(12)) == f["n_points"]
+    assert sum(f[f"hist_{i:02d}"] for i in range(12)) == ((ids == 0) & (depth > 0)).sum()  # every gated depth
+    assert f["revolution_volume_cm3"] / vol_true == pytest.approx(1.0, abs=0.1)  # the mask's own axis (no key-points)
 
 
 @pytest.mark.parametrize("case", ["empty", "zero_depth"])
@@ -155,7 +159,7 @@ def test_bad_berry_raises_skip(case):
         mask[100:150, 100:150] = True
         depth[:] = 0
     with pytest.raises(W.SkipBerry) as e:
-        W.berry_features(depth, mask, INTR, cfg=FEAT, seed=0)
+        W.berry_features(depth, mask, INTR, cfg=FEAT, rev=CFG.revolution, seed=0)
     assert e.value.reason == ("empty_mask" if case == "empty" else "no_depth")
 
 
@@ -231,13 +235,16 @@ def test_features_track_truth_and_ablation_runs(dataset):
     assert np.corrcoef(t["hull_volume_cm3"], t["volume_cm3"])[0, 1] > 0.9
     assert np.corrcoef(t["distance_m"], t["true_distance_m"])[0, 1] > 0.95
     cfg = _cfg(dataset, seeds=[0, 1], test_size=0.34, deep_seeds=None,
-               methods=["rf_p1_pca", "rf_p1", "svr_p1", "rf_p1_pca_volume", "pointnet", "cnn", "oracle"],
+               methods=["revolution", "revolution_rf", "revolution_nokp", "rf_revolution_cues", "rf_p1_pca", "rf_p1", "svr_p1",
+                        "rf_p1_pca_volume", "pointnet", "cnn", "oracle"],
                rf={"n_estimators": 20, "n_jobs": 1},
                pointnet={"epochs": 1, "width": 8, "batch_size": 8}, cnn={"epochs": 1, "width": 4, "batch_size": 8})
     res = W.run_ablation(data, cfg, progress=False)
     s = W.summarise(res["predictions"])
     assert set(s) == set(cfg.methods)
     assert s["oracle"]["pcw@0.10"]["mean"] == 100.0  # density spread 3 %
+    assert s["revolution"]["pcw@0.10"]["mean"] == 100.0  # exact solids of revolution, key-points on the axis
+    assert W.best_camera_only(s) != "oracle"
     assert set(res["importances"]["feature"]) == set(W.feature_columns("p1_pca"))
     for m in s.values():
         assert 0 <= m["pcw@0.05"]["mean"] <= m["pcw@0.30"]["mean"] <= 100
@@ -355,7 +362,7 @@ def test_pcw_curves_and_p1_table(tmp_path):
 
 
 def test_config_matches_params_yaml_and_names_bad_keys():
-    assert CFG.features.rim in ("edge", "all") and CFG.masks in ("gt", "pred")
+    assert CFG.features.rim in ("axis", "edge", "all") and CFG.masks in ("gt", "pred")
     from lab.config import load_params
     from lab.params import to_dict
 

@@ -7,19 +7,27 @@ berries with ``|pred - true| / true <= t``.
 
 - :mod:`.config` -- the schema of the ``weight`` section of ``params.yaml``;
 - :mod:`.features` -- one berry: cloud cleaning, closed shell, hull, PCA, the feature vector;
+- :mod:`.revolution` -- one berry: the metric solid of revolution about its key-point axis;
 - :mod:`.data` -- masks (truth or predicted) and features of a Dataset-1 folder;
 - :mod:`.protocol` -- image splits, PCW, MAE, the tabular models, the oracle;
 - :mod:`.deep` -- the PointNet and two-stream CNN baselines;
 - :mod:`.punnets` -- punnet sorting with estimated weights;
 - :mod:`.ablation` -- every method on every split, summaries, the paired PCA effect, curves;
-- :mod:`.benchmark` -- feature-extraction speed.
+- :mod:`.benchmark` -- feature-extraction speed;
+- :mod:`.endtoend` -- the weight of the detected berries (predicted masks and key-points);
+- :mod:`.tables` -- the report's small tables.
 """
 
-from .ablation import DEEP_METHODS, p1_comparison, pca_effect, pcw_curves, run_ablation, summarise, write_pcw_curves
+from .ablation import (CAMERA_ONLY_EXCLUDED, DEEP_METHODS, VOLUME_METHODS, best_camera_only, noise_sweep, p1_comparison,
+                       pca_effect, pcw_curves, residual_predict, run_ablation, split_summary, summarise, volume_predict,
+                       write_pcw_curves)
 from .benchmark import benchmark_features
-from .config import (CNNConfig, FeaturesConfig, PointNetConfig, PunnetConfig, RFConfig, SVRConfig,
-                     WeightConfig)
-from .data import WeightData, berry_masks, extract_dataset, load_predictions
+from .config import (CNNConfig, FeaturesConfig, PointNetConfig, PunnetConfig, RevolutionConfig, RFConfig, SVRConfig,
+                     SweepConfig, WeightConfig)
+from .data import WeightData, berry_instances, berry_masks, extract_dataset, load_predictions, sweep_columns
+from .endtoend import coco_stems, end_to_end
+from .tables import TABLE_KEYS, end_to_end_note, end_to_end_table, split_table, sweep_table
+from .revolution import REVOLUTION_COLUMNS, fit_density, perturb_mask, rectifying_rotation, revolution_volume
 from .deep import train_predict_cnn, train_predict_pointnet
 from .features import (FEATURE_GROUPS, FEATURE_SETS, N_BINS, SkipBerry, berry_features, berry_geometry, clean_cloud,
                        closed_shell, cnn_input, convex_hull, feature_columns, hull_volume)
@@ -29,12 +37,14 @@ from .punnets import compare_punnets, punnet_comparison, sort_punnets
 __all__ = [
     # config
     "WeightConfig", "FeaturesConfig", "RFConfig", "SVRConfig", "PointNetConfig", "CNNConfig",
-    "PunnetConfig",
+    "PunnetConfig", "RevolutionConfig", "SweepConfig",
+    # solid of revolution
+    "REVOLUTION_COLUMNS", "rectifying_rotation", "revolution_volume", "perturb_mask", "fit_density",
     # features
     "N_BINS", "FEATURE_GROUPS", "FEATURE_SETS", "SkipBerry", "feature_columns", "clean_cloud", "closed_shell",
     "convex_hull", "hull_volume", "berry_features", "berry_geometry", "cnn_input",
     # data
-    "WeightData", "load_predictions", "berry_masks", "extract_dataset",
+    "WeightData", "load_predictions", "berry_masks", "berry_instances", "sweep_columns", "extract_dataset",
     # protocol
     "image_splits", "pcw", "mae", "fit_predict_tabular", "oracle_predict",
     # deep baselines
@@ -42,7 +52,13 @@ __all__ = [
     # punnets
     "sort_punnets", "punnet_comparison", "compare_punnets",
     # ablation
-    "DEEP_METHODS", "run_ablation", "summarise", "pca_effect", "pcw_curves", "write_pcw_curves", "p1_comparison",
+    "DEEP_METHODS", "VOLUME_METHODS", "CAMERA_ONLY_EXCLUDED", "run_ablation", "volume_predict", "residual_predict",
+    "summarise",
+    "best_camera_only", "noise_sweep", "split_summary", "pca_effect", "pcw_curves", "write_pcw_curves", "p1_comparison",
+    # end to end
+    "coco_stems", "end_to_end",
+    # report tables
+    "TABLE_KEYS", "sweep_table", "split_table", "end_to_end_note", "end_to_end_table",
     # benchmark
     "benchmark_features",
 ]

@@ -15,13 +15,21 @@ from .config import WeightConfig
 from .data import WeightData
 from .deep import train_predict_cnn, train_predict_pointnet
 from .features import FEATURE_SETS, feature_columns
+from .data import sweep_columns
 from .protocol import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
+from .revolution import fit_density
 
-__all__ = ["DEEP_METHODS", "run_ablation", "summarise", "pca_effect", "pcw_curves", "write_pcw_curves",
+__all__ = ["DEEP_METHODS", "VOLUME_METHODS", "CAMERA_ONLY_EXCLUDED", "run_ablation", "volume_predict",
+           "residual_predict", "summarise",
+           "best_camera_only", "noise_sweep", "split_summary", "pca_effect", "pcw_curves", "write_pcw_curves",
            "p1_comparison"]
 
 #: the methods that train a network (run on the first ``deep_seeds`` splits only)
 DEEP_METHODS = ("pointnet", "cnn")
+#: stand-alone volume x density methods: the volume column each one uses
+VOLUME_METHODS = {"revolution": "revolution_volume_cm3", "revolution_nokp": "revolution_nokp_volume_cm3"}
+#: methods that use the generator's truth (not a camera estimate)
+CAMERA_ONLY_EXCLUDED = ("oracle",)
 
 
 def _tol_key(t: float) -> str:
@@ -32,6 +40,10 @@ def run_ablation(data: WeightData, cfg: WeightConfig, *, progress: bool) -> dict
     """Every method of ``cfg.methods`` on every seed's image split (``cfg.seeds``, ``cfg.test_size``).
 
     Methods: ``rf_<set>`` / ``svr_<set>`` with <set> in :data:`~lab.weight.FEATURE_SETS`,
+    ``revolution`` / ``revolution_nokp`` (the solid of revolution about the key-point axis /
+    the mask's own axis, x one density fitted on the training split, :data:`VOLUME_METHODS`),
+    ``revolution_rf`` (that weight corrected by a Random Forest on the ``revolution_cues``
+    features, :func:`residual_predict`),
     ``pointnet``, ``cnn`` (on the first ``cfg.deep_seeds`` splits; null: all), ``oracle``.
     Returns {"predictions": DataFrame (seed, method, row, pred, true), "importances":
     DataFrame (seed, feature, importance) of rf_p1_pca, "seconds": {method: s}}.
@@ -51,6 +63,11 @@ def run_ablation(data: WeightData, cfg: WeightConfig, *, progress: bool) -> dict
             t0 = time.perf_counter()
             if m == "oracle":
                 pred = oracle_predict(df["volume_cm3"].to_numpy(float)[te], df["density_g_cm3"].to_numpy(float)[tr])
+            elif m in VOLUME_METHODS:
+                pred = volume_predict(df[VOLUME_METHODS[m]].to_numpy(float), y, tr, te)
+            elif m == "revolution_rf":
+                X = np.nan_to_num(df[feature_columns("revolution_cues")].to_numpy(float))
+                pred = residual_predict(df["revolution_volume_cm3"].to_numpy(float), X, y, tr, te, hp=cfg.rf, seed=seed)
             elif m == "pointnet":
                 pred = train_predict_pointnet(data.clouds[tr], y[tr], data.clouds[te], hp=cfg.pointnet, seed=seed)
             elif m == "cnn":
@@ -69,6 +86,75 @@ def run_ablation(data: WeightData, cfg: WeightConfig, *, progress: bool) -> dict
             secs[m] = secs.get(m, 0.0) + time.perf_counter() - t0
             recs.append(pd.DataFrame({"seed": seed, "method": m, "row": te, "pred": pred, "true": y[te]}))
     return {"predictions": pd.concat(recs, ignore_index=True), "importances": pd.DataFrame(imps), "seconds": secs}
+
+
+def volume_predict(volume_cm3: np.ndarray, weight_g: np.ndarray, tr: np.ndarray, te: np.ndarray) -> np.ndarray:
+    """Weight (g) of the test rows: volume x the density fitted on the training rows
+    (:func:`~.revolution.fit_density`); a test berry without a volume gets the training mean weight.
+
+    >>> volume_predict(np.array([10.0, 20.0, np.nan]), np.array([11.0, 22.0, 5.0]), np.array([0, 1]), np.array([1, 2])).tolist()
+    [22.0, 16.5]
+    """
+    rho = fit_density(weight_g[tr], volume_cm3[tr])
+    pred = volume_cm3[te] * rho
+    return np.where(np.isfinite(pred), pred, float(np.mean(weight_g[tr])))
+
+
+def residual_predict(volume_cm3: np.ndarray, X: np.ndarray, weight_g: np.ndarray, tr: np.ndarray, te: np.ndarray, *,
+                     hp, seed: int) -> np.ndarray:
+    """The solid of revolution corrected by a Random Forest: weight = volume x density (fitted on
+    the training rows, :func:`volume_predict`) x exp(RF(X)), the RF (``hp``: :class:`RFConfig`)
+    trained on the training rows' log(true / volume-based weight) -- it learns what occlusion
+    and frame cuts take from the volume, from the camera-side cues in X ((N, F))."""
+    base = volume_predict(volume_cm3, weight_g, np.arange(len(weight_g))[tr], np.arange(len(weight_g)))
+    resid, _ = fit_predict_tabular("rf", X[tr], np.log(weight_g[tr] / base[tr]), X[te], hp=hp, seed=seed)
+    return base[te] * np.exp(resid)
+
+
+def best_camera_only(summary: dict[str, dict], *, tolerance: float = 0.20) -> str:
+    """The method of highest mean PCW@``tolerance`` that is not the oracle (ties: the first).
+
+    >>> best_camera_only({"a": {"pcw@0.20": {"mean": 80.0}}, "oracle": {"pcw@0.20": {"mean": 99.0}},
+    ...                   "b": {"pcw@0.20": {"mean": 90.0}}})
+    'b'
+    """
+    cands = [m for m in summary if m not in CAMERA_ONLY_EXCLUDED]
+    if not cands:
+        raise ValueError("no camera-only method in the summary")
+    return max(cands, key=lambda m: summary[m][_tol_key(tolerance)]["mean"])
+
+
+def noise_sweep(table, cfg: WeightConfig, tolerances: Iterable[float] = P1_PCW_TOLERANCES) -> dict:
+    """The solid of revolution (x density fitted per training split) under each sweep setting
+    (the ``rev_*`` columns of :func:`~.data.sweep_columns`), on ``cfg.seeds``' image splits
+    -> {"keypoint_px": {"<px>": summary}, "mask_px": {"<px>": summary}}, a summary as in
+    :func:`summarise`."""
+    import pandas as pd
+
+    y = table["weight_g"].to_numpy(float)
+    splits = image_splits(table["stem"].to_numpy(), seeds=cfg.seeds, test_size=cfg.test_size)
+    cols = sweep_columns(cfg)
+    keys = ([("keypoint_px", f"{p:g}") for p in cfg.sweep.keypoint_px]
+            + [("mask_px", f"{p:+d}") for p in cfg.sweep.mask_px])
+    out: dict[str, dict] = {"keypoint_px": {}, "mask_px": {}}
+    for (group, key), col in zip(keys, cols):
+        v = table[col].to_numpy(float)
+        recs = [pd.DataFrame({"seed": seed, "method": col, "pred": volume_predict(v, y, tr, te), "true": y[te]})
+                for seed, (tr, te) in zip(cfg.seeds, splits)]
+        out[group][key] = summarise(pd.concat(recs, ignore_index=True), tolerances)[col]
+    return out
+
+
+def split_summary(predictions, groups: dict[str, np.ndarray], methods: Iterable[str],
+                  tolerances: Iterable[float] = P1_PCW_TOLERANCES) -> dict[str, dict]:
+    """{group: {method: summary}}: :func:`summarise` of the prediction rows whose table row is in
+    each group (``groups``: name -> (N,) bool over the table's rows)."""
+    out = {}
+    for name, sel in groups.items():
+        rows = np.flatnonzero(np.asarray(sel, bool))
+        p = predictions[predictions["row"].isin(rows) & predictions["method"].isin(list(methods))]
+        out[name] = summarise(p, tolerances)
+    return out
 
 
 def summarise(predictions, tolerances: Iterable[float] = P1_PCW_TOLERANCES) -> dict[str, dict]:

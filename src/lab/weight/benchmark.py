@@ -13,7 +13,7 @@ import numpy as np
 from ..datasets import dataset1_stems, read_dataset1_sample
 from ..report import machine_line
 from .config import WeightConfig
-from .data import _extract_one, berry_masks
+from .data import _extract_one, berry_instances
 from .features import SkipBerry, _berry_core
 
 __all__ = ["benchmark_features"]
@@ -23,8 +23,9 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
     """Feature-extraction speed on the first images of ``cfg.data_dir`` holding at least
     ``cfg.benchmark_berries`` berries (truth masks).
 
-    Single-process pass: per-step shares (cloud = back-projection + outlier removal, hull,
-    PCA, other = box/mask/histogram), berries/s (file reading excluded). Then a
+    Single-process pass: per-step shares (revolution = the solid of revolution, cloud =
+    back-projection + outlier removal, hull, PCA, other = box/mask/histogram), berries/s (file
+    reading and the noise sweeps excluded). Then a
     ``cfg.n_jobs``-process pass over the same images including file reading.
     """
     import multiprocessing as mp
@@ -33,19 +34,19 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
     samples, n = [], 0
     for s in dataset1_stems(cfg.data_dir):
         smp = read_dataset1_sample(cfg.data_dir, s, camera=camera, rgb=False)
-        masks, _ = berry_masks(smp, instances=None, match_iou=cfg.match_iou, score_min=cfg.score_min)
+        masks, _ = berry_instances(smp, instances=None, match_iou=cfg.match_iou, score_min=cfg.score_min)
         samples.append((smp, masks))
         n += len(masks)
         if n >= cfg.benchmark_berries:
             break
     rng = np.random.default_rng(cfg.seed)
-    tot = {"cloud": 0.0, "hull": 0.0, "pca": 0.0, "other": 0.0}
+    tot = {"revolution": 0.0, "cloud": 0.0, "hull": 0.0, "pca": 0.0, "other": 0.0}
     done = 0
     t0 = time.perf_counter()
     for smp, masks in samples:
-        for _, m in masks:
+        for _, m, kp in masks:
             try:
-                _, _, _, tm = _berry_core(smp.depth, m, smp.camera, cfg.features, rng)
+                _, _, _, tm = _berry_core(smp.depth, m, smp.camera, cfg.features, rng, rev=cfg.revolution, keypoints=kp)
             except SkipBerry:
                 continue
             done += 1
@@ -68,6 +69,7 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
         "load_average_1min": float(os.getloadavg()[0]) if hasattr(os, "getloadavg") else float("nan"),
         "berries": done,
         "single_process_berries_per_s": done / wall1 if wall1 else float("nan"),
+        "share_revolution_pct": 100 * tot["revolution"] / core,
         "share_cloud_pct": 100 * tot["cloud"] / core,
         "share_hull_pct": 100 * tot["hull"] / core,
         "share_pca_pct": 100 * tot["pca"] / core,

@@ -2,7 +2,7 @@
 
 >>> from lab.params import load_config
 >>> cfg = load_config(WeightConfig, None, section="weight")
->>> cfg.features.rim in ("edge", "all")
+>>> cfg.features.rim in ("axis", "edge", "all")
 True
 """
 
@@ -21,6 +21,8 @@ __all__ = [
     "PointNetConfig",
     "CNNConfig",
     "PunnetConfig",
+    "RevolutionConfig",
+    "SweepConfig",
     "WeightConfig",
 ]
 
@@ -35,12 +37,37 @@ class FeaturesConfig:
     sor_neighbors: int = MISSING     # Open3D statistical outlier removal (0: off)
     sor_std: float = MISSING
     min_points: int = MISSING        # fewer valid points: the berry is skipped
-    rim: str = MISSING               # "edge" (silhouette depths) or "all"
+    rim: str = MISSING               # mirror plane: "axis" (the solid of revolution's axis depth), "edge" or "all"
     rim_quantile: float = MISSING
-    hist_range: Any = MISSING        # "berry" or [lo_mm, hi_mm]
+    hist_range: Any = MISSING        # [lo_mm, hi_mm] (fixed, metric) or "berry" (the berry's own min..max)
+    hist_points: str = MISSING       # the histogram's depths: "all" gated mask pixels or the cleaned "cloud" subsample
     pn_points: int = MISSING         # points per cloud for PointNet
     crop_px: int = MISSING           # CNN window, pixels
     cnn_px: int = MISSING            # CNN input side after resizing
+
+
+@dataclass
+class RevolutionConfig:
+    """The solid of revolution about the top -> bottom key-point axis (:mod:`.revolution`)."""
+
+    slice_px: float = MISSING        # slice width along the axis, pixels (>= a pixel's footprint, 1.42)
+    axis_refit: int = MISSING        # re-fits of the axis to the mask's mid-points (0: the key-points' axis)
+    end_margin_px: float = MISSING   # slices run this far past either key-point
+    radius: str = MISSING            # "max" / "mean" of the two sides' half-widths, or "hull" (concave envelope)
+    tilt: bool = MISSING             # fit the axis's lean towards the camera from the depth
+
+    def __post_init__(self):
+        if self.radius not in ("max", "mean", "hull"):
+            raise ValueError(f"radius must be 'max', 'mean' or 'hull', got {self.radius!r}")
+
+
+@dataclass
+class SweepConfig:
+    """Noise sweeps of the solid of revolution (the report's robustness table)."""
+
+    keypoint_px: list[float] = MISSING   # Gaussian noise on the top / bottom key-points, sd per axis, px
+    axis_refit: int = MISSING            # re-fits of the axis to the mask under key-point noise
+    mask_px: list[int] = MISSING         # mask dilation (> 0) / erosion (< 0), px
 
 
 @dataclass
@@ -101,9 +128,14 @@ class WeightConfig:
     predictions_images: Optional[str] = MISSING  # the COCO file whose image ids the predictions use (null: Dataset-1 ids)
     match_iou: float = MISSING
     score_min: float = MISSING
+    score_min_fallback: float = MISSING        # end to end: used when fewer than e2e_min_berries match at score_min
+    e2e_min_berries: int = MISSING
     limit_images: int = MISSING                # 0: all images
     n_jobs: int = MISSING
     features: FeaturesConfig = MISSING
+    revolution: RevolutionConfig = MISSING
+    sweep: SweepConfig = MISSING
+    occluded_below: float = MISSING            # report split: a berry with a true visible fraction below is "occluded"
     seeds: list[int] = MISSING
     test_size: float = MISSING
     methods: list[str] = MISSING
@@ -121,3 +153,7 @@ class WeightConfig:
     def __post_init__(self):
         if self.masks not in ("gt", "pred"):
             raise ValueError(f"masks must be 'gt' or 'pred', got {self.masks!r}")
+        if self.features.hist_points not in ("all", "cloud"):
+            raise ValueError(f"features.hist_points must be 'all' or 'cloud', got {self.features.hist_points!r}")
+        if self.features.rim not in ("axis", "edge", "all"):
+            raise ValueError(f"features.rim must be 'axis', 'edge' or 'all', got {self.features.rim!r}")

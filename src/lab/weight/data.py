@@ -22,9 +22,10 @@ from ..datasets import Dataset1Sample, dataset1_stems, read_dataset1_sample
 from ..io import read_json
 from ..masks import greedy_match, mask_iou, segmentation_to_mask
 from .config import WeightConfig
-from .features import SkipBerry, _berry_core, cnn_input
+from .features import SkipBerry, _berry_core, _revolution, cnn_input
+from .revolution import perturb_mask
 
-__all__ = ["WeightData", "load_predictions", "berry_masks", "extract_dataset"]
+__all__ = ["WeightData", "load_predictions", "berry_masks", "berry_instances", "sweep_columns", "extract_dataset"]
 
 #: the suffixes a predictions file may key an image by (file name or stem)
 _IMAGE_SUFFIXES = ("_rgb.png", ".png", ".json")
@@ -93,7 +94,14 @@ def load_predictions(path: str | os.PathLike, *, coco_images: str | os.PathLike 
 
 def berry_masks(sample: Dataset1Sample, *, instances: Optional[list[dict]], match_iou: float,
                 score_min: float) -> tuple[list[tuple[int, np.ndarray]], dict[str, int]]:
-    """[(berry_id, (H, W) bool mask)] of one sample, and counts.
+    """[(berry_id, (H, W) bool mask)] of one sample, and counts (see :func:`berry_instances`)."""
+    found, counts = berry_instances(sample, instances=instances, match_iou=match_iou, score_min=score_min)
+    return [(b, m) for b, m, _ in found], counts
+
+
+def berry_instances(sample: Dataset1Sample, *, instances: Optional[list[dict]], match_iou: float,
+                    score_min: float) -> tuple[list[tuple[int, np.ndarray, Optional[np.ndarray]]], dict[str, int]]:
+    """[(berry_id, (H, W) bool mask, (5, 3) key-points x y v or None)] of one sample, and counts.
 
     instances None: the annotated (truth) masks of the berries with a ``berry_id``. Else the
     predicted ``instances`` scoring at least ``score_min``, best score first, each matched
@@ -101,16 +109,53 @@ def berry_masks(sample: Dataset1Sample, *, instances: Optional[list[dict]], matc
     if that IoU is at least ``match_iou``; counts ``pred_unmatched`` and ``gt_missed``.
     """
     H, W = sample.height, sample.width
-    gt = [(int(a["berry_id"]), segmentation_to_mask(a.get("segmentation", []), H, W))
+    gt = [(int(a["berry_id"]), segmentation_to_mask(a.get("segmentation", []), H, W), _keypoints(a))
           for a in sample.annotations if a.get("berry_id") is not None]
     if instances is None:
         return gt, {}
     kept = sorted((p for p in instances if float(p.get("score", 1.0)) >= score_min),
                   key=lambda p: -float(p.get("score", 1.0)))
     pm = [segmentation_to_mask(p.get("segmentation", []), H, W) for p in kept]
-    pairs = greedy_match(mask_iou(pm, [g for _, g in gt], H, W), min_iou=match_iou) if pm and gt else []
-    out = [(gt[j][0], pm[i]) for i, j in pairs]
+    pairs = greedy_match(mask_iou(pm, [g for _, g, _ in gt], H, W), min_iou=match_iou) if pm and gt else []
+    out = [(gt[j][0], pm[i], _keypoints(kept[i])) for i, j in pairs]
     return out, {"pred_unmatched": len(pm) - len(out), "gt_missed": len(gt) - len(out)}
+
+
+def _keypoints(inst: dict) -> Optional[np.ndarray]:
+    """(5, 3) key-points of an annotation / prediction, or None (absent or all zero)."""
+    kp = inst.get("keypoints")
+    if kp is None or len(kp) != 15:
+        return None
+    kp = np.asarray(kp, float).reshape(5, 3)
+    return kp if np.any(kp[:, :2] != 0) else None
+
+
+def sweep_columns(cfg: WeightConfig) -> list[str]:
+    """The noise-sweep volume columns: ``rev_kp<px>_volume_cm3`` and ``rev_mask<px>_volume_cm3``.
+
+    >>> from lab.params import load_config
+    >>> sweep_columns(load_config(WeightConfig, None, section="weight"))[0]
+    'rev_kp0_volume_cm3'
+    """
+    return ([f"rev_kp{p:g}_volume_cm3" for p in cfg.sweep.keypoint_px]
+            + [f"rev_mask{p:+d}_volume_cm3" for p in cfg.sweep.mask_px])
+
+
+def _sweep_volumes(cfg: WeightConfig, depth, mask, camera, kp, rng) -> dict[str, float]:
+    """The solid of revolution under each sweep setting (key-point noise, mask erosion/dilation),
+    and about the mask's own axis (``revolution_nokp_volume_cm3``)."""
+    rev = cfg.revolution
+    out = {"revolution_nokp_volume_cm3": _revolution(depth, mask, camera, rev, None)["revolution_volume_cm3"]}
+    for px in cfg.sweep.keypoint_px:
+        k = None
+        if kp is not None:
+            k = kp.copy()
+            k[1:3, :2] += rng.normal(0.0, float(px), (2, 2)) if px > 0 else 0.0
+        refit = cfg.sweep.axis_refit if px > 0 else rev.axis_refit
+        out[f"rev_kp{px:g}_volume_cm3"] = _revolution(depth, mask, camera, rev, k, axis_refit=refit)["revolution_volume_cm3"]
+    for px in cfg.sweep.mask_px:
+        out[f"rev_mask{px:+d}_volume_cm3"] = _revolution(depth, perturb_mask(mask, px), camera, rev, kp)["revolution_volume_cm3"]
+    return out
 
 
 def _truth_row(sample: Dataset1Sample, bid: int) -> dict[str, float]:
@@ -124,20 +169,22 @@ def _extract_one(job) -> tuple[list[dict], list, list, dict[str, int]]:
     cfg, stem, instances, with_crops = job
     f = cfg.features
     sample = read_dataset1_sample(cfg.data_dir, stem, camera=dataclasses.asdict(cfg.camera), rgb=with_crops)
-    masks, counts = berry_masks(sample, instances=instances, match_iou=cfg.match_iou, score_min=cfg.score_min)
+    found, counts = berry_instances(sample, instances=instances, match_iou=cfg.match_iou, score_min=cfg.score_min)
     counts = dict(counts)
     rows, clouds, crops = [], [], []
     rng = np.random.default_rng([int(cfg.seed), zlib.crc32(stem.encode())])
-    for bid, mask in masks:
+    for bid, mask, kp in found:
         if bid not in sample.weights:
             counts["no_label"] = counts.get("no_label", 0) + 1
             continue
         try:
-            feats, pts, _, _ = _berry_core(sample.depth, mask, sample.camera, f, rng)
+            feats, pts, _, _ = _berry_core(sample.depth, mask, sample.camera, f, rng, rev=cfg.revolution, keypoints=kp)
         except SkipBerry as s:
             counts[s.reason] = counts.get(s.reason, 0) + 1
             continue
-        rows.append({"stem": stem, "berry_id": bid, "weight_g": sample.weights[bid], **_truth_row(sample, bid), **feats})
+        sweep = _sweep_volumes(cfg, sample.depth, mask, sample.camera, kp, rng)
+        rows.append({"stem": stem, "berry_id": bid, "weight_g": sample.weights[bid], **_truth_row(sample, bid), **feats,
+                     **sweep})
         n = f.pn_points
         clouds.append(pts[rng.choice(len(pts), n, replace=len(pts) < n)].astype(np.float32))
         if with_crops:

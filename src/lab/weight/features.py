@@ -8,9 +8,14 @@ mirror is the closed body (its volume: ``hull_volume_cm3``); :func:`lab.geometry
 of the hull vertices is P1's primary principal component.
 
 Feature groups (columns in :data:`FEATURE_GROUPS`): ``bbox`` (box area, px^2), ``mask``
-(mask area px, mask area / box area), ``hist`` (P1's 12-bin histogram of the berry's depths),
-``pca`` (unit direction, sign towards +y, and its standard deviation, mm); added here and
-ablated: ``dist`` (median depth, m) and ``volume`` (mirrored-hull volume, cm^3).
+(mask area px, mask area / box area), ``hist`` (P1's 12-bin histogram of the berry's gated
+depths, all of its valid pixels, over a fixed metric range ``hist_range``: it carries distance
+and size; ``"berry"``, its own min..max, carries neither), ``pca`` (unit direction, sign towards
++y, and its standard deviation, mm); added here and ablated: ``dist`` (median depth, m),
+``volume`` (mirrored-hull volume, cm^3; with ``rim: axis`` the mirror plane is the depth of
+the solid of revolution's axis, :mod:`.revolution`, not a quantile of silhouette depths) and
+``revolution`` (the solid of revolution's volume, cm^3, and its camera-side occlusion cues:
+the mask's share of the solid's silhouette and the flags of :mod:`.revolution`).
 """
 
 from __future__ import annotations
@@ -22,7 +27,9 @@ import numpy as np
 
 from ..camera import CameraModel, backproject_mask
 from ..geometry import principal_axis
-from .config import FeaturesConfig
+from ..schema import KEYPOINT_NAMES
+from .config import FeaturesConfig, RevolutionConfig
+from .revolution import revolution_volume
 
 __all__ = [
     "N_BINS",
@@ -48,6 +55,7 @@ FEATURE_GROUPS: dict[str, list[str]] = {
     "pca": ["pc1_x", "pc1_y", "pc1_z", "pc1_sd_mm"],
     "dist": ["distance_m"],
     "volume": ["hull_volume_cm3"],
+    "revolution": ["revolution_volume_cm3", "revolution_fill", "frame_cut", "kp_hidden", "asymmetric"],
 }
 
 #: named feature sets: P1's vector with/without the PCA feature, and the additions
@@ -57,6 +65,8 @@ FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "p1_pca_dist": ("bbox", "mask", "hist", "pca", "dist"),
     "p1_pca_volume": ("bbox", "mask", "hist", "pca", "volume"),
     "p1_pca_dist_volume": ("bbox", "mask", "hist", "pca", "dist", "volume"),
+    "p1_pca_revolution": ("bbox", "mask", "hist", "pca", "dist", "revolution"),
+    "revolution_cues": ("bbox", "mask", "dist", "revolution"),
 }
 
 #: the mirror image keeps only points this far (m) in front of the rim plane
@@ -65,6 +75,8 @@ _MIRROR_EPS_M = 5e-4
 _HIST_DECIMALS_MM = 6
 #: the silhouette gives the rim plane only with at least this many points
 _MIN_EDGE_POINTS = 8
+#: the top (calyx) and bottom (tip) key-points' rows
+_TOP, _BOTTOM = KEYPOINT_NAMES.index("top"), KEYPOINT_NAMES.index("bottom")
 
 
 class SkipBerry(Exception):
@@ -85,6 +97,13 @@ def feature_columns(feature_set) -> list[str]:
     return [c for g in groups for c in FEATURE_GROUPS[g]]
 
 
+def _depth_gate(z: np.ndarray, cfg: FeaturesConfig) -> np.ndarray:
+    """(N,) bool: |z - median| <= max(gate_k * 1.4826 MAD, gate_min_m)."""
+    med = np.median(z)
+    mad = 1.4826 * np.median(np.abs(z - med))
+    return np.abs(z - med) <= max(cfg.gate_k * mad, cfg.gate_min_m)
+
+
 def clean_cloud(points: np.ndarray, *, cfg: FeaturesConfig, edge: Optional[np.ndarray] = None,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Remove outliers from a segmented berry cloud.
@@ -102,10 +121,7 @@ def clean_cloud(points: np.ndarray, *, cfg: FeaturesConfig, edge: Optional[np.nd
 
     if len(points) < cfg.min_points:
         raise SkipBerry("no_depth" if len(points) == 0 else "too_few_points")
-    z = points[:, 2]
-    med = np.median(z)
-    mad = 1.4826 * np.median(np.abs(z - med))
-    keep = np.abs(z - med) <= max(cfg.gate_k * mad, cfg.gate_min_m)
+    keep = _depth_gate(points[:, 2], cfg)
     points = points[keep]
     e = np.zeros(len(points), bool) if edge is None else np.asarray(edge, bool)[keep]
     n_max = cfg.max_points
@@ -173,11 +189,27 @@ def hull_volume(vertices: np.ndarray, triangles: np.ndarray) -> float:
     return float(abs(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
 
 
-def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng):
-    """Shared per-berry work: cloud, hull, PCA, features (dict) and timings (dict, s)."""
+def _revolution(depth_mm, mask, camera, rev: RevolutionConfig, keypoints, **over) -> dict:
+    """:func:`~.revolution.revolution_volume` with the top / bottom of ``keypoints`` ((5, 3),
+    :data:`lab.schema.KEYPOINT_NAMES` order; None: the mask's axis); ``over`` replaces keys."""
+    kw = {"slice_px": rev.slice_px, "axis_refit": rev.axis_refit, "end_margin_px": rev.end_margin_px,
+          "radius": rev.radius, "tilt": rev.tilt, **over}
+    if keypoints is None:
+        return revolution_volume(depth_mm, mask, camera, top_uv=None, bottom_uv=None, **kw)
+    kp = np.asarray(keypoints, float).reshape(-1, 3)
+    hidden = bool(kp[_TOP, 2] == 1 or kp[_BOTTOM, 2] == 1)
+    return revolution_volume(depth_mm, mask, camera, top_uv=kp[_TOP, :2], bottom_uv=kp[_BOTTOM, :2],
+                             kp_hidden=hidden, **kw)
+
+
+def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *, rev: RevolutionConfig,
+                keypoints=None):
+    """Shared per-berry work: solid of revolution, cloud, hull, PCA, features (dict) and timings (dict, s)."""
     import cv2
 
     t0 = time.perf_counter()
+    sor = _revolution(depth_mm, mask, camera, rev, keypoints)
+    tr = time.perf_counter()
     m8 = np.ascontiguousarray(mask, dtype=np.uint8)
     x0, y0, bw, bh = cv2.boundingRect(m8)
     if bw == 0 or bh == 0:
@@ -195,6 +227,8 @@ def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng):
     t1 = time.perf_counter()
     use_edge = cfg.rim == "edge" and is_edge.sum() >= _MIN_EDGE_POINTS
     rim_z = float(np.quantile(pts[is_edge, 2], cfg.rim_quantile)) if use_edge else None
+    if cfg.rim == "axis" and np.isfinite(sor["axis_depth_m"]):
+        rim_z = sor["axis_depth_m"]
     closed = closed_shell(pts, rim_z=rim_z, rim_quantile=cfg.rim_quantile)
     verts, tris = convex_hull(closed)
     vol = hull_volume(verts, tris)
@@ -205,7 +239,11 @@ def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng):
     mask_area = float(sub.sum())
     # depth is quantised (mm): round off the back-projection's float noise so that values on a
     # bin edge fall in the same bin whatever the arithmetic
-    zmm = np.round(pts[:, 2] * 1000.0, _HIST_DECIMALS_MM)
+    if cfg.hist_points == "cloud":
+        zmm = np.round(pts[:, 2] * 1000.0, _HIST_DECIMALS_MM)
+    else:
+        zraw = raw[:, 2]
+        zmm = np.round(zraw[_depth_gate(zraw, cfg)] * 1000.0, _HIST_DECIMALS_MM)
     hr = cfg.hist_range
     lo, hi = (zmm.min(), zmm.max()) if hr in (None, "berry") else (float(hr[0]), float(hr[1]))
     if hi <= lo:
@@ -224,30 +262,36 @@ def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng):
         "distance_m": float(np.median(pts[:, 2])),
         "hull_volume_cm3": vol * 1e6,
         "n_points": float(len(pts)),
+        **sor,
     }
-    timing = {"cloud": t1 - t0, "hull": t2 - t1, "pca": t3 - t2, "other": t4 - t3}
+    timing = {"revolution": tr - t0, "cloud": t1 - tr, "hull": t2 - t1, "pca": t3 - t2, "other": t4 - t3}
     return feats, pts, (verts, tris), timing
 
 
 def berry_features(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraModel, *, cfg: FeaturesConfig,
-                   seed: int) -> dict[str, float]:
-    """Feature dict of one berry (columns of :data:`FEATURE_GROUPS` + ``n_points``).
+                   rev: RevolutionConfig, seed: int, keypoints=None) -> dict[str, float]:
+    """Feature dict of one berry (columns of :data:`FEATURE_GROUPS`, ``n_points`` and
+    :data:`~.revolution.REVOLUTION_COLUMNS`).
 
-    depth_mm : (H, W) uint16, mm; mask : (H, W) bool. Raises :class:`SkipBerry`
-    (reason ``empty_mask``, ``no_depth``, ``too_few_points``, ``degenerate_hull``).
+    depth_mm : (H, W) uint16, mm; mask : (H, W) bool; keypoints : (5, 3) x, y, v in
+    :data:`lab.schema.KEYPOINT_NAMES` order (None: the solid of revolution about the mask's
+    principal axis). Raises :class:`SkipBerry` (reason ``empty_mask``, ``no_depth``,
+    ``too_few_points``, ``degenerate_hull``).
     """
-    feats, _, _, _ = _berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed))
+    feats, _, _, _ = _berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed),
+                                 rev=rev, keypoints=keypoints)
     return feats
 
 
 def berry_geometry(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraModel, *, cfg: FeaturesConfig,
-                   seed: int) -> dict:
+                   rev: RevolutionConfig, seed: int, keypoints=None) -> dict:
     """Everything of one berry for a P1 Fig. 2-like figure.
 
     Returns dict: points (M, 3) m (cleaned visible cloud), hull_vertices (V, 3) m,
     hull_triangles (T, 3) int, axis (3,) unit, centre (3,) m, sd_m, features.
     """
-    feats, pts, (v, t), _ = _berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed))
+    feats, pts, (v, t), _ = _berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed),
+                                        rev=rev, keypoints=keypoints)
     axis, sd = principal_axis(v)
     return {"points": pts, "hull_vertices": v, "hull_triangles": t, "axis": axis, "centre": v.mean(axis=0),
             "sd_m": sd, "features": feats}
