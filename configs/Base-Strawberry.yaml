@@ -12,6 +12,8 @@ MODEL:
     STRIDE_IN_1X1: False
   ROI_MASK_HEAD:
     NORM: "GN"
+  ROI_KEYPOINT_HEAD:
+    NAME: "StrawberryKRCNNHead"   # lab.detection.heads: contiguous heat-maps (channels_last safe)
 INPUT:
   RANDOM_FLIP: "horizontal"   # key-points flipped with the schema's flip map
 SOLVER:

@@ -24,6 +24,10 @@ TINY = {
     "iter_factor": {"R50-FPN": 1.0, "X101": 1.0, "X101-FPN": 1.0},
     "steps": [],
     "backbone_opts": {},
+    "dataset_opts": {},
+    "precision": "auto",
+    "channels_last": True,
+    "eval_period": 0,
     "base_lr": {"R50-FPN": 1e-3, "X101": 2.5e-4, "X101-FPN": 2.5e-4},
     "opts": {
         "INPUT.MIN_SIZE_TRAIN": [128], "INPUT.MAX_SIZE_TRAIN": 160,
@@ -53,7 +57,7 @@ def _tiny_cfg(root: Path) -> D.DetectionConfig:
     p = copy.deepcopy(PARAMS)
     p.update(backbone="R50-FPN", dataset="tiny", profile="test", profiles={"test": TINY}, seed=1, bench_images=1,
              eval_max_images=0, coco_root=str(root / "coco"), models_dir=str(root / "models"),
-             metrics_dir=str(root / "metrics"))
+             metrics_dir=str(root / "metrics"), benchmark={**PARAMS["benchmark"], "steps": 1, "warmup": 0})
     return _load(p)
 
 
@@ -396,7 +400,8 @@ def test_write_loss_csv(tmp_path):
 
 def _profile(**kw) -> D.Profile:
     base = {"max_iter": {"dataset1": 2}, "iter_factor": {"R50-FPN": 1.0, "X101": 1.0}, "steps": [0.8], "base_lr": {},
-            "opts": {}, "backbone_opts": {}}
+            "opts": {}, "backbone_opts": {}, "dataset_opts": {}, "precision": "auto", "channels_last": True,
+            "eval_period": 0}
     return D.Profile(**{**base, **kw})
 
 
@@ -427,3 +432,109 @@ def test_package_exports_are_real_and_import_light():
     code = "import sys, lab.detection; print(sorted(m for m in ('torch', 'detectron2') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"  # python -m lab --help and the robot import it without torch
+
+
+# --------------------------------------------------------------------------- CPU step: bf16, channels_last, fp32
+def _tiny_d2cfg(tiny, tmp_path, name, *, precision=None, channels_last=None):
+    from lab.datasets import register_coco_split
+
+    js = tiny / "coco" / "tiny" / "train.json"
+    ds = register_coco_split("tiny_step_train", js, "/")
+    p = copy.deepcopy(PARAMS)
+    p.update(profile="test", profiles={"test": {**TINY, **({"precision": precision} if precision else {}),
+                                                **({} if channels_last is None else {"channels_last": channels_last})}},
+             seed=1)
+    return D.build_config("R50-FPN", _load(p), dataset=None, overrides={"DATASETS.TRAIN": (ds,)},
+                          output_dir=tmp_path / name), [(ds, str(js), "/")]
+
+
+def test_resolve_precision_falls_back_to_fp32(monkeypatch):
+    import importlib
+
+    T = importlib.import_module("lab.detection.train")  # the module (lab.detection.train is also a function)
+    monkeypatch.setattr(T, "cpu_bf16_supported", lambda: False)
+    assert T.resolve_precision("auto", device="cpu") == "fp32"
+    assert T.resolve_precision("bf16", device="cpu") == "fp32"
+    assert T.resolve_precision("auto", device="cuda") == "amp"
+    monkeypatch.setattr(T, "cpu_bf16_supported", lambda: True)
+    assert T.resolve_precision("auto", device="cpu") == "bf16"
+    with pytest.raises(ValueError, match="precision must be"):
+        T.resolve_precision("fp16", device="cpu")
+    with pytest.raises(ConfigError, match="precision must be"):
+        _load({**PARAMS, "profiles": {**PARAMS["profiles"], "cpu": {**PARAMS["profiles"]["cpu"], "precision": "half"}}})
+
+
+def test_bf16_step_losses_finite_and_close_to_fp32(tiny, tmp_path):
+    import torch
+    from detectron2.engine import SimpleTrainer
+    from detectron2.utils.events import EventStorage
+
+    from lab.detection.benchmark import build_trainers, close_trainers
+    from lab.detection.train import cpu_bf16_supported
+
+    if not cpu_bf16_supported():
+        pytest.skip("this CPU has no native bf16")
+    c32, regs = _tiny_d2cfg(tiny, tmp_path, "fp32", precision="fp32", channels_last=False)
+    c16, _ = _tiny_d2cfg(tiny, tmp_path, "bf16", precision="bf16", channels_last=True)
+    assert c32.STRAWBERRY.PRECISION == "fp32" and c16.STRAWBERRY.PRECISION == "bf16"
+    tr = build_trainers({"fp32": c32, "bf16": c16}, registrations=regs)
+    assert type(tr["fp32"]._trainer) is SimpleTrainer and type(tr["bf16"]._trainer).__name__ == "Bf16Step"
+    tr["bf16"].model.load_state_dict(tr["fp32"].model.state_dict())  # the same weights
+    data = next(tr["fp32"]._trainer._data_loader_iter)
+    losses = {}
+    for name, bf16 in (("fp32", False), ("bf16", True)):
+        torch.manual_seed(0)  # the same proposal sampling
+        with EventStorage(0), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            losses[name] = {k: float(v.detach()) for k, v in tr[name].model(data).items()}
+    assert set(losses["fp32"]) == set(losses["bf16"]) and "loss_keypoint" in losses["bf16"]
+    print(losses)
+    # bf16 changes the proposals' ranking, so the sampled ROIs (and the per-ROI losses) differ a little;
+    # the total is within 5 %, every term within 25 %
+    assert sum(losses["bf16"].values()) == pytest.approx(sum(losses["fp32"].values()), rel=0.05)
+    for k, v in losses["fp32"].items():
+        assert np.isfinite(losses["bf16"][k]) and losses["bf16"][k] == pytest.approx(v, rel=0.25, abs=0.02), k
+    with EventStorage(0) as storage:  # two real bf16 steps (channels_last: the key-point loss works)
+        for _ in range(2):
+            tr["bf16"]._trainer.run_step()
+            storage.step()
+        assert all(np.isfinite(v) for v, _ in storage.history("total_loss").values())
+    close_trainers(tr)
+
+
+def test_fp32_fallback_trains(tiny, tmp_path):
+    cfg, regs = _tiny_d2cfg(tiny, tmp_path, "f", precision="fp32", channels_last=False)
+    D.train(cfg, registrations=regs, num_gpus=1)
+    hist = json.loads((tmp_path / "f" / "loss_history.json").read_text())
+    assert len(hist["total_loss"]) == 2 and all(np.isfinite(v) for _, v in hist["total_loss"])
+
+
+def test_second_training_run_is_identical(tiny, tmp_path):
+    """Fixed seed, thread count and deterministic algorithms: two cold runs give the same losses and weights."""
+    import torch
+
+    runs = []
+    for name in ("a", "b"):
+        cfg, regs = _tiny_d2cfg(tiny, tmp_path, name)
+        D.train(cfg, registrations=regs, num_gpus=1)
+        runs.append((json.loads((tmp_path / name / "loss_history.json").read_text()),
+                     torch.load(tmp_path / name / "model_final.pth", map_location="cpu", weights_only=False)["model"]))
+    (ha, wa), (hb, wb) = runs
+    assert ha["total_loss"] == hb["total_loss"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+@pytest.mark.parametrize("dataset", D.DATASETS)
+def test_cpu_schedule_builds_for_every_backbone(dataset):
+    prof = PARAMS["profiles"]["cpu"]
+    for bb in D.BACKBONES:
+        cfg = D.build_config(bb, CFG, dataset=dataset)
+        assert cfg.SOLVER.BASE_LR == prof["base_lr"][bb] and cfg.SOLVER.MAX_ITER > 0
+        assert cfg.STRAWBERRY.CHANNELS_LAST == prof["channels_last"] and cfg.STRAWBERRY.PRECISION in ("bf16", "fp32")
+        assert cfg.MODEL.ROI_KEYPOINT_HEAD.NAME == "StrawberryKRCNNHead"
+        assert cfg.TEST.EVAL_PERIOD == prof["eval_period"]
+        assert cfg.DATASETS.TEST == ((f"strawberry_{dataset}_{PARAMS['val_split']}",) if prof["eval_period"] else ())
+        for k, v in prof["dataset_opts"].get(dataset, {}).items():
+            node = cfg
+            for part in k.split("."):
+                node = node[part]
+            assert node == (tuple(v) if isinstance(v, list) else v), k

@@ -38,7 +38,11 @@ STAGES: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "05_localization_error": ("Localization error (P2 Table 2)", "vertical-plane hypothesis against RGB-D",
                               ("on_plane.plane_box_centre.mean_mm", "on_plane.rgbd_mask_median.mean_mm",
                                "on_plane_vs_p2", "off_plane.plane_box_centre.mean_mm",
-                               "off_plane.rgbd_mask_median.mean_mm", "crossover_off_plane_mm")),
+                               "off_plane.rgbd_mask_median.mean_mm", "crossover_off_plane_mm",
+                               "implied_pixel_noise_px.mean_px", "lab_detector.table2_row.mean_mm")),
+    "06_sim_to_real": ("Sim-to-real (Dataset-2 models on real StrawDI pictures)",
+                       "every Dataset-2 model on the real pictures beside its score on the renders",
+                       ("skipped",)),
 }
 
 

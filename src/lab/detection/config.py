@@ -29,6 +29,7 @@ from typing import Any, Iterable
 
 from ..params import MISSING, load_config
 from ..schema import CLASSES, KEYPOINT_NAMES, OKS_SIGMAS
+from .train import resolve_precision
 
 __all__ = [
     "BACKBONES",
@@ -38,6 +39,7 @@ __all__ = [
     "Profile",
     "AugmentConfig",
     "PickingConfig",
+    "BenchmarkConfig",
     "DetectionConfig",
     "add_strawberry_config",
     "check_strawberry_config",
@@ -69,6 +71,10 @@ class Profile:
     base_lr: dict[str, float] = MISSING           # {backbone: lr}
     opts: dict[str, Any] = MISSING                # {Detectron-2 KEY: value} for every model
     backbone_opts: dict[str, dict[str, Any]] = MISSING   # {backbone: {KEY: value}}
+    dataset_opts: dict[str, dict[str, Any]] = MISSING    # {dataset: {KEY: value}} (e.g. input size)
+    precision: str = MISSING                      # auto | bf16 | fp32 | amp (lab.detection.train.resolve_precision)
+    channels_last: bool = MISSING                 # NHWC weights (oneDNN's fast layout on the CPU)
+    eval_period: int = MISSING                    # val-split evaluation every this many iterations (0: none)
 
 
 @dataclass
@@ -89,10 +95,20 @@ class PickingConfig:
 
 
 @dataclass
+class BenchmarkConfig:
+    """The training-step benchmark of each model (:func:`lab.detection.benchmark.training_benchmark`)."""
+
+    steps: int = MISSING                  # timed steps per variant, interleaved
+    warmup: int = MISSING
+    baseline_opts: dict[str, Any] = MISSING   # {KEY: value}: the profile's settings before it was profiled
+
+
+@dataclass
 class DetectionConfig:
     """The ``detection`` section of ``params.yaml``."""
 
     seed: int = MISSING
+    num_threads: int = MISSING       # torch intra-op threads (0: torch's default); fixed for reproducibility
     backbone: str = MISSING          # a key of BACKBONES
     dataset: str = MISSING           # a key of DATASETS
     part: str = MISSING              # train | summary
@@ -102,9 +118,11 @@ class DetectionConfig:
     models_dir: str = MISSING
     metrics_dir: str = MISSING
     train_split: str = MISSING
+    val_split: str = MISSING         # the learning curve's split (profiles.<p>.eval_period)
     eval_split: str = MISSING
     eval_max_images: int = MISSING   # 0: the whole eval split
     bench_images: int = MISSING
+    benchmark: BenchmarkConfig = MISSING
     score_thresh: float = MISSING
     match_iou: float = MISSING       # mask IoU for a prediction to match a berry (P2 view, picking errors)
     iou_thrs: list[float] = MISSING
@@ -120,6 +138,9 @@ class DetectionConfig:
             raise ValueError(f"part must be train or summary, got '{self.part}'")
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone must be one of {', '.join(BACKBONES)}, got '{self.backbone}'")
+        for name, prof in self.profiles.items():
+            if prof.precision not in ("auto", "bf16", "fp32", "amp"):
+                raise ValueError(f"profiles.{name}.precision must be auto, bf16, fp32 or amp, got '{prof.precision}'")
 
 
 # --------------------------------------------------------------------------- Detectron-2 config
@@ -150,6 +171,12 @@ def add_strawberry_config(cfg) -> None:
     cfg.STRAWBERRY.PICKING_OFFSET_RATIO = None
     # depth of a key-point: median of a (2w+1)^2 window (detection.picking.depth_half_window_px)
     cfg.STRAWBERRY.DEPTH_HALF_WINDOW = None
+    # training precision as resolved for the device (bf16 / fp32 / amp; profiles.<p>.precision)
+    cfg.STRAWBERRY.PRECISION = None
+    # NHWC weights (profiles.<p>.channels_last)
+    cfg.STRAWBERRY.CHANNELS_LAST = None
+    # torch intra-op threads, 0 = torch's default (detection.num_threads)
+    cfg.STRAWBERRY.NUM_THREADS = None
 
 
 def check_strawberry_config(cfg, *, source: str) -> None:
@@ -176,10 +203,11 @@ def profile_opts(profile: Profile, *, backbone: str, dataset: str | None) -> lis
 
     ``max_iter[dataset]`` (the largest with no data set) times ``iter_factor[backbone]``;
     ``steps`` as fractions of it (a milestone must fall strictly inside the schedule);
-    ``base_lr[backbone]``; ``opts``; ``backbone_opts[backbone]``.
+    ``base_lr[backbone]``; ``opts``; ``dataset_opts[dataset]``; ``backbone_opts[backbone]``.
 
     >>> p = Profile(max_iter={"dataset1": 10}, iter_factor={"R50-FPN": 1.0}, steps=[0.5],
-    ...             base_lr={"R50-FPN": 0.01}, opts={}, backbone_opts={})
+    ...             base_lr={"R50-FPN": 0.01}, opts={}, backbone_opts={}, dataset_opts={},
+    ...             precision="auto", channels_last=True, eval_period=0)
     >>> profile_opts(p, backbone="R50-FPN", dataset="dataset1")
     ['SOLVER.MAX_ITER', 10, 'SOLVER.STEPS', (5,), 'SOLVER.BASE_LR', 0.01]
     """
@@ -200,6 +228,7 @@ def profile_opts(profile: Profile, *, backbone: str, dataset: str | None) -> lis
     if lr is not None:
         opts += ["SOLVER.BASE_LR", float(lr)]
     opts += _as_opts(profile.opts)
+    opts += _as_opts(profile.dataset_opts.get(dataset) if dataset else None)
     opts += _as_opts(profile.backbone_opts.get(backbone))
     return opts
 
@@ -251,19 +280,26 @@ def build_config(
     st.KEYPOINT_VISIBLE_THRESH = float(params.picking.keypoint_visible_thresh)
     st.PICKING_OFFSET_RATIO = float(params.picking.offset_ratio)
     st.DEPTH_HALF_WINDOW = int(params.picking.depth_half_window_px)
+    if params.profile not in params.profiles:
+        raise ValueError(f"unknown profile '{params.profile}' (choose from {', '.join(params.profiles)})")
+    prof = params.profiles[params.profile]
     if dataset:
         st.DATASET = dataset
         cfg.DATASETS.TRAIN = (dataset_name(dataset, params.train_split),)
-        cfg.DATASETS.TEST = (dataset_name(dataset, params.eval_split),)
+        # evaluated every eval_period iterations during training: the learning curve
+        cfg.DATASETS.TEST = (dataset_name(dataset, params.val_split),) if prof.eval_period > 0 else ()
     else:
         cfg.DATASETS.TRAIN, cfg.DATASETS.TEST = (), ()
-    if params.profile not in params.profiles:
-        raise ValueError(f"unknown profile '{params.profile}' (choose from {', '.join(params.profiles)})")
-    cfg.merge_from_list(profile_opts(params.profiles[params.profile], backbone=backbone, dataset=dataset))
+    cfg.TEST.EVAL_PERIOD = int(prof.eval_period)
+    cfg.merge_from_list(profile_opts(prof, backbone=backbone, dataset=dataset))
     cfg.merge_from_list(_as_opts(overrides))
     if output_dir is not None:
         cfg.OUTPUT_DIR = str(output_dir)
     cfg.SEED = int(params.seed)
     cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+    st.PRECISION = resolve_precision(prof.precision, device=cfg.MODEL.DEVICE)
+    cfg.SOLVER.AMP.ENABLED = st.PRECISION == "amp"
+    st.CHANNELS_LAST = bool(prof.channels_last)
+    st.NUM_THREADS = int(params.num_threads)
     cfg.freeze()
     return cfg

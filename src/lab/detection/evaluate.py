@@ -28,6 +28,7 @@ from ..schema import CLASSES, KEYPOINT_NAMES, PLUCKABLE
 __all__ = [
     "load_coco",
     "table3_metrics",
+    "keypoint_ap",
     "standard_coco",
     "match_image",
     "illumination_of",
@@ -111,28 +112,38 @@ def table3_metrics(coco_gt, results: list, *, iou_thrs, kpt_sigmas_avg) -> dict:
     a class without ground truth gives NaN (None in JSON); no prediction gives 0.
     """
     cats = _cat_ids(coco_gt)
-    names = {c["id"]: c["name"] for c in coco_gt.loadCats(cats)}
     n = len(iou_thrs)
-    labels = [f"AP{int(round(t * 100))}" for t in iou_thrs]
-
-    def _zero_if_gt(ap):
-        # no predictions at all: AP 0 for classes that do have ground truth
-        for k, cid in enumerate(cats):
-            if coco_gt.getAnnIds(catIds=[cid]) and np.all(np.isnan(ap[k])):
-                ap[k] = 0.0
-        return ap
-
-    seg = _zero_if_gt(_ap_per_class(_cocoeval(coco_gt, results, "segm", iou_thrs=iou_thrs), n, cats))
+    seg = _zero_if_gt(coco_gt, _ap_per_class(_cocoeval(coco_gt, results, "segm", iou_thrs=iou_thrs), n, cats))
     kps = []
     for s in kpt_sigmas_avg:
         ev = _cocoeval(coco_gt, results, "keypoints", iou_thrs=iou_thrs, sigmas=[s] * len(KEYPOINT_NAMES))
-        kps.append(_zero_if_gt(_ap_per_class(ev, n, cats)))
+        kps.append(_zero_if_gt(coco_gt, _ap_per_class(ev, n, cats)))
     kp = np.mean(kps, axis=0)
-    out: dict = {}
-    for task, arr in (("segm", seg), ("keypoints", kp)):
-        out[task] = {names[cid]: {lab: (None if np.isnan(v) else round(float(v), 3)) for lab, v in zip(labels, arr[k])}
-                     for k, cid in enumerate(cats)}
-    return out
+    return {"segm": _per_class(coco_gt, seg, iou_thrs), "keypoints": _per_class(coco_gt, kp, iou_thrs)}
+
+
+def _zero_if_gt(coco_gt, ap: np.ndarray) -> np.ndarray:
+    """No predictions at all: AP 0 for the classes that do have ground truth."""
+    for k, cid in enumerate(_cat_ids(coco_gt)):
+        if coco_gt.getAnnIds(catIds=[cid]) and np.all(np.isnan(ap[k])):
+            ap[k] = 0.0
+    return ap
+
+
+def _per_class(coco_gt, arr: np.ndarray, iou_thrs) -> dict:
+    cats = _cat_ids(coco_gt)
+    names = {c["id"]: c["name"] for c in coco_gt.loadCats(cats)}
+    labels = [f"AP{int(round(t * 100))}" for t in iou_thrs]
+    return {names[cid]: {lab: (None if np.isnan(v) else round(float(v), 3)) for lab, v in zip(labels, arr[k])}
+            for k, cid in enumerate(cats)}
+
+
+def keypoint_ap(coco_gt, results: list, *, iou_thrs, sigmas) -> dict:
+    """Key-point AP (%) per class at OKS thresholds ``iou_thrs`` with one sigma per key-point
+    (``sigmas``: COCO-style, the schema's :data:`~lab.schema.OKS_SIGMAS`), as {class: {"AP50": ..}}."""
+    cats = _cat_ids(coco_gt)
+    ev = _cocoeval(coco_gt, results, "keypoints", iou_thrs=iou_thrs, sigmas=list(sigmas))
+    return _per_class(coco_gt, _zero_if_gt(coco_gt, _ap_per_class(ev, len(iou_thrs), cats)), iou_thrs)
 
 
 def standard_coco(coco_gt, results: list, *, oks_sigmas) -> dict:
@@ -234,11 +245,24 @@ def image_depth(image: dict, *, root: str | os.PathLike):
     return s.depth, s.camera
 
 
+def _box_centre_err(box_dt, box_gt) -> float:
+    """Distance (px) between the centres of two COCO ``[x, y, w, h]`` boxes.
+
+    >>> _box_centre_err([0, 0, 4, 4], [3, 4, 4, 4])
+    5.0
+    """
+    cd = np.array([box_dt[0] + box_dt[2] / 2, box_dt[1] + box_dt[3] / 2], dtype=float)
+    cg = np.array([box_gt[0] + box_gt[2] / 2, box_gt[1] + box_gt[3] / 2], dtype=float)
+    return float(np.linalg.norm(cd - cg))
+
+
 def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int, depth_lookup=None) -> dict:
-    """Picking-point error (px; mm where ``depth_lookup(image) -> (depth, camera)`` gives depth)
-    and orientation error (deg, top->bottom axis) of predictions matched to the ground
+    """Picking-point error (px; mm where ``depth_lookup(image) -> (depth, camera)`` gives depth),
+    box-centre error (px, P2's detector output) and orientation error (deg, top->bottom axis) of predictions matched to the ground
     truth by mask IoU >= ``match_iou`` (any class), per gt class and per picking-point visibility
     (v = 2 visible, 1 occluded). Depth: median of a (2 half_window + 1)^2 window at each point.
+    Summary per group: ``n``, ``<err>_median`` / ``_mean`` and, for the px errors, ``_rms``
+    (sqrt of the mean squared Euclidean error: per-axis sd x sqrt 2 for isotropic Gaussian error).
     Returns {"rows": [...per matched berry...], "summary": {...}}."""
     names = {c["id"]: c["name"] for c in coco_gt.loadCats(coco_gt.getCatIds())}
     rows = []
@@ -253,6 +277,7 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
             row = {"image_id": img_id, "class": names[g["category_id"]],
                    "visibility": "visible" if gk[0, 2] >= 2 else "occluded",
                    "pick_err_px": float(np.linalg.norm(pk[0, :2] - gk[0, :2])),
+                   "box_centre_err_px": _box_centre_err(d["bbox"], g["bbox"]),
                    "orient_err_deg": picking.angle_between_deg(pk[2, :2] - pk[1, :2], gk[2, :2] - gk[1, :2])
                    if gk[1, 2] > 0 and gk[2, 2] > 0 else float("nan"),
                    "pick_err_mm": float("nan")}
@@ -267,11 +292,13 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
 
     def stats(sel):
         out = {"n": len(sel)}
-        for key in ("pick_err_px", "pick_err_mm", "orient_err_deg"):
+        for key in ("pick_err_px", "box_centre_err_px", "pick_err_mm", "orient_err_deg"):
             v = np.array([r[key] for r in sel], dtype=float)
             v = v[np.isfinite(v)]
             out[f"{key}_median"] = float(np.median(v)) if v.size else float("nan")
             out[f"{key}_mean"] = float(np.mean(v)) if v.size else float("nan")
+            if key.endswith("_px"):
+                out[f"{key}_rms"] = float(np.sqrt(np.mean(v ** 2))) if v.size else float("nan")
         return out
 
     summary = {"all": stats(rows)}

@@ -1,18 +1,38 @@
-"""The X101-C4 key-point heads: ``StrawberryRes5ROIHeads``.
+"""The lab's Detectron-2 heads, registered on demand (:func:`register_heads`), so importing the
+package needs no detectron2:
 
-Detectron-2's zoo has no C4 key-point model; the X101 backbone (P1) uses Detectron-2's
-C4 box + mask heads plus a key-point head pooled from the res4 feature map. Registered
-on demand (:func:`register_c4_keypoint_heads`), so importing the package needs no detectron2.
+- ``StrawberryRes5ROIHeads``: Detectron-2's zoo has no C4 key-point model; the X101 backbone (P1)
+  uses Detectron-2's C4 box + mask heads plus a key-point head pooled from the res4 feature map;
+- ``StrawberryKRCNNHead``: Detectron-2's ``KRCNNConvDeconvUpsampleHead`` whose heat-maps are made
+  contiguous, so that ``keypoint_rcnn_loss`` (a ``.view``) works on a ``channels_last`` model.
 """
 
 from __future__ import annotations
 
-__all__ = ["register_c4_keypoint_heads"]
+__all__ = ["register_heads"]
 
 
-def register_c4_keypoint_heads() -> None:
-    """Register ``StrawberryRes5ROIHeads`` (C4 box + mask heads of Detectron-2, plus a
-    key-point head pooled from the res4 feature map)."""
+def register_heads() -> None:
+    """Register ``StrawberryKRCNNHead`` and ``StrawberryRes5ROIHeads`` (idempotent)."""
+    _register_keypoint_head()
+    _register_c4_heads()
+
+
+def _register_keypoint_head() -> None:
+    from detectron2.modeling.roi_heads.keypoint_head import ROI_KEYPOINT_HEAD_REGISTRY, KRCNNConvDeconvUpsampleHead
+
+    if "StrawberryKRCNNHead" in ROI_KEYPOINT_HEAD_REGISTRY:
+        return
+
+    @ROI_KEYPOINT_HEAD_REGISTRY.register()
+    class StrawberryKRCNNHead(KRCNNConvDeconvUpsampleHead):
+        """``KRCNNConvDeconvUpsampleHead`` with contiguous heat-maps (channels_last safe)."""
+
+        def layers(self, x):
+            return super().layers(x).contiguous()
+
+
+def _register_c4_heads() -> None:
     import torch
     from detectron2.config import configurable
     from detectron2.layers import ShapeSpec

@@ -12,7 +12,7 @@ from ..camera import CameraModel, as_camera
 from ..masks import mask_to_polygons
 from ..schema import CLASSES, KEYPOINT_NAMES
 from .config import add_strawberry_config, check_strawberry_config
-from .heads import register_c4_keypoint_heads
+from .heads import register_heads
 
 __all__ = ["read_rgb", "load_predictor", "predict_instances", "drawable_instances", "draw_predictions"]
 
@@ -43,7 +43,7 @@ def load_predictor(model_dir: str | os.PathLike):
     for p in (cfg_file, weights):
         if not p.is_file():
             raise FileNotFoundError(f"{p}: missing from the model directory")
-    register_c4_keypoint_heads()
+    register_heads()
     cfg = get_cfg()
     add_strawberry_config(cfg)
     try:

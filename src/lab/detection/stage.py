@@ -17,14 +17,25 @@ import numpy as np
 from ..io import read_json, write_json
 from ..report import machine_info, machine_line
 from .config import DetectionConfig, build_config, dataset_name
-from .evaluate import detector_metrics, image_depth, load_coco, picking_errors, standard_coco, table3_metrics
+from .evaluate import (
+    detector_metrics,
+    image_depth,
+    keypoint_ap,
+    load_coco,
+    picking_errors,
+    standard_coco,
+    table3_metrics,
+)
 from .inference import load_predictor, read_rgb
+from .benchmark import training_benchmark
 from .train import train
 
 __all__ = [
     "model_dir",
     "metrics_path",
     "summary_path",
+    "eval_camera",
+    "evaluation_metrics",
     "train_and_evaluate",
     "collect_models",
     "summary_metrics",
@@ -64,6 +75,42 @@ def _filtered_gt(json_file: Path, out: Path, max_images: int) -> Path:
     return out
 
 
+def eval_camera(coco_gt, *, image_root) -> dict:
+    """Intrinsics of the evaluated images (``fx fy cx cy width height``): the first image with a
+    depth + camera (:func:`~lab.detection.evaluate.image_depth`); else only its size (fx ... None)."""
+    ims = sorted(coco_gt.imgs.values(), key=lambda im: im["id"])
+    for im in ims:
+        dk = image_depth(im, root=image_root)
+        if dk is not None:
+            K, (w, h) = dk[1].K, dk[1].image_size
+            return {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+                    "width": int(w), "height": int(h)}
+    im = ims[0] if ims else {}
+    return {"fx": None, "fy": None, "cx": None, "cy": None, "width": im.get("width"), "height": im.get("height")}
+
+
+def evaluation_metrics(coco_gt, results: list, cfg: DetectionConfig, *, image_root, oks_sigmas) -> dict:
+    """Every score of one model on one COCO split, from its COCO ``results``: ``table3`` (P1),
+    ``coco`` (standard AP with ``oks_sigmas``), ``p2`` (precision / recall / box mAP),
+    ``picking`` (error summary per group), ``picking_rows`` (per matched berry) and ``camera``
+    (:func:`eval_camera`). The detection stage and ``python -m lab evaluate`` both call this."""
+    image_root = Path(image_root)
+    pick = picking_errors(coco_gt, results, match_iou=cfg.match_iou, half_window=cfg.picking.depth_half_window_px,
+                          depth_lookup=lambda im: image_depth(im, root=image_root))
+    p2 = detector_metrics(coco_gt, results, score_thresh=cfg.score_thresh, match_iou=cfg.match_iou)
+    return {
+        "table3": table3_metrics(coco_gt, results, iou_thrs=cfg.iou_thrs, kpt_sigmas_avg=cfg.kpt_sigmas_avg),
+        "coco": standard_coco(coco_gt, results, oks_sigmas=oks_sigmas),
+        # key-point AP per class at the Table III thresholds with COCO-style per-key-point sigmas
+        "coco_sigmas": {"keypoints": keypoint_ap(coco_gt, results, iou_thrs=cfg.iou_thrs, sigmas=oks_sigmas)},
+        "box_map50": p2["all"]["map50"],
+        "p2": p2,
+        "picking": pick["summary"],
+        "picking_rows": pick["rows"],
+        "camera": eval_camera(coco_gt, image_root=image_root),
+    }
+
+
 def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | None = None,
                        overrides: dict | None = None) -> dict:
     """Train ``cfg.backbone`` on ``cfg.dataset`` with ``cfg.profile``, evaluate it, write its products.
@@ -79,7 +126,9 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     backbone, dataset = cfg.backbone, cfg.dataset
     coco_root = Path(cfg.coco_root)
     out_dir = model_dir(cfg)
-    jsons = {s: coco_root / dataset / f"{s}.json" for s in (cfg.train_split, cfg.eval_split)}
+    curve = cfg.profiles[cfg.profile].eval_period > 0  # the learning curve needs the val split
+    splits = dict.fromkeys((cfg.train_split, *([cfg.val_split] if curve else []), cfg.eval_split))
+    jsons = {s: coco_root / dataset / f"{s}.json" for s in splits}
     for s, p in jsons.items():
         if not p.is_file():
             raise FileNotFoundError(f"{p}: COCO {s} split of {dataset} not found (run the conversion stage)")
@@ -93,21 +142,22 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     # the conversion stage's sets (with meta.json) through lab.datasets.register_datasets;
     # anything else (a hand-made set, the eval subset) through lab.datasets.register_coco_split
     lab_sets = str(coco_root) if (coco_root / dataset / "meta.json").is_file() else None
-    regs = [] if lab_sets else [(dataset_name(dataset, cfg.train_split), str(jsons[cfg.train_split]), str(image_root))]
+    regs = [] if lab_sets else [(dataset_name(dataset, s), str(jsons[s]), str(image_root))
+                                for s in splits if s != cfg.eval_split]
     if cfg.eval_max_images or not lab_sets:
         regs.append((eval_name, str(eval_json), str(image_root)))
-    over = dict(overrides or {})
-    over["DATASETS.TEST"] = (eval_name,)
-    d2cfg = build_config(backbone, cfg, dataset=dataset, overrides=over, output_dir=out_dir)
+    d2cfg = build_config(backbone, cfg, dataset=dataset, overrides=overrides, output_dir=out_dir)
     t0 = time.perf_counter()
-    train(d2cfg, registrations=regs, coco_root=lab_sets, num_gpus=cfg.num_gpus)
-    wall = time.perf_counter() - t0  # includes the final evaluation
+    train(d2cfg, registrations=regs, coco_root=lab_sets, num_gpus=cfg.num_gpus, final_eval=eval_name)
+    wall = time.perf_counter() - t0  # includes the periodic and the final evaluations
 
     coco_gt = load_coco(eval_json)
     res_file = out_dir / "inference" / "coco_instances_results.json"
     results = read_json(res_file) if res_file.is_file() else []
     hist = read_json(out_dir / "loss_history.json")
     times = [v for _, v in hist.get("time", [])]
+    bench = training_benchmark(d2cfg, baseline_opts=dict(cfg.benchmark.baseline_opts), n_steps=int(cfg.benchmark.steps),
+                               warmup=int(cfg.benchmark.warmup), registrations=regs, coco_root=lab_sets)
 
     # inference benchmark with the predictor the robot uses
     predictor = load_predictor(out_dir)
@@ -119,8 +169,6 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
         predictor(rgb[:, :, ::-1])
         ms.append((time.perf_counter() - t) * 1000)
 
-    pick = picking_errors(coco_gt, results, match_iou=cfg.match_iou, half_window=cfg.picking.depth_half_window_px,
-                          depth_lookup=lambda im: image_depth(im, root=image_root))
     metrics = {
         "backbone": backbone,
         "dataset": dataset,
@@ -128,11 +176,11 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
         "max_iter": d2cfg.SOLVER.MAX_ITER,
         "input_min_size_train": list(d2cfg.INPUT.MIN_SIZE_TRAIN),
         "n_eval_images": len(coco_gt.imgs),
-        "table3": table3_metrics(coco_gt, results, iou_thrs=cfg.iou_thrs, kpt_sigmas_avg=cfg.kpt_sigmas_avg),
-        "coco": standard_coco(coco_gt, results, oks_sigmas=d2cfg.TEST.KEYPOINT_OKS_SIGMAS),
-        "p2": detector_metrics(coco_gt, results, score_thresh=cfg.score_thresh, match_iou=cfg.match_iou),
-        "picking": pick["summary"],
+        **evaluation_metrics(coco_gt, results, cfg, image_root=image_root, oks_sigmas=d2cfg.TEST.KEYPOINT_OKS_SIGMAS),
+        "learning_curve": read_json(out_dir / "learning_curve.json"),
         "benchmark": {
+            **{k: bench[k] for k in ("speedup_vs_fp32", "speedup_bf16", "step_s", "precision", "channels_last")},
+            "components": bench["components"],
             # Detectron-2's IterationTimer skips the first 3 iterations; shorter runs: wall / iterations
             "train_s_per_iter": float(np.median(times)) if times else wall / max(d2cfg.SOLVER.MAX_ITER, 1),
             "train_s_per_iter_source": "median iteration time" if times else "training wall time / iterations",
@@ -143,7 +191,7 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
         "final_total_loss": hist["total_loss"][-1][1] if hist.get("total_loss") else float("nan"),
         "machine": machine_info(),
     }
-    write_json(out_dir / "picking_errors.json", pick["rows"])
+    write_json(out_dir / "picking_errors.json", metrics.pop("picking_rows"))
     write_json(metrics_path(cfg), metrics)
     return metrics
 
@@ -156,17 +204,35 @@ def collect_models(cfg: DetectionConfig) -> list[dict]:
 
 def summary_metrics(models: list[dict]) -> dict:
     """The content of ``03_detectron2_backbones.json``: per ``<backbone>_<dataset>`` the profile,
-    Table III, box mAP@0.5, pluckable key-point AP50 and the benchmark.
+    Table III, box mAP@0.5, pluckable key-point AP50 (P1's averaged OKS and COCO's sigmas), P2's
+    precision / recall, the median picking-point error (px) and the benchmark; ``train_total_s``
+    (every model's training + evaluation wall time).
 
-    >>> m = {"backbone": "X101", "dataset": "dataset1", "profile": "cpu", "p2": {"all": {"map50": 1.0}},
+    >>> m = {"backbone": "X101", "dataset": "dataset1", "profile": "cpu",
+    ...      "p2": {"all": {"map50": 1.0, "pluckable_precision": 0.5, "pluckable_recall": 0.25}},
+    ...      "picking": {"pluckable": {"pick_err_px_median": 4.0}},
     ...      "table3": {"keypoints": {"pluckable": {"AP50": 2.0}}}, "benchmark": {"train_wall_s": 3.0}}
-    >>> summary_metrics([m])["models"]["X101_dataset1"]["pluckable_kpt_AP50"]
-    2.0
+    >>> s = summary_metrics([m])
+    >>> s["models"]["X101_dataset1"]["pluckable_kpt_AP50"], s["models"]["X101_dataset1"]["p2"], s["train_total_s"]
+    (2.0, {'precision': 0.5, 'recall': 0.25}, 3.0)
     """
     return {"models": {f'{x["backbone"]}_{x["dataset"]}': {
         "profile": x["profile"], "table3": x["table3"], "map50": x["p2"]["all"]["map50"],
+        "box_map50": x["p2"]["all"]["map50"],
         "pluckable_kpt_AP50": x["table3"]["keypoints"]["pluckable"]["AP50"],
-        **x["benchmark"]} for x in models}}
+        "coco_sigmas": {"keypoints": {"pluckable": {"AP50": _get(x, "coco_sigmas", "keypoints", "pluckable", "AP50")}}},
+        "p2": {"precision": x["p2"]["all"]["pluckable_precision"], "recall": x["p2"]["all"]["pluckable_recall"]},
+        "picking": {"median_px": x["picking"]["pluckable"]["pick_err_px_median"]},
+        "benchmark": {k: v for k, v in x["benchmark"].items() if k != "components"},
+    } for x in models}, "train_total_s": float(sum(x["benchmark"]["train_wall_s"] for x in models))}
+
+
+def _get(d: dict, *keys):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
 
 
 def summary_table(metrics: list[dict]):
@@ -243,6 +309,13 @@ def benchmark_table(metrics: list[dict]):
     """Schedule and timings per model (the machine named)."""
     import pandas as pd
 
-    return pd.DataFrame([{"dataset": x["dataset"], "backbone": x["backbone"], "profile": x["profile"],
-                          "iterations": x["max_iter"], "input px": x["input_min_size_train"][0], **x["benchmark"]}
-                         for x in metrics]).set_index(["dataset", "backbone"])
+    rows = []
+    for x in metrics:
+        b = x["benchmark"]
+        rows.append({"dataset": x["dataset"], "backbone": x["backbone"], "profile": x["profile"],
+                     "iterations": x["max_iter"], "input px": x["input_min_size_train"][0],
+                     "precision": b.get("precision"), "channels_last": b.get("channels_last"),
+                     **{f"step s ({k})": v for k, v in b.get("step_s", {}).items()},
+                     "speed-up vs baseline": b.get("speedup_vs_fp32"), "bf16 speed-up": b.get("speedup_bf16"),
+                     **{k: b[k] for k in ("train_s_per_iter", "train_wall_s", "infer_ms_per_image", "device") if k in b}})
+    return pd.DataFrame(rows).set_index(["dataset", "backbone"])

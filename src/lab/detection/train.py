@@ -1,32 +1,114 @@
-"""Training: Detectron-2's ``DefaultTrainer`` with the lab's evaluator, loader and writers.
+"""Training: Detectron-2's ``DefaultTrainer`` with the lab's evaluator, loader, writers and CPU step.
 
 :func:`trainer_class` builds ``StrawberryTrainer`` on demand (importing the package needs no
 detectron2); :func:`train` runs it through ``detectron2.engine.launch``.
+
+Precision (``cfg.STRAWBERRY.PRECISION``, resolved by :func:`resolve_precision` when the config is
+built): ``bf16`` runs each CPU step under ``torch.autocast("cpu", torch.bfloat16)``
+(:class:`Bf16Step` -- Detectron-2's ``AMPTrainer`` is CUDA-only; bf16 needs no grad scaler);
+``amp`` is Detectron-2's ``AMPTrainer`` on CUDA; ``fp32`` is Detectron-2's ``SimpleTrainer``.
+``cfg.STRAWBERRY.CHANNELS_LAST`` stores the model's weights NHWC (oneDNN's fast layout).
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import time
 from pathlib import Path
 
 from ..io import atomic_path, write_json
 from .data import build_train_augmentations
-from .heads import register_c4_keypoint_heads
+from .heads import register_heads
 
-__all__ = ["trainer_class", "train", "write_loss_csv"]
+__all__ = ["PRECISIONS", "cpu_bf16_supported", "resolve_precision", "bf16_step_class", "trainer_class",
+           "setup_torch", "train", "write_loss_csv", "learning_curve"]
+
+#: precision settings of a profile: auto picks bf16 on a CPU with AVX-512-BF16 / AMX, CUDA AMP on a GPU
+PRECISIONS = ("auto", "bf16", "fp32", "amp")
+
+
+def cpu_bf16_supported() -> bool:
+    """True when this CPU runs bf16 natively (AVX-512-BF16 or AMX), where autocast pays off."""
+    import torch
+
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
+def resolve_precision(requested: str, *, device: str) -> str:
+    """The precision a model trains with: ``requested`` (one of :data:`PRECISIONS`) on ``device``.
+
+    ``auto``: ``amp`` on CUDA, ``bf16`` on a CPU that supports it, else ``fp32``. ``bf16`` on a CPU
+    without native bf16 and ``amp`` without CUDA fall back to ``fp32`` (logged).
+
+    >>> resolve_precision("fp32", device="cpu")
+    'fp32'
+    >>> resolve_precision("amp", device="cpu")
+    'fp32'
+    """
+    if requested not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got '{requested}'")
+    if device.startswith("cuda"):
+        return "amp" if requested in ("auto", "amp") else ("fp32" if requested == "bf16" else requested)
+    if requested == "auto":
+        return "bf16" if cpu_bf16_supported() else "fp32"
+    if requested == "bf16" and not cpu_bf16_supported():
+        logging.getLogger(__name__).warning("bf16 requested but this CPU has no native bf16: training in fp32")
+        return "fp32"
+    return "fp32" if requested == "amp" else requested
+
+
+def bf16_step_class():
+    """``Bf16Step``: Detectron-2's ``SimpleTrainer`` whose ``run_step`` runs the forward pass (and
+    the losses) under CPU bf16 autocast; backward and the optimizer step as Detectron-2's."""
+    import torch
+    from detectron2.engine import SimpleTrainer
+
+    class Bf16Step(SimpleTrainer):
+        """One training step in bf16 autocast on the CPU (weights and optimizer stay fp32)."""
+
+        def run_step(self):
+            assert self.model.training, "[Bf16Step] model was changed to eval mode!"
+            start = time.perf_counter()
+            data = next(self._data_loader_iter)
+            data_time = time.perf_counter() - start
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                loss_dict = self.model(data)
+            loss_dict = {k: v.float() for k, v in loss_dict.items()}
+            losses = sum(loss_dict.values())
+            self.optimizer.zero_grad()
+            losses.backward()
+            self._write_metrics(loss_dict, data_time)
+            self.optimizer.step()
+
+    return Bf16Step
 
 
 def trainer_class():
-    """``StrawberryTrainer``: ``DefaultTrainer`` overriding ``build_evaluator`` (COCOEvaluator with
-    the schema's OKS sigmas, pure-Python COCOeval), ``build_train_loader`` (the lab's
-    augmentations) and ``build_writers`` (no TensorBoard)."""
+    """``StrawberryTrainer``: ``DefaultTrainer`` overriding ``build_model`` (channels_last),
+    ``build_evaluator`` (COCOEvaluator with the schema's OKS sigmas, pure-Python COCOeval),
+    ``build_train_loader`` (the lab's augmentations), ``build_writers`` (no TensorBoard) and
+    the step (:func:`bf16_step_class` when ``STRAWBERRY.PRECISION`` is bf16)."""
+    import torch
     from detectron2.data import DatasetMapper, build_detection_train_loader
     from detectron2.engine import DefaultTrainer
     from detectron2.evaluation import COCOEvaluator
 
     class StrawberryTrainer(DefaultTrainer):
-        """Detectron-2's DefaultTrainer with the lab's evaluator, train-time augmentation and writers."""
+        """Detectron-2's DefaultTrainer with the lab's evaluator, augmentation, writers and CPU step."""
+
+        def __init__(self, cfg):
+            super().__init__(cfg)
+            if cfg.STRAWBERRY.PRECISION == "bf16":
+                t = self._trainer
+                self._trainer = bf16_step_class()(t.model, t.data_loader, t.optimizer)
+
+        @classmethod
+        def build_model(cls, cfg):
+            model = super().build_model(cfg)
+            if cfg.STRAWBERRY.CHANNELS_LAST:
+                model = model.to(memory_format=torch.channels_last)
+            return model
 
         @classmethod
         def build_evaluator(cls, cfg, dataset_name, output_folder=None):
@@ -34,7 +116,7 @@ def trainer_class():
             return COCOEvaluator(
                 dataset_name,
                 tasks=tasks,
-                output_dir=output_folder or os.path.join(cfg.OUTPUT_DIR, "inference"),
+                output_dir=output_folder,  # periodic (val) evaluations write no files
                 use_fast_impl=False,  # Detectron-2 built without its C++ COCO evaluator
                 kpt_oks_sigmas=cfg.TEST.KEYPOINT_OKS_SIGMAS,
             )
@@ -54,31 +136,74 @@ def trainer_class():
     return StrawberryTrainer
 
 
-def _train_worker(cfg, registrations: list, coco_root: str | None) -> None:
+def setup_torch(cfg) -> None:
+    """Per-process torch settings for reproducible, fast CPU training: every RNG seeded with
+    ``cfg.SEED`` (Detectron-2's ``seed_all_rng``: the weights' initialisation and, through it, the
+    train sampler's order), flush denormals (a model trained from scratch runs ~2x slower without),
+    ``STRAWBERRY.NUM_THREADS`` intra-op threads (0: torch's default) and deterministic algorithms
+    where torch has them."""
     import torch
+    from detectron2.utils.env import seed_all_rng
+
+    seed_all_rng(int(cfg.SEED))
+    torch.set_flush_denormal(True)
+    if int(cfg.STRAWBERRY.NUM_THREADS) > 0:
+        torch.set_num_threads(int(cfg.STRAWBERRY.NUM_THREADS))
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+_CURVE_KEYS = ("bbox/AP50", "segm/AP50", "keypoints/AP50", "bbox/AP", "segm/AP", "keypoints/AP")
+
+
+def learning_curve(history: dict) -> list[dict]:
+    """Rows {iteration, bbox/AP50, ...} of the periodic evaluations in a storage history
+    ({key: [[iteration, value], ...]}), sorted by iteration.
+
+    >>> learning_curve({"bbox/AP50": [[9, 5.0]], "segm/AP50": [[9, 4.0]], "total_loss": [[9, 1.0]]})
+    [{'iteration': 10, 'bbox/AP50': 5.0, 'segm/AP50': 4.0}]
+    """
+    rows: dict = {}
+    for key in _CURVE_KEYS:
+        for it, v in history.get(key, []):
+            rows.setdefault(int(it) + 1, {})[key] = float(v)
+    return [{"iteration": it, **rows[it]} for it in sorted(rows)]
+
+
+def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: str | None) -> None:
+    from detectron2.evaluation import COCOEvaluator
     from detectron2.utils import comm
     from detectron2.utils.logger import setup_logger
 
     from ..datasets import register_coco_split, register_datasets
 
-    torch.set_flush_denormal(True)  # ~2x faster on CPU for a from-scratch model
-    register_c4_keypoint_heads()
+    setup_torch(cfg)
+    register_heads()
     if coco_root:
         register_datasets(coco_root)
     for name, js, root in registrations:
         register_coco_split(name, js, root)
     if not logging.getLogger("detectron2").handlers:
         setup_logger(output=cfg.OUTPUT_DIR, distributed_rank=comm.get_rank(), name="detectron2")
-    trainer = trainer_class()(cfg)
+    cls = trainer_class()
+    trainer = cls(cfg)
     trainer.resume_or_load(resume=False)
     trainer.train()
+    if final_eval:
+        test_cfg = cfg.clone()
+        test_cfg.defrost()
+        test_cfg.DATASETS.TEST = (final_eval,)
+        tasks = ["bbox"] + (["segm"] if cfg.MODEL.MASK_ON else []) + (["keypoints"] if cfg.MODEL.KEYPOINT_ON else [])
+        ev = COCOEvaluator(final_eval, tasks=tasks, output_dir=os.path.join(cfg.OUTPUT_DIR, "inference"),
+                           use_fast_impl=False, kpt_oks_sigmas=cfg.TEST.KEYPOINT_OKS_SIGMAS)
+        cls.test(test_cfg, trainer.model, evaluators=[ev])
     if comm.is_main_process():
         hist = trainer.storage.history
         losses = {}
         for key in trainer.storage.histories():
-            if key.startswith("loss") or key in ("total_loss", "time", "lr"):
+            if key.startswith("loss") or key in ("total_loss", "time", "data_time", "lr") or key in _CURVE_KEYS:
                 losses[key] = [[int(it), float(v)] for v, it in hist(key).values()]
         write_json(Path(cfg.OUTPUT_DIR) / "loss_history.json", losses)
+        write_json(Path(cfg.OUTPUT_DIR) / "learning_curve.json", learning_curve(losses))
         write_loss_csv(Path(cfg.OUTPUT_DIR) / "losses.csv", losses)
         with atomic_path(Path(cfg.OUTPUT_DIR) / "config.yaml") as tmp:
             tmp.write_text(cfg.dump())
@@ -100,16 +225,20 @@ def write_loss_csv(path: str | os.PathLike, losses: dict) -> None:
         tmp.write_text("\n".join(lines) + "\n")
 
 
-def train(cfg, *, num_gpus: int, registrations: list | None = None, coco_root: str | os.PathLike | None = None) -> Path:
+def train(cfg, *, num_gpus: int, registrations: list | None = None, coco_root: str | os.PathLike | None = None,
+          final_eval: str | None = None) -> Path:
     """Train ``cfg`` with Detectron-2's DefaultTrainer through ``detectron2.engine.launch``
     (``num_gpus`` processes; 1 = this process). Each worker registers the conversion stage's
     sets under ``coco_root`` (:func:`lab.datasets.register_datasets`) and the
     (name, json, image_root) triples of ``registrations`` (:func:`lab.datasets.register_coco_split`).
+    ``cfg.DATASETS.TEST`` is evaluated every ``TEST.EVAL_PERIOD`` iterations (the learning curve);
+    ``final_eval`` (a registered split) once after training, its COCO results written to
+    OUTPUT_DIR/inference/coco_instances_results.json.
     Writes OUTPUT_DIR/model_final.pth, config.yaml, metrics.json (Detectron-2's log),
-    loss_history.json and losses.csv (every iteration)."""
+    loss_history.json, learning_curve.json and losses.csv (every iteration)."""
     from detectron2.engine import launch
 
     Path(cfg.OUTPUT_DIR).mkdir(parents=True, exist_ok=True)
     launch(_train_worker, int(num_gpus), dist_url="auto",
-           args=(cfg, list(registrations or []), str(coco_root) if coco_root else None))
+           args=(cfg, list(registrations or []), str(coco_root) if coco_root else None, final_eval))
     return Path(cfg.OUTPUT_DIR)
