@@ -192,10 +192,12 @@ stages:
       - src/lab/picking.py
       - src/lab/pipeline.py
       - src/lab/report.py
+      - src/lab/robot
       - src/lab/schema.py
       - src/lab/templates
     params:
       - detection.seed
+      - detection.num_threads
       - detection.backbone
       - detection.dataset
       - detection.part
@@ -205,9 +207,11 @@ stages:
       - detection.models_dir
       - detection.metrics_dir
       - detection.train_split
+      - detection.val_split
       - detection.eval_split
       - detection.eval_max_images
       - detection.bench_images
+      - detection.benchmark
       - detection.score_thresh
       - detection.match_iou
       - detection.iou_thrs
@@ -243,6 +247,7 @@ stages:
       - src/lab/picking.py
       - src/lab/pipeline.py
       - src/lab/report.py
+      - src/lab/robot
       - src/lab/schema.py
       - src/lab/templates
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_dataset1.json
@@ -251,8 +256,16 @@ stages:
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_dataset2.json
       - ${detection.metrics_dir}/03_detectron2_X101_dataset2.json
       - ${detection.metrics_dir}/03_detectron2_X101-FPN_dataset2.json
+      - ${detection.models_dir}/R50-FPN_dataset1      # the serve benchmark's model
+      - ${detection.coco_root}/dataset1
+      - ${synth.out_dir}
     params:
       - detection.metrics_dir
+      - detection.models_dir
+      - detection.coco_root
+      - detection.eval_split
+      - detection.bench_images
+      - robot
     outs:
       - reports/03_detectron2_backbones.html
     metrics:
@@ -402,6 +415,7 @@ stages:
       - src/lab/picking.py
       - src/lab/pipeline.py
       - src/lab/report.py
+      - src/lab/robot
       - src/lab/schema.py
       - src/lab/templates
     params:

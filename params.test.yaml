@@ -26,9 +26,12 @@ weight:
 detection:
   eval_max_images: 2
   bench_images: 1
+  benchmark: {steps: 1, warmup: 0}
   profiles:
     cpu:
       max_iter: {dataset1: 2, dataset2: 2}
+      eval_period: 0
+      dataset_opts: {dataset2: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 160, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 160}}
       opts: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 160, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 160,
              MODEL.RPN.POST_NMS_TOPK_TRAIN: 64, MODEL.RPN.POST_NMS_TOPK_TEST: 16, MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE: 16,
              MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS: [32, 32], SOLVER.WARMUP_ITERS: 1}

@@ -139,6 +139,7 @@ convert:
 
 detection:
   seed: 2022
+  num_threads: 2             # torch intra-op threads (0: torch's default); fixed, so two runs match
   backbone: R50-FPN          # one of R50-FPN, X101, X101-FPN (dvc matrix sets it per stage)
   dataset: dataset1          # dataset1 (synthetic RGB-D) or dataset2 (semi-synthetic, 3 lights)
   part: train                # train: one model; summary: Table III etc. across all models
@@ -148,9 +149,16 @@ detection:
   models_dir: data/models            # -> data/models/<backbone>_<dataset>/
   metrics_dir: reports/metrics       # -> 03_detectron2_<backbone>_<dataset>.json
   train_split: train
+  val_split: val             # learning curve: evaluated every profiles.<p>.eval_period iterations
   eval_split: test
-  eval_max_images: 16        # 0 = the whole eval split
+  eval_max_images: 0         # 0 = the whole eval split
   bench_images: 3            # inference ms/image measured on this many images
+  benchmark:                 # training step timed three ways side by side (lab.detection.benchmark)
+    steps: 2                 # timed steps per variant (after warmup), interleaved
+    warmup: 1
+    baseline_opts:           # the cpu profile before it was profiled (run in fp32, NCHW)
+      MODEL.FPN.OUT_CHANNELS: 256
+      MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS: [128, 128, 128, 128]
   score_thresh: 0.5          # P2's precision/recall confidence threshold
   match_iou: 0.5             # mask IoU for a prediction to match a berry (P2's view, picking errors)
   iou_thrs: [0.5, 0.7, 0.9]  # P1 Table III
@@ -163,17 +171,20 @@ detection:
     offset_ratio: 0.25       # unseen picking point: this fraction of top->bottom above the top
     depth_half_window_px: 2  # depth of a key-point: median of a (2w+1)^2 window
   profiles:
-    cpu:                     # all six models <= 25 min on the 2-core lab machine
-      max_iter: {dataset1: 90, dataset2: 90}
-      iter_factor: {R50-FPN: 1.0, X101: 0.3, X101-FPN: 0.4}   # s/iter here (idle, 320 px): ~2.2 / ~6 / ~4.5
+    cpu:                     # all six models + evaluations <= 30 min on the 2-core lab machine
+      # iterations: R50-FPN gets the most (it is the robot's model); the X101s what their measured
+      # step cost allows (idle, 320 px: R50-FPN 0.95 s, X101-FPN 1.9 s, X101 3.0 s per iteration)
+      max_iter: {dataset1: 450, dataset2: 220}
+      iter_factor: {R50-FPN: 1.0, X101: 0.18, X101-FPN: 0.32}
       steps: [0.8]
-      base_lr: {R50-FPN: 0.001, X101: 0.00025, X101-FPN: 0.00025}
+      base_lr: {R50-FPN: 0.0025, X101: 0.0005, X101-FPN: 0.0025}   # X101 (C4) diverged at 1e-3
       opts:
         INPUT.MIN_SIZE_TRAIN: [320]
         INPUT.MAX_SIZE_TRAIN: 448
         INPUT.MIN_SIZE_TEST: 320
         INPUT.MAX_SIZE_TEST: 448
-        SOLVER.WARMUP_ITERS: 10
+        SOLVER.WARMUP_ITERS: 50
+        MODEL.FPN.OUT_CHANNELS: 128      # FPN + RPN convolutions 4x cheaper than the zoo's 256
         MODEL.RPN.PRE_NMS_TOPK_TRAIN: 1000
         MODEL.RPN.POST_NMS_TOPK_TRAIN: 256
         MODEL.RPN.PRE_NMS_TOPK_TEST: 500
@@ -181,7 +192,7 @@ detection:
         MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE: 32
         MODEL.ROI_HEADS.POSITIVE_FRACTION: 0.25
         TEST.DETECTIONS_PER_IMAGE: 20
-        MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS: [128, 128, 128, 128]
+        MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS: [128, 128]
         MODEL.ROI_MASK_HEAD.NUM_CONV: 2
         MODEL.ROI_MASK_HEAD.CONV_DIM: 128
         MODEL.ROI_BOX_HEAD.NUM_CONV: 2
@@ -191,7 +202,13 @@ detection:
         MODEL.ROI_MASK_HEAD.POOLER_SAMPLING_RATIO: 2
         MODEL.ROI_KEYPOINT_HEAD.POOLER_SAMPLING_RATIO: 2
       backbone_opts:
-        X101: {MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE: 16, MODEL.RPN.POST_NMS_TOPK_TEST: 50}   # C4: res5 runs per ROI
+        X101: {MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE: 16, MODEL.RPN.POST_NMS_TOPK_TEST: 50,   # C4: res5 runs per ROI
+               SOLVER.WARMUP_ITERS: 20}
+      dataset_opts:            # Dataset-2's berries are small in 1008 x 756 pictures: a larger input
+        dataset2: {INPUT.MIN_SIZE_TRAIN: [400], INPUT.MAX_SIZE_TRAIN: 544, INPUT.MIN_SIZE_TEST: 400, INPUT.MAX_SIZE_TEST: 544}
+      precision: auto          # bf16 autocast where the CPU has AVX-512-BF16 / AMX, else fp32
+      channels_last: true
+      eval_period: 100
     paper:                   # P1's schedule, full heads, for a GPU
       max_iter: {dataset1: 2200, dataset2: 20000}
       iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0}
@@ -202,6 +219,10 @@ detection:
         SOLVER.WARMUP_ITERS: 200
         DATALOADER.NUM_WORKERS: 4
       backbone_opts: {}        # no per-backbone changes
+      dataset_opts: {}
+      precision: auto          # CUDA AMP on a GPU (bf16 autocast on a CPU that has it)
+      channels_last: false
+      eval_period: 500
 
 sim2real:
   # every Dataset-2 model (trained on the renders) scored on the real StrawDI pictures of

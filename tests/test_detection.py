@@ -27,7 +27,7 @@ TINY = {
     "dataset_opts": {},
     "precision": "auto",
     "channels_last": True,
-    "eval_period": 0,
+    "eval_period": 2,
     "base_lr": {"R50-FPN": 1e-3, "X101": 2.5e-4, "X101-FPN": 2.5e-4},
     "opts": {
         "INPUT.MIN_SIZE_TRAIN": [128], "INPUT.MAX_SIZE_TRAIN": 160,
@@ -65,7 +65,7 @@ def _tiny_cfg(root: Path) -> D.DetectionConfig:
 def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny")
     js = make_tiny_coco(root / "imgs")
-    for split in ("train", "test"):
+    for split in ("train", "val", "test"):
         (root / "coco" / "tiny").mkdir(parents=True, exist_ok=True)
         (root / "coco" / "tiny" / f"{split}.json").write_text(js.read_text())
     # as the conversion stage writes it: registered through lab.datasets.register_datasets
@@ -238,6 +238,13 @@ def test_stage_runner_trains_evaluates_and_writes(trained, tiny):
     assert saved["backbone"] == "R50-FPN" and saved["max_iter"] == 2
     assert set(saved["table3"]) == {"segm", "keypoints"}
     assert saved["benchmark"]["train_s_per_iter"] > 0 and saved["benchmark"]["infer_ms_per_image"] > 0
+    b = saved["benchmark"]
+    assert set(b["step_s"]) == {"baseline", "fp32", "this profile"} and b["speedup_vs_fp32"] > 0
+    assert {"trunk", "FPN", "RPN", "backward", "data loading", "step"} <= set(b["components"]["this profile"])
+    # the learning curve: the val split evaluated at iteration 2 (eval_period 2)
+    assert [r["iteration"] for r in saved["learning_curve"]] == [2] and "bbox/AP50" in saved["learning_curve"][0]
+    assert "pluckable" in saved["coco_sigmas"]["keypoints"] and saved["camera"]["width"] == 128
+    assert {"pick_err_px_rms", "box_centre_err_px_median"} <= set(saved["picking"]["all"])
     hist = json.loads((out / "loss_history.json").read_text())
     assert [it for it, _ in hist["total_loss"]] == [0, 1]
     assert np.isfinite(m["final_total_loss"])

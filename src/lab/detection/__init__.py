@@ -11,7 +11,9 @@ One file per job:
 - :mod:`.evaluate` -- Table III, COCO AP, P2's detector view, picking errors;
 - :mod:`.stage` -- the stage runner (:func:`train_and_evaluate`) and the summary across models;
 - :mod:`.inference` -- :func:`load_predictor`, :func:`predict_instances`, overlays;
-- :mod:`.cli` -- ``python -m lab detect``.
+- :mod:`.benchmark` -- the training step side by side, per component, and frame -> robot target;
+- :mod:`.targets` -- the ``cpu`` profile's targets and the table that checks them;
+- :mod:`.offline` -- ``python -m lab evaluate``; :mod:`.cli` -- ``python -m lab detect``.
 
 Dataset registration is :func:`lab.datasets.register_datasets` / :func:`lab.datasets.register_coco_split`.
 Importing this package needs neither detectron2 nor torch (they are imported where used).
@@ -48,7 +50,9 @@ from .evaluate import (
     standard_coco,
     table3_metrics,
 )
+from .benchmark import component_table, serve_benchmark, training_benchmark
 from .heads import register_heads
+from .targets import target_table
 from .inference import draw_predictions, drawable_instances, load_predictor, predict_instances, read_rgb
 from .stage import (
     benchmark_table,
@@ -61,6 +65,7 @@ from .stage import (
     p2_table,
     paper_table3,
     picking_table,
+    serve_summary,
     summary_metrics,
     summary_path,
     summary_table,
@@ -104,6 +109,7 @@ __all__ = [
     "eval_camera",
     "evaluation_metrics",
     "train_and_evaluate",
+    "serve_summary",
     "collect_models",
     "summary_metrics",
     "summary_table",
@@ -118,6 +124,10 @@ __all__ = [
     "predict_instances",
     "drawable_instances",
     "draw_predictions",
+    "component_table",
+    "serve_benchmark",
+    "training_benchmark",
+    "target_table",
     "add_arguments",
     "main",
 ]

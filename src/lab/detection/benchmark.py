@@ -18,7 +18,7 @@ import numpy as np
 
 from .train import setup_torch, trainer_class
 
-__all__ = ["build_trainers", "close_trainers", "step_times", "component_times", "speedup", "training_benchmark", "component_table"]
+__all__ = ["build_trainers", "close_trainers", "step_times", "component_times", "speedup", "training_benchmark", "component_table", "serve_benchmark"]
 
 
 def build_trainers(cfgs: dict, *, registrations: list | None = None, coco_root: str | None = None) -> dict:
@@ -224,3 +224,45 @@ def component_table(metrics: list[dict]):
             rows.append({"dataset": x["dataset"], "backbone": x["backbone"], "component": k, "fp32 s": a[k],
                          "this profile s": b.get(k), "speed-up": a[k] / b[k] if b.get(k) else None})
     return pd.DataFrame(rows).set_index(["dataset", "backbone", "component"]) if rows else pd.DataFrame()
+
+
+def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1) -> dict:
+    """Frame -> robot targets with a trained model, as ``python -m lab serve`` runs it
+    (:func:`lab.robot.frame_targets` with :class:`lab.robot.detectors.ModelDetector`), per frame:
+    the whole (detector + picking geometry + depth + base frame + envelope) and the model's
+    forward pass alone (a hook on the Detectron-2 model).
+
+    frames : [(rgb, depth uint16 mm, CameraModel)]; robot_cfg : the typed ``robot`` section.
+    Returns {"n_frames", "total_ms", "forward_ms" (medians), "outside_forward_fraction"
+    (1 - sum forward / sum total), "n_targets"}.
+    """
+    from ..robot import camera_pose, frame_targets
+    from ..robot.detectors import ModelDetector
+
+    if not frames:
+        raise ValueError("serve_benchmark: no frames")
+    det = ModelDetector(model_dir, camera=frames[0][2])
+    model = det.predictor.model
+    fwd: list[float] = []
+    start: list[float] = []
+    h1 = model.register_forward_pre_hook(lambda *_: start.append(time.perf_counter()))
+    h2 = model.register_forward_hook(lambda *_: fwd.append(time.perf_counter() - start.pop()))
+    T = camera_pose(robot_cfg.extrinsics)
+    total, forward, n_targets = [], [], 0
+    try:
+        for i, (rgb, depth, cam) in enumerate([frames[0]] * warmup + list(frames)):
+            det.camera = cam
+            fwd.clear()
+            t = time.perf_counter()
+            cands = frame_targets(rgb, depth, cam, detector=det, T_base_cam=T, cfg=robot_cfg, stem=f"frame{i}")
+            dt = time.perf_counter() - t
+            if i >= warmup:
+                total.append(dt)
+                forward.append(sum(fwd))
+                n_targets += sum(c.skip is None for c in cands)
+    finally:
+        h1.remove()
+        h2.remove()
+    return {"n_frames": len(total), "total_ms": float(np.median(total)) * 1000,
+            "forward_ms": float(np.median(forward)) * 1000,
+            "outside_forward_fraction": float(1 - sum(forward) / sum(total)), "n_targets": int(n_targets)}

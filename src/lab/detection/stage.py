@@ -196,17 +196,39 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     return metrics
 
 
+def serve_summary(cfg: DetectionConfig, *, backbone: str = "R50-FPN", dataset: str = "dataset1",
+                  image_root: str | os.PathLike | None = None) -> dict:
+    """:func:`lab.detection.benchmark.serve_benchmark` of the robot's model (``backbone`` on
+    ``dataset``) on the first ``cfg.bench_images`` eval-split frames that have depth, with the
+    ``robot`` section of params.yaml (the loop ``python -m lab serve`` runs)."""
+    from ..config import project_root
+    from ..params import load_config
+    from ..robot import RobotConfig
+    from .benchmark import serve_benchmark
+
+    image_root = Path(image_root) if image_root else project_root()
+    coco = load_coco(Path(cfg.coco_root) / dataset / f"{cfg.eval_split}.json")
+    frames = []
+    for im in sorted(coco.imgs.values(), key=lambda im: im["id"]):
+        dk = image_depth(im, root=image_root) if len(frames) < max(int(cfg.bench_images), 1) else None
+        if dk is not None:
+            frames.append((read_rgb(image_root / im["file_name"]), dk[0], dk[1]))
+    robot_cfg = load_config(RobotConfig, None, section="robot")
+    return {"model": f"{backbone}_{dataset}",
+            **serve_benchmark(Path(cfg.models_dir) / f"{backbone}_{dataset}", frames, robot_cfg=robot_cfg)}
+
+
 # --------------------------------------------------------------------------- summary across models
 def collect_models(cfg: DetectionConfig) -> list[dict]:
     """Every model's metrics in ``cfg.metrics_dir`` (``03_detectron2_<backbone>_<dataset>.json``), sorted by name."""
     return [read_json(p) for p in sorted(Path(cfg.metrics_dir).glob("03_detectron2_*_*.json")) if p.name != _SUMMARY]
 
 
-def summary_metrics(models: list[dict]) -> dict:
+def summary_metrics(models: list[dict], *, serve: dict | None = None) -> dict:
     """The content of ``03_detectron2_backbones.json``: per ``<backbone>_<dataset>`` the profile,
     Table III, box mAP@0.5, pluckable key-point AP50 (P1's averaged OKS and COCO's sigmas), P2's
     precision / recall, the median picking-point error (px) and the benchmark; ``train_total_s``
-    (every model's training + evaluation wall time).
+    (every model's training + evaluation wall time); ``serve_benchmark`` (:func:`serve_summary`) when given.
 
     >>> m = {"backbone": "X101", "dataset": "dataset1", "profile": "cpu",
     ...      "p2": {"all": {"map50": 1.0, "pluckable_precision": 0.5, "pluckable_recall": 0.25}},
@@ -224,7 +246,8 @@ def summary_metrics(models: list[dict]) -> dict:
         "p2": {"precision": x["p2"]["all"]["pluckable_precision"], "recall": x["p2"]["all"]["pluckable_recall"]},
         "picking": {"median_px": x["picking"]["pluckable"]["pick_err_px_median"]},
         "benchmark": {k: v for k, v in x["benchmark"].items() if k != "components"},
-    } for x in models}, "train_total_s": float(sum(x["benchmark"]["train_wall_s"] for x in models))}
+    } for x in models}, "train_total_s": float(sum(x["benchmark"]["train_wall_s"] for x in models)),
+        **({"serve_benchmark": serve} if serve is not None else {})}
 
 
 def _get(d: dict, *keys):

@@ -155,17 +155,20 @@ def setup_torch(cfg) -> None:
 _CURVE_KEYS = ("bbox/AP50", "segm/AP50", "keypoints/AP50", "bbox/AP", "segm/AP", "keypoints/AP")
 
 
-def learning_curve(history: dict) -> list[dict]:
+def learning_curve(history: dict, *, max_iter: int) -> list[dict]:
     """Rows {iteration, bbox/AP50, ...} of the periodic evaluations in a storage history
-    ({key: [[iteration, value], ...]}), sorted by iteration.
+    ({key: [[iteration, value], ...]}), sorted by iteration: the number of iterations trained
+    when each was run (Detectron-2 stores a periodic one at the 0-based step, the final one after
+    the last step).
 
-    >>> learning_curve({"bbox/AP50": [[9, 5.0]], "segm/AP50": [[9, 4.0]], "total_loss": [[9, 1.0]]})
-    [{'iteration': 10, 'bbox/AP50': 5.0, 'segm/AP50': 4.0}]
+    >>> learning_curve({"bbox/AP50": [[9, 5.0], [20, 7.0]], "segm/AP50": [[9, 4.0]], "total_loss": [[9, 1.0]]},
+    ...                max_iter=20)
+    [{'iteration': 10, 'bbox/AP50': 5.0, 'segm/AP50': 4.0}, {'iteration': 20, 'bbox/AP50': 7.0}]
     """
     rows: dict = {}
     for key in _CURVE_KEYS:
         for it, v in history.get(key, []):
-            rows.setdefault(int(it) + 1, {})[key] = float(v)
+            rows.setdefault(min(int(it) + 1, int(max_iter)), {})[key] = float(v)
     return [{"iteration": it, **rows[it]} for it in sorted(rows)]
 
 
@@ -203,7 +206,7 @@ def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: s
             if key.startswith("loss") or key in ("total_loss", "time", "data_time", "lr") or key in _CURVE_KEYS:
                 losses[key] = [[int(it), float(v)] for v, it in hist(key).values()]
         write_json(Path(cfg.OUTPUT_DIR) / "loss_history.json", losses)
-        write_json(Path(cfg.OUTPUT_DIR) / "learning_curve.json", learning_curve(losses))
+        write_json(Path(cfg.OUTPUT_DIR) / "learning_curve.json", learning_curve(losses, max_iter=cfg.SOLVER.MAX_ITER))
         write_loss_csv(Path(cfg.OUTPUT_DIR) / "losses.csv", losses)
         with atomic_path(Path(cfg.OUTPUT_DIR) / "config.yaml") as tmp:
             tmp.write_text(cfg.dump())
