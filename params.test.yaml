@@ -6,6 +6,9 @@ localization:
   n_targets: 10
   sweep: {repeats: 1, distance_mm: [350, 650], angle_deg: [-15, 15], off_plane_mm: [0, 20]}
   noise_sweep: {noise_px: [0, 10, 20], n_seeds: 2}
+  # the test profile's 2-iteration detector matches no berry: an explicit what-if noise stands in
+  pixel_noise_px: 9.0
+  picking_point_noise_px: 9.0
 convert:
   n_examples: 1
 synth:

@@ -309,6 +309,12 @@ def test_override_replaces_the_measured_noise(params, detector_json):
     what_if = L.resolve_noise(dataclasses.replace(params, pixel_noise_px=3.0), det, focal_px=1000.0)
     assert what_if["used"]["pixel_noise_px"] == 3.0 and what_if["source"]["pixel_noise_px"] == "params override"
     assert what_if["used"]["picking_point_noise_px"] == got["measured"]["picking_point_noise_px"]
+    # a detector that matched no berry: an error, unless both noises are overridden
+    empty = dataclasses.replace(params, detector_group="occluded")
+    with pytest.raises(ValueError, match="occluded has n = 0"):
+        L.resolve_noise(dataclasses.replace(empty, pixel_noise_px=3.0), det, focal_px=1000.0)
+    both = L.resolve_noise(dataclasses.replace(empty, pixel_noise_px=3.0, picking_point_noise_px=4.0), det, focal_px=1000.0)
+    assert both["used"] == both["measured"] == {"pixel_noise_px": 3.0, "picking_point_noise_px": 4.0}
 
 
 def test_noise_keys_are_checked_when_the_section_loads():

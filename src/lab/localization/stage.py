@@ -24,14 +24,23 @@ TABLE2_COLUMNS = ("pixel_noise_px", "mean_mm", "std_mm", "max_mm", "min_mm", "n"
 def resolve_noise(params: LocalizationConfig, detector_errors: dict, *, focal_px: float) -> dict:
     """The pixel noise the stage runs with: the detector's measured error (group
     ``detector_group``, statistic ``detector_statistic``) on the camera of focal ``focal_px``,
-    unless ``pixel_noise_px`` / ``picking_point_noise_px`` override it.
+    unless ``pixel_noise_px`` / ``picking_point_noise_px`` override it. A detector that matched no
+    berry is an error, unless both are overridden (they then stand in for the measured row too).
 
     detector_errors : :func:`lab.localization.read_detector_errors`. Returns
     {"measured": the detector's {pixel_noise_px, picking_point_noise_px}, "used": the same
     keys as run, "source": {key: the metrics file or "params override"}}.
     """
-    measured = detector_noise_px(detector_errors, group=params.detector_group, to_focal_px=focal_px,
-                                 statistic=params.detector_statistic)
+    overrides = {k: getattr(params, k) for k in ("pixel_noise_px", "picking_point_noise_px")}
+    try:
+        measured = detector_noise_px(detector_errors, group=params.detector_group, to_focal_px=focal_px,
+                                     statistic=params.detector_statistic)
+    except ValueError:
+        # a detector that matched no berry (an untrained test-profile model) has no error to
+        # measure: only an explicit override of both noises can stand in for it
+        if any(v is None for v in overrides.values()):
+            raise
+        measured = {k: float(v) for k, v in overrides.items()}
     used, source = {}, {}
     for key in ("pixel_noise_px", "picking_point_noise_px"):
         override = getattr(params, key)
