@@ -174,8 +174,8 @@ detection:
     cpu:                     # all six models + evaluations <= 30 min on the 2-core lab machine
       # iterations: R50-FPN gets the most (it is the robot's model); the X101s what their measured
       # step cost allows (idle, 320 px: R50-FPN 0.95 s, X101-FPN 1.9 s, X101 3.0 s per iteration)
-      max_iter: {dataset1: 450, dataset2: 220}
-      iter_factor: {R50-FPN: 1.0, X101: 0.18, X101-FPN: 0.32}
+      max_iter: {dataset1: 600, dataset2: 220}
+      iter_factor: {R50-FPN: 1.0, X101: 0.12, X101-FPN: 0.25}
       steps: [0.8]
       base_lr: {R50-FPN: 0.0025, X101: 0.0005, X101-FPN: 0.0025}   # X101 (C4) diverged at 1e-3
       opts:
@@ -208,7 +208,7 @@ detection:
         dataset2: {INPUT.MIN_SIZE_TRAIN: [400], INPUT.MAX_SIZE_TRAIN: 544, INPUT.MIN_SIZE_TEST: 400, INPUT.MAX_SIZE_TEST: 544}
       precision: auto          # bf16 autocast where the CPU has AVX-512-BF16 / AMX, else fp32
       channels_last: true
-      eval_period: 100
+      eval_period: 150         # val-split AP every 150 iterations (and after the last)
     paper:                   # P1's schedule, full heads, for a GPU
       max_iter: {dataset1: 2200, dataset2: 20000}
       iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0}
