@@ -373,11 +373,21 @@ def test_summary_metrics_and_tables():
          "table3": t3, "coco": {"bbox": {"AP": 1.0, "AP50": 2.0, "AP75": 0.5}},
          "p2": {"all": {"n_images": 4, "pluckable_precision": 0.5, "pluckable_recall": 0.25, "map50": 3.0,
                         "map50_95": 1.0}, "illumination": {}},
-         "picking": {"all": {"n": 2, "pick_err_px_median": 4.0}},
-         "benchmark": {"train_s_per_iter": 2.0, "infer_ms_per_image": 100.0, "device": "cpu"}}
-    s = D.summary_metrics([m])
-    assert s == {"models": {"X101_dataset1": {"profile": "cpu", "table3": t3, "map50": 3.0, "pluckable_kpt_AP50": 20.0,
-                                              "train_s_per_iter": 2.0, "infer_ms_per_image": 100.0, "device": "cpu"}}}
+         "picking": {"all": {"n": 2, "pick_err_px_median": 4.0}, "pluckable": {"n": 1, "pick_err_px_median": 3.0}},
+         "coco_sigmas": {"keypoints": {"pluckable": {"AP50": 7.0}}}, "box_map50": 3.0,
+         "benchmark": {"train_s_per_iter": 2.0, "infer_ms_per_image": 100.0, "device": "cpu", "train_wall_s": 60.0,
+                       "speedup_vs_fp32": 2.5, "components": {"fp32": {"trunk": 1.0}, "this profile": {"trunk": 0.5}}}}
+    s = D.summary_metrics([m], serve={"outside_forward_fraction": 0.2})
+    assert s == {"models": {"X101_dataset1": {
+        "profile": "cpu", "table3": t3, "map50": 3.0, "box_map50": 3.0, "pluckable_kpt_AP50": 20.0,
+        "coco_sigmas": {"keypoints": {"pluckable": {"AP50": 7.0}}}, "p2": {"precision": 0.5, "recall": 0.25},
+        "picking": {"median_px": 3.0},
+        "benchmark": {"train_s_per_iter": 2.0, "infer_ms_per_image": 100.0, "device": "cpu", "train_wall_s": 60.0,
+                      "speedup_vs_fp32": 2.5}}},
+        "train_total_s": 60.0, "serve_benchmark": {"outside_forward_fraction": 0.2}}
+    assert D.component_table([m]).loc[("dataset1", "X101", "trunk"), "speed-up"] == 2.0
+    t = D.target_table([m]).set_index("metric")
+    assert t.loc["box_map50", "margin"] == -47.0 and not t.loc["box_map50", "met"]
     piv = D.table3_pivot([m])
     assert piv.loc[("dataset1", "X101"), ("keypoints", "pluckable", "AP70")] == 8.0
     paper = D.paper_table3([m])

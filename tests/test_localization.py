@@ -192,9 +192,10 @@ def test_default_noise_is_measured_not_hand_set(params, truth):
     to run with the noise unresolved rather than silently use zero."""
     assert params.pixel_noise_px is None and params.picking_point_noise_px is None
     assert params.errors.pixel_noise
-    cams = L.build_cameras(params, camera_truth=truth, camera_json=params.camera_json)
+    p = _quiet(params, pixel_noise=True)  # the calibration error off: no camera.json (a pipeline product) needed
+    cams = L.build_cameras(p, camera_truth=truth)
     with pytest.raises(ValueError, match="resolve them first"):
-        L.simulate(params, cams, seed=0, n=2)
+        L.simulate(p, cams, seed=0, n=2)
 
 
 def test_inverse_solve_recovers_a_known_noise_from_a_synthetic_curve():
