@@ -504,7 +504,6 @@ def test_bf16_step_losses_finite_and_close_to_fp32(tiny, tmp_path):
         with EventStorage(0), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             losses[name] = {k: float(v.detach()) for k, v in tr[name].model(data).items()}
     assert set(losses["fp32"]) == set(losses["bf16"]) and "loss_keypoint" in losses["bf16"]
-    print(losses)
     # bf16 changes the proposals' ranking, so the sampled ROIs (and the per-ROI losses) differ a little;
     # the total is within 5 %, every term within 25 %
     assert sum(losses["bf16"].values()) == pytest.approx(sum(losses["fp32"].values()), rel=0.05)
