@@ -21,7 +21,8 @@ stages:
       - src/lab/pipeline.py
       - src/lab/report.py
       - src/lab/schema.py
-      - src/lab/synth
+      - src/lab/synth/__init__.py
+      - src/lab/synth/dataset1
       - src/lab/templates
     params:
       - synth.seed
@@ -67,7 +68,8 @@ stages:
       - src/lab/pipeline.py
       - src/lab/report.py
       - src/lab/schema.py
-      - src/lab/strawdi
+      - src/lab/synth/__init__.py
+      - src/lab/synth/dataset2
       - src/lab/templates
     params:
       - synth2.seed

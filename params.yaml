@@ -52,7 +52,7 @@ synth:
 
 synth2:
   # semi-synthetic Dataset-2: real StrawDI layouts (CC-BY-NC-SA, see the README there)
-  # rendered as pictures at P2's three illumination levels (lab.strawdi)
+  # rendered as pictures at P2's three illumination levels (lab.synth.dataset2)
   seed: 2022
   annotations: &sdi_test data/raw/sdi_keypoints/test.zip
   out_dir: &dataset2 data/synthetic/dataset2

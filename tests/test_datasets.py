@@ -170,7 +170,7 @@ def test_read_dataset1_sample_camera_from_truth(tmp_path, layout):
     K = [[500.0, 0.0, 30.0], [0.0, 505.0, 20.0], [0.0, 0.0, 1.0]]
     fx = {"fx": 500.0, "fy": 505.0, "cx": 30.0, "cy": 20.0}
     truth = {
-        "synth": {"camera": {**fx, "width": 64, "height": 48}},  # lab.synth writes this
+        "synth": {"camera": {**fx, "width": 64, "height": 48}},  # lab.synth.dataset1 writes this
         "intrinsics_fx": {"intrinsics": fx},  # no image size: the sample's
         "nested": {"camera": {"intrinsics": fx}},
         "K": {"K": K},

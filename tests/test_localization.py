@@ -68,7 +68,7 @@ def test_off_plane_error_matches_closed_form(params, truth):
     cams = L.build_cameras(p, camera_truth=truth)
     df = L.simulate(p, cams, seed=3, n=25, off_plane_mm=20.0)
     g = df[df.method == "plane_box_centre"]
-    cam_t = np.stack([L.camera_pose(p, a).t * 1000.0 for a in g.angle_deg])
+    cam_t = np.stack([L.simulated_camera_pose(p, a).t * 1000.0 for a in g.angle_deg])
     rays = g[["true_x", "true_y", "true_z"]].to_numpy() - cam_t
     expected = L.plane_error_closed_form(20.0, rays, [0.0, -1.0, 0.0])
     np.testing.assert_allclose(g.error_mm.to_numpy(), expected, rtol=1e-9)

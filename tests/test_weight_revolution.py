@@ -2,7 +2,7 @@
 sweep / split summaries and the end-to-end (predicted-mask) path.
 
 Solids of revolution with exact volumes are ray-marched into a depth map here (mm, uint16),
-so these tests do not depend on lab.synth.
+so these tests do not depend on lab.synth.dataset1.
 """
 
 from __future__ import annotations

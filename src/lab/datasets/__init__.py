@@ -12,7 +12,7 @@ side files of a sample). Layouts read:
   remapped onto a local image root laid out as StrawDI_Db1 (``<split>/img/N.png``,
   ``<split>/label/N.png`` grey-level instance masks). The semi-synthetic Dataset-2
   (``img/<id>_<light>.png`` + ``json/<id>_<light>.json``) is the same code path.
-- **Dyson / P1 Dataset-1** (:mod:`.dataset1`): one sample by ``read_dataset1_sample``
+- **Dyson / P1 Dataset-1** (:mod:`.dataset1_layout`): one sample by ``read_dataset1_sample``
   (depth, image, camera, annotations, weights, truth), all samples as records by
   ``load_dyson``; the synthetic Dataset-1 is written in the same layout.
 - **COCO** files written by :mod:`lab.conversion`, registered with Detectron-2 by
@@ -29,7 +29,7 @@ from __future__ import annotations
 import os
 
 from .archive import is_junk, iter_annotation_files, junk_counts, junk_kind
-from .dataset1 import Dataset1Sample, dataset1_stems, load_dyson, read_dataset1_sample, read_depth, read_label
+from .dataset1_layout import Dataset1Sample, dataset1_stems, load_dyson, read_dataset1_sample, read_depth, read_label
 from .detectron import register_coco_split, register_datasets
 from .records import SPLITS, AnnotationError, LoadResult, candidate_paths, parse_record, remap_file_name, validate_record
 from .sdi import (SDI_TEST_COUNTS, SDI_TEST_SHA256, attach_label_masks, is_published_test_zip, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,

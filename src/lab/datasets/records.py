@@ -11,12 +11,12 @@ from pathlib import Path, PurePosixPath
 from .. import schema
 
 __all__ = ["AnnotationError", "LoadResult", "SPLITS", "parse_record", "validate_record", "remap_file_name",
-           "candidate_paths", "locate_record"]
+           "candidate_paths", "locate_record", "LIGHT_SUFFIX", "parse_json", "split_from"]
 
 #: split names of StrawDI_Db1 (2,800 / 100 / 200 images)
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 _N_KEYPOINT_VALUES = 3 * len(schema.KEYPOINT_NAMES)
-_LIGHT_SUFFIX = re.compile(r"_(normal|low|high)$")
+LIGHT_SUFFIX = re.compile(r"_(normal|low|high)$")
 
 
 class AnnotationError(ValueError):
@@ -49,7 +49,7 @@ class LoadResult:
 
 
 
-def _parse_json(name: str, raw: bytes) -> dict:
+def parse_json(name: str, raw: bytes) -> dict:
     try:
         obj = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -65,7 +65,7 @@ def _parse_json(name: str, raw: bytes) -> dict:
 def parse_record(name: str, raw: bytes) -> dict:
     """One annotation file's bytes -> its dataset dict, unchanged, after :func:`validate_record`
     (raises :class:`AnnotationError` naming ``name``)."""
-    obj = _parse_json(name, raw)
+    obj = parse_json(name, raw)
     validate_record(obj, name=name)
     return obj
 
@@ -174,7 +174,7 @@ def candidate_paths(file_name: str, *, candidates: list[Path]) -> list[Path]:
     return [Path(root) / tail for tail in tails for root in candidates]
 
 
-def _split_from(*names: str) -> str | None:
+def split_from(*names: str) -> str | None:
     for name in names:
         for part in reversed(PurePosixPath(name.replace("\\", "/")).parts[:-1]):
             if part in SPLITS:

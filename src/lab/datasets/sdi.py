@@ -10,7 +10,7 @@ import numpy as np
 
 from ..masks import mask_to_polygons
 from .archive import iter_annotation_files
-from .records import (_LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, _parse_json, _split_from,
+from .records import (LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, parse_json, split_from,
                       candidate_paths, locate_record, remap_file_name, validate_record)
 
 __all__ = ["SDI_TEST_COUNTS", "SDI_TEST_SHA256", "is_published_test_zip", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
@@ -71,7 +71,7 @@ def load_sdi(
         if PurePosixPath(member).name.endswith("_truth.json"):
             continue
         try:
-            rec = validate_record(_parse_json(name, raw), name=name)
+            rec = validate_record(parse_json(name, raw), name=name)
             member_dir = PurePosixPath(member).parent
             cands = [images]
             if annotations.is_dir():
@@ -92,8 +92,8 @@ def load_sdi(
         if not exists:
             result.missing_images.append(name)
         stem = PurePosixPath(member).stem
-        locate_record(rec, path=path, available=exists, source=name, split=_split_from(str(rec["file_name"]), member),
-                      group=_LIGHT_SUFFIX.sub("", stem) if "illumination" in rec or _LIGHT_SUFFIX.search(stem) else stem)
+        locate_record(rec, path=path, available=exists, source=name, split=split_from(str(rec["file_name"]), member),
+                      group=LIGHT_SUFFIX.sub("", stem) if "illumination" in rec or LIGHT_SUFFIX.search(stem) else stem)
         if label.exists():
             rec["label_file"] = str(label)
         result.records.append(rec)

@@ -34,7 +34,7 @@ camera frame as OpenCV. Public results are in millimetres.
 Besides Table 2 at the detector's error, the stage sweeps the pixel noise (0-30 px on P2's
 camera) and solves for the noise P2's 4.23 mm implies, with its spread over seeds.
 
-One job per module: ``config`` (the params schema, P2's figures), ``scene`` (the
+One job per module: ``config`` (the params schema, P2's figures), ``simulation`` (the
 simulation), ``tables`` (Table 2 / 4, scene sweeps), ``detector`` (the detection stage's
 errors, px <-> angle), ``noise`` (the noise sweep and its inverse), ``stage`` (the stage's
 runs, metrics and plots).
@@ -67,7 +67,7 @@ from .detector import (
     read_detector_errors,
 )
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table, solve_noise, with_noise
-from .scene import Cameras, build_cameras, camera_pose, plane_error_closed_form, simulate
+from .simulation import Cameras, build_cameras, simulated_camera_pose, plane_error_closed_form, simulate
 from .stage import (
     TABLE2_COLUMNS,
     TABLE2_METHOD,
@@ -84,7 +84,7 @@ from .tables import SWEEP_VARIABLES, TABLE_STATS, crossover, error_table, sweep,
 __all__ = [
     "LocalizationConfig", "ErrorSources", "MountConfig", "BerryConfig", "DepthConfig", "SweepConfig", "NoiseSweepConfig",
     "METHODS", "P2_TABLE2", "P2_TABLE4", "DETECTOR_GROUPS", "DETECTOR_STATISTICS",
-    "Cameras", "build_cameras", "camera_pose", "plane_error_closed_form", "simulate",
+    "Cameras", "build_cameras", "simulated_camera_pose", "plane_error_closed_form", "simulate",
     "TABLE_STATS", "SWEEP_VARIABLES", "error_table", "sweep", "sweep_wide", "crossover",
     "DETECTED_POINTS", "CAMERA_KEYS", "read_detector_errors", "focal_length_px", "pixel_error_to_angle",
     "convert_pixel_error", "per_axis_sd", "detector_angles", "detector_noise_px",

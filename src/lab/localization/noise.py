@@ -21,7 +21,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .config import METHODS, LocalizationConfig
-from .scene import Cameras, simulate
+from .simulation import Cameras, simulate
 from .tables import TABLE_STATS, error_table
 
 __all__ = ["with_noise", "noise_sweep", "noise_curve", "solve_noise", "implied_noise", "pooled_table"]

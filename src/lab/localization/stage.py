@@ -10,7 +10,7 @@ import pandas as pd
 from .config import P2_TABLE2, P2_TABLE4, LocalizationConfig
 from .detector import detector_angles, detector_noise_px, focal_length_px
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table
-from .scene import Cameras, simulate
+from .simulation import Cameras, simulate
 from .tables import SWEEP_VARIABLES, crossover, error_table, sweep, sweep_wide
 
 __all__ = ["TABLE2_METHOD", "TABLE2_COLUMNS", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",

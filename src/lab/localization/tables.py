@@ -7,7 +7,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .config import METHODS, LocalizationConfig
-from .scene import Cameras, simulate
+from .simulation import Cameras, simulate
 
 __all__ = ["TABLE_STATS", "error_table", "sweep", "sweep_wide", "crossover", "SWEEP_VARIABLES"]
 

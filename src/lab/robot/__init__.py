@@ -66,7 +66,7 @@ cap 503 (``xmlrpc.client.ProtocolError`` on the client). The server keeps answer
 any of them. Doubles are written as plain decimals (the XML-RPC spec has no exponent).
 
 Layout (one job a file): ``config`` (schema of the ``robot`` section of params.yaml),
-``geometry`` (envelope, camera pose, tool rotation, pose structs), ``frames`` (frame
+``poses`` (envelope, camera pose, tool rotation, pose structs), ``frames`` (frame
 sources), ``detectors``, ``queue`` (leases), ``picklog``, ``protocol`` (XML-RPC parsing,
 faults, doubles), ``server``, ``loop`` (:func:`frame_targets`, :func:`fill_queue`, :func:`serve`),
 ``cli`` (``python -m lab serve``). Every value comes from params.yaml through
@@ -77,7 +77,7 @@ from .cli import add_arguments, config_from_args, main
 from .config import Approach, EnvelopeConfig, RobotConfig
 from .detectors import AnnotationDetector, Instance, ModelDetector, make_detector
 from .frames import Frame, frame_source, iter_camera_frames, iter_frames
-from .geometry import (
+from .poses import (
     EMPTY_POSE,
     P2_EMPTY_POSE,
     Envelope,

@@ -24,7 +24,7 @@ from ..camera import CameraModel, RigidTransform, as_camera, backproject_depth, 
 from .config import Approach, RobotConfig
 from .detectors import Instance, make_detector
 from .frames import Frame, frame_source
-from .geometry import Envelope, camera_pose, pose_vector
+from .poses import Envelope, camera_pose, pose_vector
 from .picklog import PickLog
 from .queue import TargetQueue
 from .server import TargetServer
@@ -220,7 +220,7 @@ def build_loop(cfg: RobotConfig, *, detector: Optional[Detector] = None, log: Op
     :meth:`TargetQueue.attach_log`) and ``fill(progress)``, which runs the picking loop into it.
 
     The camera (:func:`lab.camera.as_camera` of ``cfg.camera``), its pose in the base frame
-    (:func:`~lab.robot.geometry.camera_pose` of ``cfg.extrinsics``) and the detector
+    (:func:`~lab.robot.poses.camera_pose` of ``cfg.extrinsics``) and the detector
     (``cfg.model``, unless ``detector`` is given) are read here, before any frame.
     """
     _check_depth_params(cfg)

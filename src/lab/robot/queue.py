@@ -14,7 +14,7 @@ import numpy as np
 
 from ..schema import CLASSES
 from .config import RobotConfig
-from .geometry import Envelope, pose_struct, pose_vector
+from .poses import Envelope, pose_struct, pose_vector
 from .picklog import LogState, PickLog
 
 __all__ = ["RESULT_STATUSES", "P2_STATUS", "Target", "Rejection", "TargetRefused", "TargetQueue"]

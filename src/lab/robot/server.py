@@ -23,7 +23,7 @@ from typing import Callable, Optional
 from xmlrpc.server import SimpleXMLRPCRequestHandler, SimpleXMLRPCServer
 
 from .config import RobotConfig
-from .geometry import EMPTY_POSE, P2_EMPTY_POSE, p2_pose, pose_struct
+from .poses import EMPTY_POSE, P2_EMPTY_POSE, p2_pose, pose_struct
 from .protocol import (
     FAULT_BAD_ARGUMENTS,
     FAULT_BAD_REQUEST,

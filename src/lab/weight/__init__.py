@@ -9,7 +9,7 @@ berries with ``|pred - true| / true <= t``.
 - :mod:`.features` -- one berry: cloud cleaning, closed shell, hull, PCA, the feature vector;
 - :mod:`.revolution` -- one berry: the metric solid of revolution about its key-point axis;
 - :mod:`.data` -- masks (truth or predicted) and features of a Dataset-1 folder;
-- :mod:`.protocol` -- image splits, PCW, MAE, the tabular models, the oracle;
+- :mod:`.evaluation` -- image splits, PCW, MAE, the tabular models, the oracle;
 - :mod:`.deep` -- the PointNet and two-stream CNN baselines;
 - :mod:`.punnets` -- punnet sorting with estimated weights;
 - :mod:`.ablation` -- every method on every split, summaries, the paired PCA effect, curves;
@@ -31,7 +31,7 @@ from .revolution import REVOLUTION_COLUMNS, fit_density, perturb_mask, rectifyin
 from .deep import train_predict_cnn, train_predict_pointnet
 from .features import (FEATURE_GROUPS, FEATURE_SETS, N_BINS, SkipBerry, berry_features, berry_geometry, clean_cloud,
                        closed_shell, cnn_input, convex_hull, feature_columns, hull_volume)
-from .protocol import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
+from .evaluation import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
 from .punnets import compare_punnets, punnet_comparison, sort_punnets
 
 __all__ = [
@@ -45,7 +45,7 @@ __all__ = [
     "convex_hull", "hull_volume", "berry_features", "berry_geometry", "cnn_input",
     # data
     "WeightData", "load_predictions", "berry_masks", "berry_instances", "sweep_columns", "extract_dataset",
-    # protocol
+    # evaluation protocol
     "image_splits", "pcw", "mae", "fit_predict_tabular", "oracle_predict",
     # deep baselines
     "train_predict_pointnet", "train_predict_cnn",

@@ -16,7 +16,7 @@ from .data import WeightData
 from .deep import train_predict_cnn, train_predict_pointnet
 from .features import FEATURE_SETS, feature_columns
 from .data import sweep_columns
-from .protocol import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
+from .evaluation import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
 from .revolution import fit_density
 
 __all__ = ["DEEP_METHODS", "VOLUME_METHODS", "CAMERA_ONLY_EXCLUDED", "run_ablation", "volume_predict",

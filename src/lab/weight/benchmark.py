@@ -13,8 +13,8 @@ import numpy as np
 from ..datasets import dataset1_stems, read_dataset1_sample
 from ..report import machine_line
 from .config import WeightConfig
-from .data import _extract_one, berry_instances
-from .features import SkipBerry, _berry_core
+from .data import berry_instances, extract_one
+from .features import SkipBerry, berry_core
 
 __all__ = ["benchmark_features"]
 
@@ -46,7 +46,7 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
     for smp, masks in samples:
         for _, m, kp in masks:
             try:
-                _, _, _, tm = _berry_core(smp.depth, m, smp.camera, cfg.features, rng, rev=cfg.revolution, keypoints=kp)
+                _, _, _, tm = berry_core(smp.depth, m, smp.camera, cfg.features, rng, rev=cfg.revolution, keypoints=kp)
             except SkipBerry:
                 continue
             done += 1
@@ -58,9 +58,9 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
     t1 = time.perf_counter()
     if cfg.n_jobs > 1:
         with ProcessPoolExecutor(max_workers=cfg.n_jobs, mp_context=mp.get_context("fork")) as ex:
-            res = list(ex.map(_extract_one, jobs, chunksize=2))
+            res = list(ex.map(extract_one, jobs, chunksize=2))
     else:
-        res = [_extract_one(j) for j in jobs]
+        res = [extract_one(j) for j in jobs]
     wall2 = time.perf_counter() - t1
     n2 = sum(len(r[0]) for r in res)
     core = sum(tot.values()) or 1.0

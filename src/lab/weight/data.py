@@ -22,13 +22,14 @@ from ..datasets import Dataset1Sample, dataset1_stems, read_dataset1_sample
 from ..io import read_json
 from ..masks import greedy_match, mask_iou, segmentation_to_mask
 from .config import WeightConfig
-from .features import SkipBerry, _berry_core, _revolution, cnn_input
+from .features import SkipBerry, berry_core, berry_revolution, cnn_input
 from .revolution import perturb_mask
 
-__all__ = ["WeightData", "load_predictions", "berry_masks", "berry_instances", "sweep_columns", "extract_dataset"]
+__all__ = ["WeightData", "load_predictions", "berry_masks", "berry_instances", "sweep_columns", "extract_dataset", "extract_one",
+           "IMAGE_SUFFIXES"]
 
 #: the suffixes a predictions file may key an image by (file name or stem)
-_IMAGE_SUFFIXES = ("_rgb.png", ".png", ".json")
+IMAGE_SUFFIXES = ("_rgb.png", ".png", ".json")
 
 
 @dataclass
@@ -82,7 +83,7 @@ def load_predictions(path: str | os.PathLike, *, coco_images: str | os.PathLike 
     out = {}
     for k, v in obj.items():
         stem = Path(str(k)).name
-        for suf in _IMAGE_SUFFIXES:
+        for suf in IMAGE_SUFFIXES:
             if stem.endswith(suf):
                 stem = stem[: -len(suf)]
                 break
@@ -145,16 +146,16 @@ def _sweep_volumes(cfg: WeightConfig, depth, mask, camera, kp, rng) -> dict[str,
     """The solid of revolution under each sweep setting (key-point noise, mask erosion/dilation),
     and about the mask's own axis (``revolution_nokp_volume_cm3``)."""
     rev = cfg.revolution
-    out = {"revolution_nokp_volume_cm3": _revolution(depth, mask, camera, rev, None)["revolution_volume_cm3"]}
+    out = {"revolution_nokp_volume_cm3": berry_revolution(depth, mask, camera, rev, None)["revolution_volume_cm3"]}
     for px in cfg.sweep.keypoint_px:
         k = None
         if kp is not None:
             k = kp.copy()
             k[1:3, :2] += rng.normal(0.0, float(px), (2, 2)) if px > 0 else 0.0
         refit = cfg.sweep.axis_refit if px > 0 else rev.axis_refit
-        out[f"rev_kp{px:g}_volume_cm3"] = _revolution(depth, mask, camera, rev, k, axis_refit=refit)["revolution_volume_cm3"]
+        out[f"rev_kp{px:g}_volume_cm3"] = berry_revolution(depth, mask, camera, rev, k, axis_refit=refit)["revolution_volume_cm3"]
     for px in cfg.sweep.mask_px:
-        out[f"rev_mask{px:+d}_volume_cm3"] = _revolution(depth, perturb_mask(mask, px), camera, rev, kp)["revolution_volume_cm3"]
+        out[f"rev_mask{px:+d}_volume_cm3"] = berry_revolution(depth, perturb_mask(mask, px), camera, rev, kp)["revolution_volume_cm3"]
     return out
 
 
@@ -165,7 +166,7 @@ def _truth_row(sample: Dataset1Sample, bid: int) -> dict[str, float]:
     return {col: float(t.get(key, np.nan)) for col, key in keys.items()}  # NaN: the real set has no truth
 
 
-def _extract_one(job) -> tuple[list[dict], list, list, dict[str, int]]:
+def extract_one(job) -> tuple[list[dict], list, list, dict[str, int]]:
     cfg, stem, instances, with_crops = job
     f = cfg.features
     sample = read_dataset1_sample(cfg.data_dir, stem, camera=dataclasses.asdict(cfg.camera), rgb=with_crops)
@@ -178,7 +179,7 @@ def _extract_one(job) -> tuple[list[dict], list, list, dict[str, int]]:
             counts["no_label"] = counts.get("no_label", 0) + 1
             continue
         try:
-            feats, pts, _, _ = _berry_core(sample.depth, mask, sample.camera, f, rng, rev=cfg.revolution, keypoints=kp)
+            feats, pts, _, _ = berry_core(sample.depth, mask, sample.camera, f, rng, rev=cfg.revolution, keypoints=kp)
         except SkipBerry as s:
             counts[s.reason] = counts.get(s.reason, 0) + 1
             continue
@@ -226,9 +227,9 @@ def extract_dataset(cfg: WeightConfig, *, progress: bool) -> WeightData:
         import open3d  # noqa: F401  (loaded before the fork, so workers do not re-register it with Jupyter)
 
         with ProcessPoolExecutor(max_workers=cfg.n_jobs, mp_context=mp.get_context("fork")) as ex:
-            results = list(tqdm(ex.map(_extract_one, jobs, chunksize=4), total=len(jobs), disable=not progress, desc="features"))
+            results = list(tqdm(ex.map(extract_one, jobs, chunksize=4), total=len(jobs), disable=not progress, desc="features"))
     else:
-        results = [_extract_one(j) for j in tqdm(jobs, disable=not progress, desc="features")]
+        results = [extract_one(j) for j in tqdm(jobs, disable=not progress, desc="features")]
     secs = time.perf_counter() - t0
     rows, clouds, crops, skipped = [], [], [], {}
     for r, cl, cr, cnt in results:

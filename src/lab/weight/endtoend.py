@@ -20,9 +20,9 @@ from ..datasets import read_dataset1_sample
 from ..io import read_json
 from ..papers import P1_PCW_TOLERANCES
 from .config import WeightConfig
-from .data import _IMAGE_SUFFIXES, berry_instances, load_predictions
-from .features import _revolution
-from .protocol import mae, pcw
+from .data import IMAGE_SUFFIXES, berry_instances, load_predictions
+from .evaluation import mae, pcw
+from .features import berry_revolution
 from .revolution import fit_density
 
 __all__ = ["coco_stems", "end_to_end"]
@@ -39,7 +39,7 @@ def coco_stems(coco_json: str | Path) -> list[str]:
     out = []
     for im in read_json(p).get("images", []):
         stem = Path(str(im["file_name"])).name
-        for suf in _IMAGE_SUFFIXES:
+        for suf in IMAGE_SUFFIXES:
             if stem.endswith(suf):
                 stem = stem[: -len(suf)]
                 break
@@ -58,7 +58,7 @@ def _matched(cfg: WeightConfig, stems: list[str], preds: dict, threshold: float)
         for bid, mask, kp in found:
             if bid not in smp.weights:
                 continue
-            r = _revolution(smp.depth, mask, smp.camera, cfg.revolution, kp, axis_refit=cfg.sweep.axis_refit)
+            r = berry_revolution(smp.depth, mask, smp.camera, cfg.revolution, kp, axis_refit=cfg.sweep.axis_refit)
             rows.append({"stem": stem, "berry_id": bid, "weight_g": smp.weights[bid],
                          "pred_volume_cm3": r["revolution_volume_cm3"]})
     return pd.DataFrame(rows, columns=["stem", "berry_id", "weight_g", "pred_volume_cm3"]), n_truth

@@ -44,6 +44,8 @@ __all__ = [
     "berry_features",
     "berry_geometry",
     "cnn_input",
+    "berry_core",
+    "berry_revolution",
 ]
 
 #: P1's depth histogram: 12 bins (Sect. IV-C)
@@ -189,7 +191,7 @@ def hull_volume(vertices: np.ndarray, triangles: np.ndarray) -> float:
     return float(abs(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
 
 
-def _revolution(depth_mm, mask, camera, rev: RevolutionConfig, keypoints, **over) -> dict:
+def berry_revolution(depth_mm, mask, camera, rev: RevolutionConfig, keypoints, **over) -> dict:
     """:func:`~.revolution.revolution_volume` with the top / bottom of ``keypoints`` ((5, 3),
     :data:`lab.schema.KEYPOINT_NAMES` order; None: the mask's axis); ``over`` replaces keys."""
     kw = {"slice_px": rev.slice_px, "axis_refit": rev.axis_refit, "end_margin_px": rev.end_margin_px,
@@ -202,13 +204,13 @@ def _revolution(depth_mm, mask, camera, rev: RevolutionConfig, keypoints, **over
                              kp_hidden=hidden, **kw)
 
 
-def _berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *, rev: RevolutionConfig,
+def berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *, rev: RevolutionConfig,
                 keypoints=None):
     """Shared per-berry work: solid of revolution, cloud, hull, PCA, features (dict) and timings (dict, s)."""
     import cv2
 
     t0 = time.perf_counter()
-    sor = _revolution(depth_mm, mask, camera, rev, keypoints)
+    sor = berry_revolution(depth_mm, mask, camera, rev, keypoints)
     tr = time.perf_counter()
     m8 = np.ascontiguousarray(mask, dtype=np.uint8)
     x0, y0, bw, bh = cv2.boundingRect(m8)
@@ -278,7 +280,7 @@ def berry_features(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraModel, 
     principal axis). Raises :class:`SkipBerry` (reason ``empty_mask``, ``no_depth``,
     ``too_few_points``, ``degenerate_hull``).
     """
-    feats, _, _, _ = _berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed),
+    feats, _, _, _ = berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed),
                                  rev=rev, keypoints=keypoints)
     return feats
 
@@ -290,7 +292,7 @@ def berry_geometry(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraModel, 
     Returns dict: points (M, 3) m (cleaned visible cloud), hull_vertices (V, 3) m,
     hull_triangles (T, 3) int, axis (3,) unit, centre (3,) m, sd_m, features.
     """
-    feats, pts, (v, t), _ = _berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed),
+    feats, pts, (v, t), _ = berry_core(depth_mm, np.asarray(mask, bool), camera, cfg, np.random.default_rng(seed),
                                         rev=rev, keypoints=keypoints)
     axis, sd = principal_axis(v)
     return {"points": pts, "hull_vertices": v, "hull_triangles": t, "axis": axis, "centre": v.mean(axis=0),

@@ -1,4 +1,4 @@
-"""Tests of lab.strawdi: reading the real StrawDI key-point annotations and rendering Dataset-2."""
+"""Tests of lab.synth.dataset2: reading the real StrawDI key-point annotations and rendering Dataset-2."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 from dataclasses import replace
 
-from lab import strawdi
+from lab.synth import dataset2
 from lab.masks import segmentation_to_mask
 from lab.params import ConfigError, load_config
 from lab.schema import PLUCKABLE, UNPLUCKABLE
@@ -20,10 +20,10 @@ ROOT = Path(__file__).resolve().parents[1]
 REAL_ZIP = ROOT / "data" / "raw" / "sdi_keypoints" / "test.zip"
 
 
-CFG = load_config(strawdi.Synth2Config, None, section="synth2")  # params.yaml's synth2 section
+CFG = load_config(dataset2.Synth2Config, None, section="synth2")  # params.yaml's synth2 section
 
 
-def _cfg(z, out, **kw) -> strawdi.Synth2Config:
+def _cfg(z, out, **kw) -> dataset2.Synth2Config:
     return replace(CFG, annotations=str(z), out_dir=str(out), **{"workers": 1, "limit": None, **kw})
 
 
@@ -66,7 +66,7 @@ def test_junk_is_skipped_and_counted(tmp_path):
         "test/json/._10.json": b"\x00\x05\x16\x07",
         "test/notes.txt": "hello",
     })
-    recs, skipped = strawdi.read_sdi_annotations(z)
+    recs, skipped = dataset2.read_sdi_annotations(z)
     assert [Path(r["file_name"]).stem for r in recs] == ["7", "10"]  # natural order
     # lab.datasets' junk rule: a non-JSON file (notes.txt) is neither an annotation nor junk
     assert skipped == {"macosx": 1, "ds_store": 1, "appledouble": 1}
@@ -74,14 +74,14 @@ def test_junk_is_skipped_and_counted(tmp_path):
     d = tmp_path / "dir"
     with zipfile.ZipFile(z) as zf:
         zf.extractall(d)
-    recs2, skipped2 = strawdi.read_sdi_annotations(d)
+    recs2, skipped2 = dataset2.read_sdi_annotations(d)
     # a folder is read in its json/ folders only: junk elsewhere is not even looked at
     assert recs2 == recs and skipped2 == {"macosx": 0, "ds_store": 0, "appledouble": 1}
 
 
 @pytest.mark.skipif(not REAL_ZIP.exists(), reason="real annotations not present")
 def test_real_zip_counts():
-    recs, skipped = strawdi.read_sdi_annotations(REAL_ZIP)
+    recs, skipped = dataset2.read_sdi_annotations(REAL_ZIP)
     cats = [a["category_id"] for r in recs for a in r["annotations"]]
     assert len(recs) == 200
     assert len(cats) == 1132
@@ -104,19 +104,19 @@ def test_bad_file_names_the_file(tmp_path, mutate, message):
     good = json.dumps(_record("5")).encode()
     z = _zip(tmp_path, {"test/json/4.json": json.dumps(_record("4")), "test/json/5.json": mutate(good)})
     with pytest.raises(ValueError, match=message) as err:
-        strawdi.read_sdi_annotations(z)
+        dataset2.read_sdi_annotations(z)
     assert "test/json/5.json" in str(err.value)
 
 
 def test_paint_order_far_to_near():
     anns = [{"bbox": [0, 0, 1, 50]}, {"bbox": [0, 0, 1, 10]}, {"bbox": [0, 0, 1, 30]}]
-    assert strawdi.paint_order(anns) == [1, 2, 0]
+    assert dataset2.paint_order(anns) == [1, 2, 0]
 
 
 def test_berry_painted_inside_its_polygon():
     rec = _record()
     green_only = replace(CFG.render, ripeness_unpluckable=[0.0, 0.05], shoulder_paleness=[0.0, 0.0])
-    scene = strawdi.render_scene(rec, rng=np.random.default_rng(0), render=green_only, camera=CFG.camera)
+    scene = dataset2.render_scene(rec, rng=np.random.default_rng(0), render=green_only, camera=CFG.camera)
     img = scene.image
     assert img.shape == (240, 320, 3) and scene.part.shape == scene.inst.shape == (240, 320)
     red = img[..., 0] - img[..., 1]
@@ -130,7 +130,7 @@ def test_berry_painted_inside_its_polygon():
     lower = inside.copy()
     lower[:120] = False
     assert np.mean(red[lower] > 30) > 0.9
-    assert (scene.part[lower] == strawdi.PARTS.index("flesh")).all() and (scene.inst[lower] == 0).all()
+    assert (scene.part[lower] == dataset2.PARTS.index("flesh")).all() and (scene.inst[lower] == 0).all()
     # the (green) unpluckable berry is not red like the pluckable one
     inside_u = _mask(rec["annotations"][1], (240, 320))
     inside_u[:110] = False
@@ -138,17 +138,17 @@ def test_berry_painted_inside_its_polygon():
 
 
 def test_illumination_orders_brightness():
-    scene = strawdi.render_scene(_record(), rng=np.random.default_rng(3), render=CFG.render, camera=CFG.camera).image
-    b = {lv: strawdi.mean_brightness(strawdi.apply_illumination(scene, lv, rng=np.random.default_rng(1),
+    scene = dataset2.render_scene(_record(), rng=np.random.default_rng(3), render=CFG.render, camera=CFG.camera).image
+    b = {lv: dataset2.mean_brightness(dataset2.apply_illumination(scene, lv, rng=np.random.default_rng(1),
                                                                 light=CFG.light, camera=CFG.camera))
-         for lv in strawdi.ILLUMINATIONS}
+         for lv in dataset2.ILLUMINATIONS}
     assert b["low"] < b["normal"] < b["high"]
     with pytest.raises(ValueError, match="unknown illumination"):
-        strawdi.apply_illumination(scene, "dusk", rng=np.random.default_rng(1), light=CFG.light, camera=CFG.camera)
+        dataset2.apply_illumination(scene, "dusk", rng=np.random.default_rng(1), light=CFG.light, camera=CFG.camera)
 
 
 def test_kelvin_to_rgb_warm_is_red():
-    warm, cool = strawdi.kelvin_to_rgb(3000), strawdi.kelvin_to_rgb(9000)
+    warm, cool = dataset2.kelvin_to_rgb(3000), dataset2.kelvin_to_rgb(9000)
     assert warm[0] > cool[0] and warm[2] < cool[2]
 
 
@@ -156,7 +156,7 @@ def test_synthesize_layout_and_determinism(tmp_path):
     recs = {f"test/json/{s}.json": json.dumps(_record(s)) for s in ("3", "11", "2")}
     z = _zip(tmp_path, {**recs, "__MACOSX/test/json/._3.json": b"x"})
     out = tmp_path / "ds2"
-    idx = strawdi.synthesize_dataset2(_cfg(z, out, seed=5, limit=2, illuminations=["normal", "high"]), progress=False)
+    idx = dataset2.synthesize_dataset2(_cfg(z, out, seed=5, limit=2, illuminations=["normal", "high"]), progress=False)
     assert idx["n_source_images"] == 2 and idx["n_images"] == 4 and idx["skipped"]["macosx"] == 1
     names = sorted(p.name for p in (out / "img").iterdir())
     assert names == ["2_high.png", "2_normal.png", "3_high.png", "3_normal.png"]  # natural order, limit 2
@@ -173,20 +173,20 @@ def test_synthesize_layout_and_determinism(tmp_path):
     assert img.shape == (240, 320, 3)
     # same seed -> same bytes, whatever the limit; another seed -> another picture
     out2 = tmp_path / "ds2b"
-    strawdi.synthesize_dataset2(_cfg(z, out2, seed=5, illuminations=["high"]), progress=False)
+    dataset2.synthesize_dataset2(_cfg(z, out2, seed=5, illuminations=["high"]), progress=False)
     assert (out / "img" / "3_high.png").read_bytes() == (out2 / "img" / "3_high.png").read_bytes()
     out3 = tmp_path / "ds2c"
-    strawdi.synthesize_dataset2(_cfg(z, out3, seed=6, limit=2, illuminations=["high"]), progress=False)
+    dataset2.synthesize_dataset2(_cfg(z, out3, seed=6, limit=2, illuminations=["high"]), progress=False)
     assert (out / "img" / "3_high.png").read_bytes() != (out3 / "img" / "3_high.png").read_bytes()
     # the whole folder is a DVC output: a rerun (any worker count) must give the same bytes
     out4 = tmp_path / "ds2d"
-    again = strawdi.synthesize_dataset2(_cfg(z, out4, seed=5, limit=2, illuminations=["normal", "high"], workers=2),
+    again = dataset2.synthesize_dataset2(_cfg(z, out4, seed=5, limit=2, illuminations=["normal", "high"], workers=2),
                                         progress=False)
     assert "wall_seconds" in again  # timings are returned, not written
     on_disk = json.loads((out4 / "index.json").read_text())
     assert "wall_seconds" not in on_disk and "workers" not in on_disk
     assert not {"render_s", "seconds", "cpu_seconds"} & set(on_disk["images"][0])
-    bench, brightness, metrics = strawdi.dataset2_summary(again, out_dir=out4, machine="m")
+    bench, brightness, metrics = dataset2.dataset2_summary(again, out_dir=out4, machine="m")
     assert metrics["n_images"] == 4 and metrics["skipped_junk"] == 1 and bench["machine"] == "m"
     rows = again["images"]
     assert brightness["high"] == pytest.approx(np.mean([r["mean_brightness"] for r in rows if r["illumination"] == "high"]))
@@ -198,11 +198,11 @@ def test_synthesize_layout_and_determinism(tmp_path):
 def test_synthesize_is_atomic_on_error(tmp_path, monkeypatch):
     z = _zip(tmp_path, {"test/json/1.json": json.dumps(_record("1")), "test/json/2.json": json.dumps(_record("2"))})
     out = tmp_path / "ds2"
-    strawdi.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["normal"]), progress=False)
+    dataset2.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["normal"]), progress=False)
     before = sorted(p.name for p in (out / "img").iterdir())
     with pytest.raises(ValueError, match="unknown illumination"):
-        strawdi.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["dusk"]), progress=False)
-    from lab.strawdi import dataset as ds2
+        dataset2.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["dusk"]), progress=False)
+    from lab.synth.dataset2 import synthesize as ds2
 
     real = ds2._render_one
     calls = []
@@ -215,7 +215,7 @@ def test_synthesize_is_atomic_on_error(tmp_path, monkeypatch):
 
     monkeypatch.setattr(ds2, "_render_one", failing)
     with pytest.raises(RuntimeError, match="disk full"):
-        strawdi.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["normal", "low"]), progress=False)
+        dataset2.synthesize_dataset2(_cfg(z, out, seed=1, illuminations=["normal", "low"]), progress=False)
     assert sorted(p.name for p in (out / "img").iterdir()) == before
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".ds2")]
 
@@ -225,14 +225,14 @@ def test_config_validation_names_the_key():
               "illuminations": ["normal"], "workers": 1, "png_compression": 1,
               "render": dict(vars(CFG.render)), "camera": dict(vars(CFG.camera)),
               "light": {k: dict(vars(v)) for k, v in CFG.light.items()}}
-    assert load_config(strawdi.Synth2Config, section="synth2", params=params).light["low"].target_luma == CFG.light["low"].target_luma
+    assert load_config(dataset2.Synth2Config, section="synth2", params=params).light["low"].target_luma == CFG.light["low"].target_luma
     with pytest.raises(ConfigError, match="synth2.*unknown key 'typo'"):
-        load_config(strawdi.Synth2Config, section="synth2", params={**params, "typo": 1})
+        load_config(dataset2.Synth2Config, section="synth2", params={**params, "typo": 1})
     with pytest.raises(ConfigError, match="synth2.*missing key.*dust_density"):
-        load_config(strawdi.Synth2Config, section="synth2", params={**params, "render": {k: v for k, v in params["render"].items() if k != "dust_density"}})
+        load_config(dataset2.Synth2Config, section="synth2", params={**params, "render": {k: v for k, v in params["render"].items() if k != "dust_density"}})
     with pytest.raises(ConfigError, match="jpeg_quality"):
-        load_config(strawdi.Synth2Config, section="synth2", params={**params, "camera": {**params["camera"], "jpeg_quality": [90, 80]}})
+        load_config(dataset2.Synth2Config, section="synth2", params={**params, "camera": {**params["camera"], "jpeg_quality": [90, 80]}})
     with pytest.raises(ConfigError, match="ripeness_pluckable"):
-        load_config(strawdi.Synth2Config, section="synth2", params={**params, "render": {**params["render"], "ripeness_pluckable": [0.5, 1.5]}})
+        load_config(dataset2.Synth2Config, section="synth2", params={**params, "render": {**params["render"], "ripeness_pluckable": [0.5, 1.5]}})
     with pytest.raises(ConfigError, match="synth2.*missing key.*'seed'"):
-        load_config(strawdi.Synth2Config, section="synth2", params={k: v for k, v in params.items() if k != "seed"})
+        load_config(dataset2.Synth2Config, section="synth2", params={k: v for k, v in params.items() if k != "seed"})

@@ -26,15 +26,15 @@ from pathlib import Path, PurePosixPath
 import cv2
 import numpy as np
 
-from ..datasets import iter_annotation_files, junk_counts, parse_record
-from ..io import atomic_dir, write_json
-from ..params import to_dict
-from ..schema import PLUCKABLE, UNPLUCKABLE
+from ...datasets import iter_annotation_files, junk_counts, parse_record
+from ...io import atomic_dir, write_json
+from ...params import to_dict
+from ...schema import PLUCKABLE, UNPLUCKABLE
 from .config import Synth2Config
 from .illumination import ILLUMINATIONS, apply_illumination, mean_brightness
 from .occlusion import keypoints_drawn_visible, occluder_coverage
 from .realism import REAL_STRAWDI_PHOTOS, picture_statistics, realism_summary
-from .scene import render_scene
+from .picture import render_scene
 
 __all__ = ["ATTRIBUTION", "read_sdi_annotations", "render_source", "synthesize_dataset2", "dataset2_summary"]
 
@@ -82,7 +82,7 @@ def _key(record: dict) -> int:
 
 
 def render_source(record: dict, cfg: Synth2Config):
-    """The neutral :class:`~lab.strawdi.scene.Scene` (picture and label maps) the stage
+    """The neutral :class:`~lab.synth.dataset2.picture.Scene` (picture and label maps) the stage
     renders for one source ``record``: its draws derive from (``cfg.seed``, the file stem)."""
     rng = np.random.default_rng([int(cfg.seed), _key(record), 0])
     return render_scene(record, rng=rng, render=cfg.render, camera=cfg.camera)
@@ -229,7 +229,7 @@ def dataset2_summary(index: dict, *, out_dir: str | os.PathLike, machine) -> tup
 
     Returns ``(bench, mean_brightness {light: mean luma}, metrics)``; ``metrics`` is what
     ``reports/metrics/00_synthesize_dataset2.json`` holds (``machine`` recorded in ``bench``),
-    with the domain gap and the occlusion check of :func:`lab.strawdi.realism.realism_summary`.
+    with the domain gap and the occlusion check of :func:`lab.synth.dataset2.realism.realism_summary`.
     """
     import pandas as pd
 

@@ -11,14 +11,14 @@ import numpy as np
 
 from .config import RenderConfig
 
-__all__: list[str] = []
+__all__: list[str] = ["HALF", "hsv_to_rgb", "integers", "normals", "smooth_noise", "uniform", "draw_foliage", "draw_ground", "leaf_colour", "leaflet", "shade_leaf"]
 
 #: the sun, a unit vector in camera coordinates (x right, y down, z towards the camera)
 LIGHT_DIR = np.array([-0.45, -0.55, 0.70], np.float32) / np.float32(np.linalg.norm([-0.45, -0.55, 0.70]))
-_HALF = (LIGHT_DIR + np.float32([0, 0, 1])) / np.float32(np.linalg.norm(LIGHT_DIR + np.float32([0, 0, 1])))
+HALF = (LIGHT_DIR + np.float32([0, 0, 1])) / np.float32(np.linalg.norm(LIGHT_DIR + np.float32([0, 0, 1])))
 
 
-def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> np.ndarray:
+def smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> np.ndarray:
     """(H, W) float32 band-limited noise, unit std, features about ``cell`` px wide."""
     h, w = shape
     small = rng.standard_normal((max(2, int(h / cell) + 2), max(2, int(w / cell) + 2))).astype(np.float32)
@@ -26,28 +26,28 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float)
     return (big - big.mean()) / (big.std() + 1e-6)
 
 
-def _hsv_to_rgb(h: float, s: float, v: float) -> np.ndarray:
+def hsv_to_rgb(h: float, s: float, v: float) -> np.ndarray:
     """One colour, OpenCV HSV scale (H 0-180, S and V 0-255) -> float RGB 0-255."""
     px = np.array([[[h % 180, np.clip(s, 0, 255), np.clip(v, 0, 255)]]], np.uint8)
     return cv2.cvtColor(px, cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32)
 
 
-def _uniform(rng: np.random.Generator, r) -> float:
+def uniform(rng: np.random.Generator, r) -> float:
     return float(rng.uniform(r[0], r[1])) if r[1] > r[0] else float(r[0])
 
 
-def _integers(rng: np.random.Generator, r) -> int:
+def integers(rng: np.random.Generator, r) -> int:
     return int(rng.integers(int(r[0]), int(r[1]) + 1))
 
 
-def _normals(height: np.ndarray, scale: float) -> np.ndarray:
+def normals(height: np.ndarray, scale: float) -> np.ndarray:
     """(H, W, 3) unit normals of a height field (pixels; ``scale`` multiplies the slopes)."""
     gy, gx = np.gradient(height)
     nrm = np.stack([-gx * scale, -gy * scale, np.ones_like(gx)], -1)
     return nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
 
 
-def _leaflet(center, angle, length, width, teeth, rng) -> np.ndarray:
+def leaflet(center, angle, length, width, teeth, rng) -> np.ndarray:
     """(N, 2) outline of a serrated ovate leaflet whose base is at ``center``."""
     t = np.linspace(0, 2 * np.pi, 160, endpoint=False)
     x = 0.5 * length * (1 - np.cos(t))
@@ -75,12 +75,12 @@ def _paint_leaflet(img, cover, outline, base, angle, colour, rng, cfg: RenderCon
     if allowed is not None:
         m &= allowed[y0:y1, x0:x1]
     out[y0:y1, x0:x1] = m
-    _shade_leaf(img, out, base, angle, colour, rng, cfg, box=(x0, y0, x1, y1))
+    shade_leaf(img, out, base, angle, colour, rng, cfg, box=(x0, y0, x1, y1))
     cover |= out
     return out
 
 
-def _shade_leaf(img, mask, base, angle, colour, rng, cfg: RenderConfig, box=None) -> None:
+def shade_leaf(img, mask, base, angle, colour, rng, cfg: RenderConfig, box=None) -> None:
     """Paint a leaf blade over ``mask`` ((H, W) bool, inside ``box`` (x0, y0, x1, y1) if given),
     3-D shaded from a normal map: a domed blade, the midrib from ``base`` along ``angle``,
     side veins, puckering, a sheeny cuticle."""
@@ -100,23 +100,23 @@ def _shade_leaf(img, mask, base, angle, colour, rng, cfg: RenderConfig, box=None
     height -= 2.5 * np.exp(-(b / 2.2) ** 2)                      # the midrib crease
     pitch = rng.uniform(14, 24)
     height -= 0.9 * np.clip(np.cos(2 * np.pi * (a - 0.7 * np.abs(b)) / pitch) - 0.6, 0, None)  # side veins
-    height += 0.4 * _smooth_noise(rng, m.shape, 10)              # puckering of the blade
-    nrm = _normals(cv2.GaussianBlur(height.astype(np.float32), (0, 0), 1.0), 1.0)
+    height += 0.4 * smooth_noise(rng, m.shape, 10)              # puckering of the blade
+    nrm = normals(cv2.GaussianBlur(height.astype(np.float32), (0, 0), 1.0), 1.0)
     lam = np.clip(nrm @ LIGHT_DIR, 0, 1)
-    spec = np.clip(nrm @ _HALF, 0, 1) ** 24 * _uniform(rng, cfg.leaf_sheen)
-    tex = 1 + 0.06 * _smooth_noise(rng, m.shape, 3)
+    spec = np.clip(nrm @ HALF, 0, 1) ** 24 * uniform(rng, cfg.leaf_sheen)
+    tex = 1 + 0.06 * smooth_noise(rng, m.shape, 3)
     leaf = colour[None, None] * ((0.45 + 0.75 * lam) * tex)[..., None] + spec[..., None] * np.float32([0.9, 1.0, 0.85])
     img[y0:y1, x0:x1][m] = leaf[m]
 
 
-def _leaf_colour(rng, cfg: RenderConfig) -> np.ndarray:
-    return _hsv_to_rgb(rng.uniform(34, 48), _uniform(rng, cfg.leaf_saturation), _uniform(rng, cfg.leaf_value))
+def leaf_colour(rng, cfg: RenderConfig) -> np.ndarray:
+    return hsv_to_rgb(rng.uniform(34, 48), uniform(rng, cfg.leaf_saturation), uniform(rng, cfg.leaf_value))
 
 
 def _paint_trifoliate(img, cover, centre, length, rng, cfg: RenderConfig, allowed=None) -> np.ndarray:
     """A trifoliate leaf (three leaflets and a petiole) at ``centre``; returns its mask."""
     base_ang = rng.uniform(0, 2 * np.pi)
-    col = _leaf_colour(rng, cfg)
+    col = leaf_colour(rng, cfg)
     mask = np.zeros(img.shape[:2], bool)
     if rng.random() < 0.6:  # the petiole, back towards the crown
         ang = base_ang + np.pi + rng.normal(0, 0.4)
@@ -130,13 +130,13 @@ def _paint_trifoliate(img, cover, centre, length, rng, cfg: RenderConfig, allowe
     for k, dang in enumerate((0.0, -1.15, 1.15)):
         ang = base_ang + dang + rng.normal(0, 0.12)
         ll = length * (1.0 if k == 0 else rng.uniform(0.8, 0.95))
-        outline = _leaflet(centre, ang, ll, ll * rng.uniform(0.6, 0.75), int(rng.integers(14, 22)), rng)
+        outline = leaflet(centre, ang, ll, ll * rng.uniform(0.6, 0.75), int(rng.integers(14, 22)), rng)
         mask |= _paint_leaflet(img, cover, outline, centre, ang, col * rng.uniform(0.9, 1.1), rng, cfg, allowed)
     cover |= mask
     return mask
 
 
-def _draw_foliage(img, rng, cfg: RenderConfig, anchors: np.ndarray) -> np.ndarray:
+def draw_foliage(img, rng, cfg: RenderConfig, anchors: np.ndarray) -> np.ndarray:
     """The plant's own leaves behind the berries (in place); returns their (H, W) bool mask.
 
     Leaves grow from the crown, where the berries' peduncles lead: each is centred near one
@@ -145,9 +145,9 @@ def _draw_foliage(img, rng, cfg: RenderConfig, anchors: np.ndarray) -> np.ndarra
     """
     h, w = img.shape[:2]
     cover = np.zeros((h, w), bool)
-    n = _integers(rng, cfg.n_leaves)
+    n = integers(rng, cfg.n_leaves)
     for _ in range(n):
-        length = _uniform(rng, cfg.leaf_length_px)
+        length = uniform(rng, cfg.leaf_length_px)
         if len(anchors):
             p = anchors[int(rng.integers(len(anchors)))]
             off = rng.normal(0, 0.6, 2) * length + np.array([0, -0.5 * length])
@@ -176,10 +176,10 @@ def _streaks(rng, shape, n: int) -> np.ndarray:
         cv2.polylines(out, [np.round(pts * 4).astype(np.int32)], False, float(rng.uniform(0.3, 1.0)),
                       max(1, int(width)), cv2.LINE_AA, 2)
     out = cv2.GaussianBlur(out, (0, 0), 1.5)
-    return np.clip(out * (0.6 + 0.4 * np.clip(_smooth_noise(rng, shape, 8), -1, 1)), 0, 1)
+    return np.clip(out * (0.6 + 0.4 * np.clip(smooth_noise(rng, shape, 8), -1, 1)), 0, 1)
 
 
-def _draw_ground(rng, cfg: RenderConfig, shape) -> np.ndarray:
+def draw_ground(rng, cfg: RenderConfig, shape) -> np.ndarray:
     """(H, W, 3) float32 RGB: grey plastic mulch with folds, sunlit reflections, dust, streaks, drops."""
     h, w = shape
     half = (h // 2, w // 2)
@@ -187,29 +187,29 @@ def _draw_ground(rng, cfg: RenderConfig, shape) -> np.ndarray:
     # (shaded at half resolution: they are smooth)
     stretch = cv2.resize(rng.standard_normal((max(2, h // 60), max(2, w // 180))).astype(np.float32),
                          (half[1], half[0]), interpolation=cv2.INTER_CUBIC)
-    folds = 14 * _smooth_noise(rng, half, 90) + 6 * stretch / (stretch.std() + 1e-6) + 0.5 * _smooth_noise(rng, half, 12)
-    folds += 3 * np.clip(0.15 - np.abs(_smooth_noise(rng, half, 120)), 0, None)   # creases of the film
-    nrm = _normals(folds, 1.0)
+    folds = 14 * smooth_noise(rng, half, 90) + 6 * stretch / (stretch.std() + 1e-6) + 0.5 * smooth_noise(rng, half, 12)
+    folds += 3 * np.clip(0.15 - np.abs(smooth_noise(rng, half, 120)), 0, None)   # creases of the film
+    nrm = normals(folds, 1.0)
     lam = np.clip(nrm @ LIGHT_DIR, 0, 1)
-    gloss = np.clip(nrm @ _HALF, 0, 1)
-    grey = _uniform(rng, cfg.mulch_grey)
+    gloss = np.clip(nrm @ HALF, 0, 1)
+    grey = uniform(rng, cfg.mulch_grey)
     lum = grey * (0.55 + 0.6 * lam)
     # sunlit reflections: large soft specular patches where the film faces the half vector
-    lum += _uniform(rng, cfg.mulch_reflection) * (gloss ** 30 + 0.35 * gloss ** 6)
+    lum += uniform(rng, cfg.mulch_reflection) * (gloss ** 30 + 0.35 * gloss ** 6)
     lum = cv2.resize(lum, (w, h), interpolation=cv2.INTER_LINEAR)
     lam = cv2.resize(lam, (w, h), interpolation=cv2.INTER_LINEAR)
-    haze = np.clip(_smooth_noise(rng, shape, 150) - 0.2, 0, None) * rng.uniform(0.1, 0.3)
+    haze = np.clip(smooth_noise(rng, shape, 150) - 0.2, 0, None) * rng.uniform(0.1, 0.3)
     specks = np.zeros(shape, np.float32)
     n_specks = int(rng.poisson(cfg.dust_density * h * w))
     specks[rng.integers(0, h, n_specks), rng.integers(0, w, n_specks)] = 1.0
     specks = np.clip(cv2.GaussianBlur(specks, (0, 0), 0.7) * 3.0, 0, 1)
-    streak = _streaks(rng, shape, _integers(rng, cfg.n_streaks))
+    streak = _streaks(rng, shape, integers(rng, cfg.n_streaks))
     dust = np.clip(haze + specks + 0.6 * streak, 0, 1)
     lum = lum + cfg.mulch_grain * rng.standard_normal(shape, dtype=np.float32)
     tint = np.float32(cfg.mulch_tint)                            # the film's grey is not neutral
     img = lum[..., None] * tint * (1 - dust[..., None]) + dust[..., None] * np.float32([150, 138, 118]) * (0.6 + 0.5 * lam[..., None])
     # water drops: a darker lens with a bright specular dot
-    for _ in range(_integers(rng, cfg.n_drops)):
+    for _ in range(integers(rng, cfg.n_drops)):
         c = (int(rng.uniform(0, w)), int(rng.uniform(0, h)))
         ax = (int(rng.uniform(2, 8)), int(rng.uniform(2, 6)))
         ang = float(rng.uniform(0, 180))

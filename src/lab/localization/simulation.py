@@ -25,7 +25,7 @@ from ..camera import (
 )
 from .config import METHODS, LocalizationConfig
 
-__all__ = ["Cameras", "build_cameras", "camera_pose", "plane_error_closed_form", "simulate"]
+__all__ = ["Cameras", "build_cameras", "simulated_camera_pose", "plane_error_closed_form", "simulate"]
 
 #: median of sqrt(1 - rho^2) over a disc: the visible surface of a sphere of radius r
 #: lies, at the median mask pixel, sqrt(1/2) r in front of its centre.
@@ -72,7 +72,7 @@ def build_cameras(params: LocalizationConfig, *, camera_truth: dict, camera_json
     return Cameras(truth, est, rgbd)
 
 
-def camera_pose(params: LocalizationConfig, angle_deg: float) -> RigidTransform:
+def simulated_camera_pose(params: LocalizationConfig, angle_deg: float) -> RigidTransform:
     """``T_base_cam`` for a camera angle: the mount (``camera_mount``: camera centre in the
     base frame, ``translation_mm``; extra ``rotation_deg``) turned by ``angle_deg`` about
     ``angle_axis``, starting from the optical axis along base +y (facing the plane)."""
@@ -234,7 +234,7 @@ def simulate(
     rows = []
     it = tqdm(range(n), desc="targets", leave=False) if progress else range(n)
     for i in it:
-        T_nom = camera_pose(p, ang[i])
+        T_nom = simulated_camera_pose(p, ang[i])
         T_true = T_nom
         if err.extrinsics:
             e = ext_r[i]

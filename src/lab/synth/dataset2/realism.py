@@ -12,8 +12,8 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from ..masks import segmentation_to_mask
-from ..schema import CLASSES
+from ...masks import segmentation_to_mask
+from ...schema import CLASSES
 
 __all__ = ["REAL_STRAWDI_PHOTOS", "GAP_TARGETS", "picture_statistics", "pool_statistics", "domain_gap_table",
            "realism_summary"]
@@ -131,7 +131,7 @@ def domain_gap_table(pooled: dict[str, dict], *, reference: dict = REAL_STRAWDI_
 
 def realism_summary(index: dict, *, n_pictures: int = REAL_STRAWDI_PHOTOS["n_pictures"]) -> tuple[dict, dict]:
     """The domain gap and the occlusion check of a written Dataset-2, from
-    :func:`lab.strawdi.synthesize_dataset2`'s index.
+    :func:`lab.synth.dataset2.synthesize_dataset2`'s index.
 
     Returns ``(pooled, occlusion)``: ``pooled`` = {light: :func:`pool_statistics` of its
     first ``n_pictures`` pictures in the index's (natural) order, as the real reference was

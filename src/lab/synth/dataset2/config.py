@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
-from ..params import MISSING
+from ...params import MISSING
 
 __all__ = ["RenderConfig", "CameraConfig", "LightConfig", "Synth2Config"]
 

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .config import CameraConfig, LightConfig
-from .textures import _uniform
+from .textures import uniform
 
 __all__ = ["ILLUMINATIONS", "kelvin_to_rgb", "expose", "exposure_gain", "apply_illumination", "mean_brightness"]
 
@@ -119,13 +119,13 @@ def apply_illumination(scene: np.ndarray, level: str, *, rng: np.random.Generato
         raise ValueError(f"scene must be (H, W, 3), got {scene.shape}")
     p = light[level]
     img = scene.astype(np.float32)
-    sigma = _uniform(rng, camera.berry_defocus_px)
+    sigma = uniform(rng, camera.berry_defocus_px)
     if sigma > 0.05:
         img = cv2.GaussianBlur(img, (0, 0), sigma)
-    length = _uniform(rng, camera.motion_blur_px)
+    length = uniform(rng, camera.motion_blur_px)
     if length >= 1.5:
         img = cv2.filter2D(img, -1, _motion_kernel(length, rng.uniform(0, np.pi)))
-    tint = kelvin_to_rgb(_uniform(rng, p.temperature_k)) / kelvin_to_rgb(5500.0)
+    tint = kelvin_to_rgb(uniform(rng, p.temperature_k)) / kelvin_to_rgb(5500.0)
     target = p.target_luma * (1 + rng.uniform(-p.jitter, p.jitter))
     gain = exposure_gain(img, target, tint=tint, saturation=p.saturation)
     out = expose(img, gain, tint=tint, saturation=p.saturation)

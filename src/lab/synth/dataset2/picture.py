@@ -8,11 +8,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..masks import segmentation_to_mask
-from .berries import _paint_berry_parts, _paint_flesh, paint_order
+from ...masks import segmentation_to_mask
+from .berries import paint_berry_parts, paint_flesh, paint_order
 from .config import CameraConfig, RenderConfig
 from .occlusion import FLESH, LEAF, complete_body, hidden_mask, keypoint
-from .textures import _draw_foliage, _draw_ground, _leaf_colour, _leaflet, _shade_leaf, _uniform
+from .textures import draw_foliage, draw_ground, leaf_colour, leaflet, shade_leaf, uniform
 
 __all__ = ["Scene", "render_scene"]
 
@@ -22,7 +22,7 @@ class Scene:
     """A rendered layout under neutral light, before the light and the camera.
 
     image : (H, W, 3) float32 display RGB (0-255, may exceed 255 in highlights)
-    part : (H, W) uint8, what each pixel shows (:data:`lab.strawdi.occlusion.PARTS`)
+    part : (H, W) uint8, what each pixel shows (:data:`lab.synth.dataset2.occlusion.PARTS`)
     inst : (H, W) int16, the berry (index into the record's annotations) or -1
     """
 
@@ -77,11 +77,11 @@ def _paint_occluder(img, part, inst, need: np.ndarray, allowed: np.ndarray, keep
     length = 2.2 * spread[1] + 2 * margin + rng.uniform(10, 40)
     width = max(2.0 * spread[0] + 2 * margin, 0.45 * length)
     base = c - np.array([np.cos(ang), np.sin(ang)]) * length * rng.uniform(0.45, 0.6)
-    outline = _leaflet(base, ang, length, width, int(rng.integers(12, 20)), rng)
+    outline = leaflet(base, ang, length, width, int(rng.integers(12, 20)), rng)
     m8 = np.zeros(need.shape, np.uint8)
     cv2.fillPoly(m8, [np.round(outline * 4).astype(np.int32)], 1, cv2.LINE_8, 2)
     mask = ((m8.astype(bool) & ~keep_clear) | grown) & allowed
-    _shade_leaf(img, mask, base, ang, _leaf_colour(rng, cfg), rng, cfg)
+    shade_leaf(img, mask, base, ang, leaf_colour(rng, cfg), rng, cfg)
     part[mask], inst[mask] = LEAF, -1
 
 
@@ -104,12 +104,12 @@ def render_scene(record: dict, *, rng: np.random.Generator, render: RenderConfig
     """
     h, w = int(record["height"]), int(record["width"])
     anns = record["annotations"]
-    img = _draw_ground(rng, render, (h, w))
+    img = draw_ground(rng, render, (h, w))
     part = np.zeros((h, w), np.uint8)
     inst = np.full((h, w), -1, np.int16)
-    leaves = _draw_foliage(img, rng, render, _anchors(anns))
+    leaves = draw_foliage(img, rng, render, _anchors(anns))
     part[leaves] = LEAF
-    sigma = _uniform(rng, camera.background_defocus_px)
+    sigma = uniform(rng, camera.background_defocus_px)
     if sigma > 0.05:
         img = cv2.GaussianBlur(img, (0, 0), sigma)
     polys = [segmentation_to_mask(a["segmentation"], h, w).astype(bool) for a in anns]
@@ -125,14 +125,14 @@ def render_scene(record: dict, *, rng: np.random.Generator, render: RenderConfig
                                                   min(max(int(round(a["keypoints"][3])), 0), w - 1)]
               for i, a in enumerate(anns)]
     for i in (i for i in order if behind[i]):
-        _paint_berry_parts(img, part, inst, i, anns[i], polys_mask=polys[i], poly_pts=pts[i], body=bodies[i],
+        paint_berry_parts(img, part, inst, i, anns[i], polys_mask=polys[i], poly_pts=pts[i], body=bodies[i],
                            allowed=free, behind=True, rng=rng, cfg=render)
     for i in order:
-        _paint_flesh(img, part, inst, i, anns[i], pts[i], polys[i], bodies[i], rng, render)
+        paint_flesh(img, part, inst, i, anns[i], pts[i], polys[i], bodies[i], rng, render)
     for i in order:
         if not behind[i]:
             visible = (part == FLESH) & (inst == i)
-            _paint_berry_parts(img, part, inst, i, anns[i], polys_mask=visible, poly_pts=pts[i], body=bodies[i],
+            paint_berry_parts(img, part, inst, i, anns[i], polys_mask=visible, poly_pts=pts[i], body=bodies[i],
                                allowed=free, behind=False, rng=rng, cfg=render)
     # the leaves in front: over every hidden part, never over a polygon, off the visible key-points
     keep_clear = _visible_points(anns, (h, w), render.hidden_point_radius_px)

@@ -131,7 +131,7 @@ def occluder_coverage(part: np.ndarray, inst: np.ndarray, annotations: list[dict
 
     Returns ``[{"berry": i, "hidden_px": n, "covered": fraction}, ...]``.
     """
-    from ..masks import segmentation_to_mask
+    from ...masks import segmentation_to_mask
 
     h, w = part.shape
     rows = []

@@ -6,8 +6,8 @@ import os
 
 import numpy as np
 
-from ..camera import stereo_depth_sd
-from ..datasets import dataset1_stems, read_dataset1_sample
+from ...camera import stereo_depth_sd
+from ...datasets import dataset1_stems, read_dataset1_sample
 from .config import SynthConfig, depth_focal_px
 from .depth import depth_noise
 
@@ -22,7 +22,7 @@ HOLE_FRACTION_IMAGES = 20
 
 
 def depth_noise_study(cfg: SynthConfig, *, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Std of :func:`~lab.synth.depth_noise` on flat planes at :data:`NOISE_STUDY_Z_M`.
+    """Std of :func:`~lab.synth.dataset1.depth_noise` on flat planes at :data:`NOISE_STUDY_Z_M`.
 
     Returns z (m), raw_sd (unquantised, m), quantised_sd (error of the quantised depth over a
     plane at every sub-mm offset, m), model_sd (``stereo_depth_sd``, m) and raw_rel_error
@@ -58,7 +58,7 @@ def hole_fraction(out_dir: str | os.PathLike) -> float:
 
 
 def stage_metrics(summary: dict, *, oracle: dict[float, float], depth_hole_fraction: float) -> dict:
-    """``reports/metrics/00_synthesize_dataset1.json`` from a :func:`~lab.synth.generate_dataset1`
+    """``reports/metrics/00_synthesize_dataset1.json`` from a :func:`~lab.synth.dataset1.generate_dataset1`
     summary, the measured oracle PCW ({tau: fraction}) and the hole fraction."""
     import pandas as pd
 

@@ -14,33 +14,33 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import beta as _beta_fn
 
-__all__ = ["RIPENESS_STAGES", "Berry", "profile_radius", "berry_volume", "berry_volume_analytic", "berry_keypoints_3d"]
+__all__ = ["RIPENESS_STAGES", "Berry", "profile_radius", "berry_volume", "berry_volume_analytic", "berry_keypoints_3d", "perp_basis", "u_star", "unit_rows"]
 
 #: ripeness stages, in order of ripening
 RIPENESS_STAGES: tuple[str, ...] = ("unripe", "semi_ripe", "nearly_ripe", "ripe", "over_ripe")
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
+def unit_rows(v: np.ndarray) -> np.ndarray:
     """Row-wise unit vectors (last axis); :func:`lab.geometry.unit` normalises a single vector."""
     v = np.asarray(v, dtype=float)
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def _perp_basis(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def perp_basis(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors orthogonal to unit ``e`` and to each other."""
     ref = np.array([1.0, 0.0, 0.0]) if abs(e[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
-    e1 = _unit(np.cross(e, ref))
+    e1 = unit_rows(np.cross(e, ref))
     return e1, np.cross(e, e1)
 
 
-def _u_star(a: float, b: float) -> float:
+def u_star(a: float, b: float) -> float:
     return a / (a + b)
 
 
 def profile_radius(u: np.ndarray, *, radius: float, a: float, b: float) -> np.ndarray:
     """Radius of the body at normalised axial position ``u`` (0 calyx, 1 tip), same unit as ``radius``."""
     u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
-    us = _u_star(a, b)
+    us = u_star(a, b)
     norm = us**a * (1.0 - us) ** b
     return radius * u**a * (1.0 - u) ** b / norm
 
@@ -57,7 +57,7 @@ def berry_volume(length: float, radius: float, a: float, b: float, *, n: int = 4
 
 def berry_volume_analytic(length: float, radius: float, a: float, b: float) -> float:
     """Closed-form volume pi R^2 L B(2a+1, 2b+1) / (u*^a (1-u*)^b)^2."""
-    us = _u_star(a, b)
+    us = u_star(a, b)
     return float(np.pi * radius**2 * length * _beta_fn(2 * a + 1, 2 * b + 1) / (us**a * (1 - us) ** b) ** 2)
 
 
@@ -118,10 +118,10 @@ def berry_keypoints_3d(berry: Berry, *, camera_center: np.ndarray | None = None)
     after projection (smaller image x = left), see :func:`annotate_scene`.
     """
     cam = np.zeros(3) if camera_center is None else np.asarray(camera_center, dtype=float)
-    us = _u_star(berry.a, berry.b)
+    us = u_star(berry.a, berry.b)
     ring = berry.top + berry.axis * us * berry.length
     w = np.cross(berry.axis, ring - cam)
-    w = _unit(w)
+    w = unit_rows(w)
     return {
         "picking_point": _point_on_polyline(berry.peduncle, berry.picking_mm * 1e-3),
         "top": berry.top.copy(),

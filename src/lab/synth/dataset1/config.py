@@ -10,8 +10,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Optional
 
-from ..camera import CameraModel, PinholeParams
-from ..params import MISSING
+from ...camera import CameraModel, PinholeParams
+from ...params import MISSING
 
 __all__ = [
     "DensityConfig",
@@ -66,7 +66,7 @@ class LeavesConfig:
 
 @dataclass
 class DepthNoiseConfig:
-    """D435i depth model (see :mod:`lab.synth.depth`); ``focal_px`` None: the colour fx."""
+    """D435i depth model (see :mod:`lab.synth.dataset1.depth`); ``focal_px`` None: the colour fx."""
 
     subpixel: float = MISSING
     baseline_m: float = MISSING

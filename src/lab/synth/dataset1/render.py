@@ -11,9 +11,9 @@ import functools
 
 import numpy as np
 
-from ..camera import CameraModel, backproject_depth
-from .berry import Berry, _perp_basis, _u_star, _unit, profile_radius
-from .scene import Leaf, Scene
+from ...camera import CameraModel, backproject_depth
+from .berry import Berry, perp_basis, u_star, unit_rows, profile_radius
+from .placement import Leaf, Scene
 
 __all__ = ["render_scene"]
 
@@ -21,7 +21,7 @@ __all__ = ["render_scene"]
 def _ray_dirs(camera: CameraModel) -> np.ndarray:
     """(H*W, 3) unit ray directions through the pixel centres, row-major (read-only, cached)."""
     if not camera.is_pinhole:
-        raise ValueError("lab.synth renders a pinhole camera (no distortion terms)")
+        raise ValueError("lab.synth.dataset1 renders a pinhole camera (no distortion terms)")
     return _pinhole_ray_dirs(camera.image_size, camera.fx, camera.fy, camera.cx, camera.cy)
 
 
@@ -98,7 +98,7 @@ def _shade(n, d, light, base, *, ks=0.0, shin=20.0, ambient=0.45):
     n = np.where((np.sum(n * d, axis=1) > 0)[:, None], -n, n)  # face the camera
     ldir = -light
     diff = np.clip(n @ ldir, 0.0, None)
-    hvec = _unit(ldir[None, :] - d)
+    hvec = unit_rows(ldir[None, :] - d)
     spec = ks * np.clip(np.sum(n * hvec, axis=1), 0.0, None) ** shin
     rgb = base * (ambient + 1.1 * (1 - ambient) * diff)[:, None] + spec[:, None]
     return rgb, spec
@@ -124,7 +124,7 @@ def _ray_ellipsoid(d, centre, axes, semis):
     t = np.where(ok, (-B - np.sqrt(np.where(ok, disc, 0))) / (2 * A), np.inf)
     t = np.where(t > 0, t, np.inf)
     pl = o[None, :] + np.where(np.isfinite(t), t, 0)[:, None] * dl
-    n = _unit((pl / semis) @ axes.T + 1e-12)
+    n = unit_rows((pl / semis) @ axes.T + 1e-12)
     return t, n
 
 
@@ -160,7 +160,7 @@ def _ray_capsule(d, p0, p1, r):
     P = np.where(np.isfinite(t), t, 0)[:, None] * d
     w = P - p0
     yy = np.clip((w @ ba) / baba, 0, 1)
-    n = _unit(w - yy[:, None] * ba[None, :] + 1e-12)
+    n = unit_rows(w - yy[:, None] * ba[None, :] + 1e-12)
     return t, n
 
 
@@ -197,7 +197,7 @@ def _ray_berry(d, berry: Berry, *, n_steps: int = 32, n_bisect: int = 12):
     op = o - so * e  # perpendicular parts
     dp = dd - sd[:, None] * e[None, :]
     c0, c1, c2 = op @ op, dp @ op, np.sum(dp * dp, axis=1)
-    us = _u_star(berry.a, berry.b)
+    us = u_star(berry.a, berry.b)
     k2 = (berry.radius / (us**berry.a * (1 - us) ** berry.b)) ** 2
     a2, b2 = 2 * berry.a, 2 * berry.b
 
@@ -238,8 +238,8 @@ def _ray_berry(d, berry: Berry, *, n_steps: int = 32, n_bisect: int = 12):
     u = np.clip(s / berry.length, 1e-4, 1 - 1e-4)
     g = profile_radius(u, radius=berry.radius, a=berry.a, b=berry.b)
     drds = g * (berry.a / u - berry.b / (1 - u)) / berry.length
-    n = _unit(qr - drds[:, None] * berry.axis)
-    e1, e2 = _perp_basis(berry.axis)
+    n = unit_rows(qr - drds[:, None] * berry.axis)
+    e1, e2 = perp_basis(berry.axis)
     sel = ii[rows]
     t[sel] = th
     nrm[sel] = n

@@ -12,7 +12,7 @@ picture of the source's size in which
 * **occlusion comes from the annotation** (:mod:`.occlusion`): what the polygon leaves out of
   the completed body, and every key-point marked occluded (``v = 1``), lies under a leaf in
   front, a neighbouring berry or the berry's own flesh; the label maps of the
-  :class:`~.scene.Scene` record what each pixel shows, so this is checked, not assumed;
+  :class:`~.picture.Scene` record what each pixel shows, so this is checked, not assumed;
 * its calyx sits on the real ``top`` key-point (behind the flesh when that is hidden inside
   the polygon) and its peduncle runs from the calyx through the real picking point;
 * the background is grey specular plastic mulch and the plant's own leaves;
@@ -23,9 +23,9 @@ depth, motion blur, sensor noise and JPEG (:mod:`.illumination`). :mod:`.realism
 the domain gap against real StrawDI photos (:data:`REAL_STRAWDI_PHOTOS`).
 
 Modules: :mod:`.config` (the ``synth2`` schema), :mod:`.textures` (mulch, leaves),
-:mod:`.berries` (one berry), :mod:`.occlusion` (hidden parts, label maps), :mod:`.scene`
+:mod:`.berries` (one berry), :mod:`.occlusion` (hidden parts, label maps), :mod:`.picture`
 (one picture), :mod:`.illumination` (light and camera), :mod:`.realism` (the domain gap),
-:mod:`.dataset` (reading the annotations through :mod:`lab.datasets`, writing the data
+:mod:`.synthesize` (reading the annotations through :mod:`lab.datasets`, writing the data
 set, the stage's summary). Reading the annotations is :mod:`lab.datasets`' job; drawing
 them is :mod:`lab.draw`'s.
 
@@ -38,12 +38,12 @@ from __future__ import annotations
 
 from .berries import RIPENESS_STOPS, paint_order, ripeness_albedo
 from .config import CameraConfig, LightConfig, RenderConfig, Synth2Config
-from .dataset import ATTRIBUTION, dataset2_summary, read_sdi_annotations, render_source, synthesize_dataset2
 from .illumination import ILLUMINATIONS, apply_illumination, exposure_gain, expose, kelvin_to_rgb, mean_brightness
 from .occlusion import PARTS, complete_body, keypoints_drawn_visible, occluder_coverage
+from .picture import Scene, render_scene
 from .realism import (GAP_TARGETS, REAL_STRAWDI_PHOTOS, domain_gap_table, picture_statistics, pool_statistics,
                       realism_summary)
-from .scene import Scene, render_scene
+from .synthesize import ATTRIBUTION, dataset2_summary, read_sdi_annotations, render_source, synthesize_dataset2
 
 __all__ = [
     "ILLUMINATIONS",

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import project
-from ..masks import mask_to_polygons
-from ..schema import KEYPOINT_NAMES, RIPENESS_TO_CLASS
+from ...camera import project
+from ...masks import mask_to_polygons
+from ...schema import KEYPOINT_NAMES, RIPENESS_TO_CLASS
 from .berry import berry_keypoints_3d
-from .scene import Scene
+from .placement import Scene
 
 __all__ = ["annotate_scene"]
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import CameraModel, backproject_depth
-from .berry import RIPENESS_STAGES, Berry, _perp_basis, _unit
+from ...camera import CameraModel, backproject_depth
+from .berry import RIPENESS_STAGES, Berry, perp_basis, unit_rows
 from .config import DensityConfig, SynthConfig, camera_model
 
 __all__ = ["Leaf", "Scene", "sample_scene"]
@@ -35,7 +35,7 @@ class Scene:
     stems: list[tuple[np.ndarray, np.ndarray, float]]  # truss stems: p0, p1, radius
     background: dict
 
-    def camera_pose(self) -> dict:
+    def camera_pose_dict(self) -> dict:
         th = np.deg2rad(self.pitch_deg)
         return {
             "world_frame": "X right, Y down (gravity), Z forward horizontal; origin at the camera centre",
@@ -118,7 +118,7 @@ def sample_scene(rng: np.random.Generator, cfg: SynthConfig, *, first_id: int) -
             off = rng.normal(0.0, 1.0, 3) * np.array([0.035, 0.0, 0.025])
             drop = _uniform(rng, (0.025, 0.075))
             top = truss + gravity * drop + off - np.dot(off, gravity) * gravity
-            tilt = _unit(gravity + rng.normal(0.0, 0.45, 3))
+            tilt = unit_rows(gravity + rng.normal(0.0, 0.45, 3))
             if np.dot(tilt, gravity) < 0.6:
                 continue
             cand = Berry(
@@ -138,18 +138,18 @@ def sample_scene(rng: np.random.Generator, cfg: SynthConfig, *, first_id: int) -
         p1 = top - cand.axis * (cand.picking_mm * 1e-3 + _uniform(rng, (0.006, 0.015)))
         cand.peduncle = [top.copy(), p1, truss.copy()]
         # calyx: sepals radiating from the top, drooping over the shoulders
-        e1, e2 = _perp_basis(cand.axis)
+        e1, e2 = perp_basis(cand.axis)
         n_sep = int(rng.integers(7, 11))
         phase = _uniform(rng, (0, 2 * np.pi))
         for j in range(n_sep):
             ang = phase + 2 * np.pi * j / n_sep + rng.normal(0, 0.12)
             out = np.cos(ang) * e1 + np.sin(ang) * e2
             droop = _uniform(rng, (0.25, 0.9))
-            along = _unit(out + droop * cand.axis)
+            along = unit_rows(out + droop * cand.axis)
             slen = cand.radius * _uniform(rng, (0.55, 0.95))
             centre = top + along * slen * 0.5 + cand.axis * 0.0008
-            tang = _unit(np.cross(cand.axis, out))
-            nrm = _unit(np.cross(along, tang))
+            tang = unit_rows(np.cross(cand.axis, out))
+            nrm = unit_rows(np.cross(along, tang))
             axes = np.stack([along, tang, nrm], axis=1)  # columns
             semis = np.array([slen * 0.5, slen * _uniform(rng, (0.16, 0.26)), 0.0006])
             cand.sepals.append((centre, axes, semis))
@@ -168,7 +168,7 @@ def sample_scene(rng: np.random.Generator, cfg: SynthConfig, *, first_id: int) -
                 z = zc - _uniform(rng, (0.015, 0.07))
                 # beside a berry, so that the leaf edge crosses it at most partly
                 anchor = bref.bound[0] if bref is not None else np.array([0, 0, z])
-                lat = _unit(np.array([rng.normal(), rng.normal(), 0.0]))
+                lat = unit_rows(np.array([rng.normal(), rng.normal(), 0.0]))
                 xy = anchor[:2] * z / anchor[2] + lat[:2] * _uniform(rng, (0.03, 0.07))
             else:
                 z = zc + _uniform(rng, (0.02, 0.25))
@@ -176,13 +176,13 @@ def sample_scene(rng: np.random.Generator, cfg: SynthConfig, *, first_id: int) -
                 v = _uniform(rng, (-0.1 * H, 1.1 * H))
                 xy = backproject_depth(camera, [u, v], z)[0, :2]
             centre = np.array([xy[0], xy[1], max(z, 0.12)])
-            normal = _unit(np.array([0.0, 0.0, -1.0]) + rng.normal(0, 0.45, 3))
-            e1 = _unit(np.cross(normal, rng.normal(0, 1, 3)))
+            normal = unit_rows(np.array([0.0, 0.0, -1.0]) + rng.normal(0, 0.45, 3))
+            e1 = unit_rows(np.cross(normal, rng.normal(0, 1, 3)))
             hl = _uniform(rng, (0.025, 0.05))
             g = np.array([0.22, 0.50, 0.14]) * _uniform(rng, (0.75, 1.35)) + rng.normal(0, 0.025, 3)
             leaves.append(Leaf(centre, normal, e1, hl, hl * _uniform(rng, (0.5, 0.7)),
                                int(rng.integers(9, 15)), np.clip(g, 0, 1)))
-    light = _unit(np.array([rng.normal(0, 0.5), -1.0, -_uniform(rng, (0.3, 1.2))]))
+    light = unit_rows(np.array([rng.normal(0, 0.5), -1.0, -_uniform(rng, (0.3, 1.2))]))
     background = {
         "z0": _uniform(rng, cfg.leaves.background_m),
         "tilt": _uniform(rng, (-0.3, 0.3)),

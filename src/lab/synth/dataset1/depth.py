@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import stereo_depth_sd
+from ...camera import stereo_depth_sd
 from .config import DepthNoiseConfig
 
 __all__ = ["depth_noise", "depth_holes"]

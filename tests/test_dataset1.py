@@ -1,4 +1,4 @@
-"""Tests of lab.synth: config, body volume, key-point projection, depth model, output layout, metrics."""
+"""Tests of lab.synth.dataset1: config, body volume, key-point projection, depth model, output layout, metrics."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from lab import synth
+from lab.synth import dataset1
 from lab.camera import CameraModel, PinholeParams, project, rotation_matrix
 from lab.config import load_params
 from lab.params import ConfigError, load_config, to_dict
@@ -17,7 +17,7 @@ from lab.papers import P1_PCW_TOLERANCES
 from lab.schema import KEYPOINT_NAMES, RIPENESS_TO_CLASS
 
 #: params.yaml's synth section, typed
-BASE = load_config(synth.SynthConfig, None, section="synth")
+BASE = load_config(dataset1.SynthConfig, None, section="synth")
 # a half-resolution D435 so that the renders stay fast
 SMALL = replace(
     BASE,
@@ -41,28 +41,28 @@ def test_config_missing_key_is_named():
     section = dict(load_params("synth"))
     del section["clip_m"]
     with pytest.raises(ConfigError, match="missing key 'clip_m'"):
-        load_config(synth.SynthConfig, section, section="synth")
+        load_config(dataset1.SynthConfig, section, section="synth")
 
 
 def test_config_unknown_key_is_named():
     section = dict(load_params("synth"))
     section["depth_noise"] = {**section["depth_noise"], "sub_pixel": 0.1}
     with pytest.raises(ConfigError, match="sub_pixel"):
-        load_config(synth.SynthConfig, section, section="synth")
+        load_config(dataset1.SynthConfig, section, section="synth")
     with pytest.raises(ConfigError, match="unknown key 'n_imgs'"):
-        load_config(synth.SynthConfig, {**load_params("synth"), "n_imgs": 3}, section="synth")
+        load_config(dataset1.SynthConfig, {**load_params("synth"), "n_imgs": 3}, section="synth")
 
 
 def test_config_wrong_type_is_named():
     with pytest.raises(ConfigError, match="n_images"):
-        load_config(synth.SynthConfig, {**load_params("synth"), "n_images": "many"}, section="synth")
+        load_config(dataset1.SynthConfig, {**load_params("synth"), "n_images": "many"}, section="synth")
 
 
 def test_camera_model_and_depth_focal_length():
-    cam = synth.camera_model(SMALL)
+    cam = dataset1.camera_model(SMALL)
     assert cam.is_pinhole and cam.image_size == (320, 240) and cam.fx == 306.205
-    assert synth.depth_focal_px(SMALL) == 306.205  # focal_px null: the colour fx
-    assert synth.depth_focal_px(replace(SMALL, depth_noise=replace(SMALL.depth_noise, focal_px=400.0))) == 400.0
+    assert dataset1.depth_focal_px(SMALL) == 306.205  # focal_px null: the colour fx
+    assert dataset1.depth_focal_px(replace(SMALL, depth_noise=replace(SMALL.depth_noise, focal_px=400.0))) == 400.0
 
 
 # --- the body and the weight truth --------------------------------------------------------
@@ -71,18 +71,18 @@ def test_camera_model_and_depth_focal_length():
 def test_round_profile_is_a_sphere():
     r = 0.02
     v_sphere = 4.0 / 3.0 * np.pi * r**3
-    assert synth.berry_volume(2 * r, r, 0.5, 0.5) == pytest.approx(v_sphere, rel=1e-3)
-    assert synth.berry_volume_analytic(2 * r, r, 0.5, 0.5) == pytest.approx(v_sphere, rel=1e-9)
+    assert dataset1.berry_volume(2 * r, r, 0.5, 0.5) == pytest.approx(v_sphere, rel=1e-3)
+    assert dataset1.berry_volume_analytic(2 * r, r, 0.5, 0.5) == pytest.approx(v_sphere, rel=1e-9)
     # the profile itself is a circle
     u = np.linspace(0, 1, 101)
-    rr = synth.profile_radius(u, radius=r, a=0.5, b=0.5)
+    rr = dataset1.profile_radius(u, radius=r, a=0.5, b=0.5)
     np.testing.assert_allclose(rr, np.sqrt(r**2 - (u * 2 * r - r) ** 2), atol=1e-12)
 
 
 @pytest.mark.parametrize("a,b", [(0.3, 1.0), (0.4, 0.7), (0.5, 0.5), (0.35, 0.9)])
 def test_numeric_volume_matches_closed_form(a, b):
     L, R = 0.035, 0.016
-    assert synth.berry_volume(L, R, a, b) == pytest.approx(synth.berry_volume_analytic(L, R, a, b), rel=2e-3)
+    assert dataset1.berry_volume(L, R, a, b) == pytest.approx(dataset1.berry_volume_analytic(L, R, a, b), rel=2e-3)
 
 
 def _berry(top=(0.0, 0.0, 0.4), axis=(0.0, 1.0, 0.0), **kw):
@@ -90,19 +90,19 @@ def _berry(top=(0.0, 0.0, 0.4), axis=(0.0, 1.0, 0.0), **kw):
                 radius=0.015, a=0.35, b=0.8, density=0.97, ripeness="ripe", picking_mm=10.0,
                 peduncle_r=0.0012)
     args.update(kw)
-    b = synth.Berry(**args)
+    b = dataset1.Berry(**args)
     b.peduncle = [b.top.copy(), b.top - b.axis * 0.02, b.top - b.axis * 0.05]
     return b
 
 
 def test_weight_is_rendered_body_volume_times_density():
-    berry = _berry(axis=synth.berry._unit(np.array([0.3, 1.0, 0.2])))
+    berry = _berry(axis=dataset1.berry.unit_rows(np.array([0.3, 1.0, 0.2])))
     # voxel count of the very implicit surface the renderer ray-marches
     c, rad = berry.bound
     g = np.linspace(-rad, rad, 90)
     X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
     P = np.stack([X, Y, Z], axis=-1).reshape(-1, 3) + c
-    inside = synth.render._berry_f(P, berry) < 0
+    inside = dataset1.render._berry_f(P, berry) < 0
     v_vox = inside.sum() * (g[1] - g[0]) ** 3
     assert v_vox == pytest.approx(berry.volume_m3, rel=0.02)
     assert berry.weight_g == pytest.approx(berry.volume_m3 * 1e6 * 0.97, rel=1e-12)
@@ -112,7 +112,7 @@ def test_weight_is_rendered_body_volume_times_density():
 
 
 def test_pinhole_projection_is_k_x_over_z():
-    cam = synth.camera_model(BASE)
+    cam = dataset1.camera_model(BASE)
     pts = np.array([[0.01, -0.02, 0.3], [-0.05, 0.04, 0.55], [0.0, 0.0, 0.4]])
     uv = (cam.K @ pts.T).T
     assert np.array_equal(project(cam, pts), uv[:, :2] / uv[:, 2:3])  # bit for bit: Dataset-1 depends on it
@@ -120,12 +120,12 @@ def test_pinhole_projection_is_k_x_over_z():
 
 def test_pitch_matrix_is_the_camera_models_rotation():
     for deg in (0.0, 7.5, 25.0):
-        np.testing.assert_allclose(synth.scene._world_to_cam(np.deg2rad(deg)), rotation_matrix("x", deg), atol=1e-12)
+        np.testing.assert_allclose(dataset1.placement._world_to_cam(np.deg2rad(deg)), rotation_matrix("x", deg), atol=1e-12)
 
 
 def test_ray_directions_are_the_backprojected_pixels():
-    cam = synth.camera_model(SMALL)
-    d = synth.render._ray_dirs(cam)
+    cam = dataset1.camera_model(SMALL)
+    d = dataset1.render._ray_dirs(cam)
     assert d.shape == (320 * 240, 3) and not d.flags.writeable
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
     i = 37 * 320 + 101  # row 37, column 101
@@ -133,21 +133,21 @@ def test_ray_directions_are_the_backprojected_pixels():
 
 
 def _single_berry_scene(berry):
-    cfg = replace(SMALL, leaves=synth.LeavesConfig(front=[0, 0], back=[0, 0], background_m=[1.2, 1.2]))
-    scene = synth.sample_scene(np.random.default_rng(0), cfg, first_id=0)
+    cfg = replace(SMALL, leaves=dataset1.LeavesConfig(front=[0, 0], back=[0, 0], background_m=[1.2, 1.2]))
+    scene = dataset1.sample_scene(np.random.default_rng(0), cfg, first_id=0)
     scene.berries, scene.stems = [berry], []
     return scene, cfg
 
 
 def _annotate(scene, render, depth, cfg):
-    return synth.annotate_scene(scene, render, depth, min_visible_px=cfg.min_visible_px,
+    return dataset1.annotate_scene(scene, render, depth, min_visible_px=cfg.min_visible_px,
                                 min_visible_fraction=cfg.min_visible_fraction)
 
 
 def test_keypoints_land_on_the_rendered_body():
     berry = _berry(top=(0.0, -0.02, 0.35), axis=(0.0, 1.0, 0.0))
     scene, p = _single_berry_scene(berry)
-    render = synth.render_scene(scene)
+    render = dataset1.render_scene(scene)
     depth = np.round(render["z"] * 1000).astype(np.uint16)
     (ann,) = _annotate(scene, render, depth, p)
     kp = np.array(ann["annotation"]["keypoints"]).reshape(5, 3)
@@ -168,7 +168,7 @@ def test_keypoints_land_on_the_rendered_body():
     assert kp[0, 1] < kp[1, 1]
     assert render["ids"][int(round(kp[0, 1])), int(round(kp[0, 0]))] == 12  # berry 0, part 2 = peduncle
     # depth at the widest ring's centre pixel = the front surface of the body
-    cx, cy = project(scene.camera, berry.top + berry.axis * synth.berry._u_star(berry.a, berry.b) * berry.length)[0]
+    cx, cy = project(scene.camera, berry.top + berry.axis * dataset1.berry.u_star(berry.a, berry.b) * berry.length)[0]
     z = render["z"][int(round(cy)), int(round(cx))]
     assert z == pytest.approx(0.35 - berry.radius, abs=0.0015)
     # the box encloses every key-point with v > 0
@@ -180,11 +180,11 @@ def test_occluded_keypoint_gets_visibility_1():
     berry = _berry(top=(0.0, -0.02, 0.35), axis=(0.0, 1.0, 0.0))
     scene, p = _single_berry_scene(berry)
     # a leaf in front of the lower half of the berry
-    leaf = synth.Leaf(centre=np.array([0.0, 0.02, 0.30]), normal=np.array([0.0, 0.0, -1.0]),
+    leaf = dataset1.Leaf(centre=np.array([0.0, 0.02, 0.30]), normal=np.array([0.0, 0.0, -1.0]),
                       e1=np.array([1.0, 0.0, 0.0]), half_length=0.05, half_width=0.03, serration=10,
                       colour=np.array([0.2, 0.4, 0.1]))
     scene.leaves = [leaf]
-    render = synth.render_scene(scene)
+    render = dataset1.render_scene(scene)
     (ann,) = _annotate(scene, render, np.zeros(render["z"].shape, np.uint16), p)
     v = ann["annotation"]["keypoints"][2::3]
     assert v[2] == 1  # the tip is behind the leaf
@@ -198,7 +198,7 @@ def test_occluded_keypoint_gets_visibility_1():
 def test_depth_noise_std_matches_model(z):
     rng = np.random.default_rng(1)
     zz = np.full((400, 500), z)
-    noisy = synth.depth_noise(zz, rng=rng, subpixel=0.08, focal_px=612.41, baseline_m=0.05, unit_mm=None)
+    noisy = dataset1.depth_noise(zz, rng=rng, subpixel=0.08, focal_px=612.41, baseline_m=0.05, unit_mm=None)
     expected = z**2 * 0.08 / (612.41 * 0.05)
     assert noisy.std() == pytest.approx(expected, rel=0.1)
     assert noisy.mean() == pytest.approx(z, abs=expected * 0.05)
@@ -207,16 +207,16 @@ def test_depth_noise_std_matches_model(z):
 def test_depth_quantised_to_1mm_in_few_layers():
     rng = np.random.default_rng(2)
     kw = dict(subpixel=0.08, focal_px=612.41, baseline_m=0.05, unit_mm=1.0)
-    q = synth.depth_noise(np.full((300, 300), 2.0), rng=rng, **kw)
+    q = dataset1.depth_noise(np.full((300, 300), 2.0), rng=rng, **kw)
     mm = q * 1000
     np.testing.assert_allclose(mm, np.round(mm), atol=1e-6)
     assert q.std() == pytest.approx(np.sqrt((4 * 0.08 / (612.41 * 0.05)) ** 2 + (1e-3) ** 2 / 12), rel=0.1)
     # a near berry comes out in few discrete layers (P1)
-    near = synth.depth_noise(np.full((50, 50), 0.3004), rng=rng, **kw)
+    near = dataset1.depth_noise(np.full((50, 50), 0.3004), rng=rng, **kw)
     assert len(np.unique(np.round(near * 1000))) <= 3
     # invalid stays 0
     z = np.full((4, 4), np.inf)
-    assert (synth.depth_noise(z, rng=rng, **kw) == 0).all()
+    assert (dataset1.depth_noise(z, rng=rng, **kw) == 0).all()
 
 
 def test_stereo_shadow_left_of_foreground():
@@ -224,14 +224,14 @@ def test_stereo_shadow_left_of_foreground():
     z = np.full((40, 200), 1.0)
     z[:, 100:140] = 0.4
     noise = replace(BASE.depth_noise, baseline_m=0.05, stereo_shadow=True, edge_hole_p=0.0, dropout_p=0.0)
-    holes = synth.depth_holes(z, rng=rng, noise=noise, focal_px=600.0, specular=None)
+    holes = dataset1.depth_holes(z, rng=rng, noise=noise, focal_px=600.0, specular=None)
     width = 600.0 * 0.05 * (1 / 0.4 - 1 / 1.0)  # 45 px
     row = holes[20]
     shadow = np.nonzero(row[:100])[0]
     assert abs(len(shadow) - width) <= 1.5
     assert shadow.max() == 99  # directly left of the foreground edge
     assert not row[100:].any()  # foreground and right side keep their depth
-    no_shadow = synth.depth_holes(z, rng=rng, noise=replace(noise, stereo_shadow=False), focal_px=600.0, specular=None)
+    no_shadow = dataset1.depth_holes(z, rng=rng, noise=replace(noise, stereo_shadow=False), focal_px=600.0, specular=None)
     assert not no_shadow.any()
 
 
@@ -241,10 +241,10 @@ def test_stereo_shadow_left_of_foreground():
 def test_oracle_pcw_matches_density_distribution():
     dens = BASE.berry.density_g_cm3
     rng = np.random.default_rng(4)
-    rho = np.array([synth.scene._truncated_normal(rng, dens) for _ in range(20000)])
+    rho = np.array([dataset1.placement._truncated_normal(rng, dens) for _ in range(20000)])
     th = [0.05, 0.1, 0.3]
-    emp = synth.oracle_pcw(np.ones_like(rho) * 10, rho, mean_density=dens.mean, thresholds=th)
-    exp = synth.oracle_pcw_expected(dens, th)
+    emp = dataset1.oracle_pcw(np.ones_like(rho) * 10, rho, mean_density=dens.mean, thresholds=th)
+    exp = dataset1.oracle_pcw_expected(dens, th)
     for t in th:
         assert emp[t] == pytest.approx(exp[t], abs=0.015)
     assert exp[0.3] == pytest.approx(1.0)
@@ -254,7 +254,7 @@ def test_oracle_pcw_matches_density_distribution():
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("d1") / "dataset1"
-    summary = synth.generate_dataset1(replace(SMALL, n_images=3, seed=7, out_dir=str(out)), progress=False)
+    summary = dataset1.generate_dataset1(replace(SMALL, n_images=3, seed=7, out_dir=str(out)), progress=False)
     return out, summary
 
 
@@ -264,7 +264,7 @@ def test_generated_layout_and_types(tiny):
     out, summary = tiny
     index = json.loads((out / "index.json").read_text())
     assert index["stems"] == ["00000", "00001", "00002"]
-    expected = {f"{s}{suf}" for s in index["stems"] for suf in synth.SAMPLE_SUFFIXES} | {"index.json"}
+    expected = {f"{s}{suf}" for s in index["stems"] for suf in dataset1.SAMPLE_SUFFIXES} | {"index.json"}
     assert {p.name for p in out.iterdir()} == expected
     assert summary["n_berries"] > 0
     for stem in index["stems"]:
@@ -311,16 +311,16 @@ def test_generated_layout_and_types(tiny):
 def test_reproducible_bit_for_bit(tiny, tmp_path):
     out, _ = tiny
     again = tmp_path / "again"
-    synth.generate_dataset1(replace(SMALL, n_images=3, seed=7, out_dir=str(again)), progress=False)
+    dataset1.generate_dataset1(replace(SMALL, n_images=3, seed=7, out_dir=str(again)), progress=False)
     for f in sorted(out.iterdir()):
         assert (again / f.name).read_bytes() == f.read_bytes(), f.name
-    other = synth.make_sample(0, replace(SMALL, seed=8))["rgb"]
+    other = dataset1.make_sample(0, replace(SMALL, seed=8))["rgb"]
     assert not np.array_equal(other, cv2.cvtColor(cv2.imread(str(out / "00000_rgb.png")), cv2.COLOR_BGR2RGB))
 
 
 def test_bad_size_raises(tmp_path):
     with pytest.raises(ValueError, match="n_images"):
-        synth.generate_dataset1(replace(SMALL, n_images=0, out_dir=str(tmp_path / "x")), progress=False)
+        dataset1.generate_dataset1(replace(SMALL, n_images=0, out_dir=str(tmp_path / "x")), progress=False)
     assert not (tmp_path / "x").exists()
 
 
@@ -330,21 +330,21 @@ def test_index_records_the_data_params_not_the_locations(tiny):
     expected = {k: v for k, v in to_dict(replace(SMALL, n_images=3, seed=7)).items() if k not in ("out_dir", "metrics")}
     assert index["params"] == json.loads(json.dumps(expected))
     assert list(index["params"])[:3] == ["seed", "n_images", "camera"]
-    assert index["label_columns"] == list(synth.LABEL_COLUMNS)
+    assert index["label_columns"] == list(dataset1.LABEL_COLUMNS)
 
 
 # --- the stage's measurements (moved out of notebook 00) -----------------------------------
 
 
 def test_depth_noise_study_follows_the_model():
-    study = synth.depth_noise_study(BASE, rng=np.random.default_rng(BASE.seed))
-    assert study["z"].tolist() == pytest.approx(list(synth.NOISE_STUDY_Z_M))
+    study = dataset1.depth_noise_study(BASE, rng=np.random.default_rng(BASE.seed))
+    assert study["z"].tolist() == pytest.approx(list(dataset1.NOISE_STUDY_Z_M))
     np.testing.assert_allclose(study["model_sd"], study["z"] ** 2 * 0.08 / (612.41 * 0.05))
     assert study["raw_rel_error"] < 0.1
     q = BASE.depth_noise.unit_mm * 1e-3
     np.testing.assert_allclose(study["quantised_sd"], np.sqrt(study["model_sd"] ** 2 + q**2 / 12), rtol=0.1)
     # twice the baseline: half the noise, and the study follows its own config
-    wide = synth.depth_noise_study(replace(BASE, depth_noise=replace(BASE.depth_noise, baseline_m=0.1)),
+    wide = dataset1.depth_noise_study(replace(BASE, depth_noise=replace(BASE.depth_noise, baseline_m=0.1)),
                                    rng=np.random.default_rng(0))
     np.testing.assert_allclose(wide["raw_sd"], study["model_sd"] / 2, rtol=0.1)
 
@@ -352,14 +352,14 @@ def test_depth_noise_study_follows_the_model():
 def test_hole_fraction_and_stage_metrics(tiny):
     out, summary = tiny
     by_hand = np.mean([np.mean(np.load(out / f"{s:05d}_rdepth.npy") == 0) for s in range(3)])
-    holes = synth.hole_fraction(out)
+    holes = dataset1.hole_fraction(out)
     assert holes == pytest.approx(by_hand, abs=1e-15) and 0 < holes < 0.5
-    emp = synth.oracle_pcw([b["volume_cm3"] for b in summary["berries"]], [b["density_g_cm3"] for b in summary["berries"]],
+    emp = dataset1.oracle_pcw([b["volume_cm3"] for b in summary["berries"]], [b["density_g_cm3"] for b in summary["berries"]],
                            mean_density=SMALL.berry.density_g_cm3.mean, thresholds=P1_PCW_TOLERANCES)
-    m = synth.stage_metrics(summary, oracle=emp, depth_hole_fraction=holes)
+    m = dataset1.stage_metrics(summary, oracle=emp, depth_hole_fraction=holes)
     w = [b["weight_g"] for b in summary["berries"]]
     assert m["n_images"] == 3 and m["n_berries"] == len(w) == m["n_berries_pluckable"] + m["n_berries_unpluckable"]
-    assert sum(m[f"n_berries_{s}"] for s in synth.RIPENESS_STAGES) == len(w)
+    assert sum(m[f"n_berries_{s}"] for s in dataset1.RIPENESS_STAGES) == len(w)
     assert m["weight_g_mean"] == pytest.approx(np.mean(w)) and m["weight_g_max"] == max(w)
     assert m["oracle_pcw_at_0.05"] == emp[0.05] and m["depth_hole_fraction"] == holes
     assert list(m)[-1] == "depth_hole_fraction"

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..camera import CameraModel, as_camera
 from .archive import is_junk
-from .records import (AnnotationError, LoadResult, _parse_json, _split_from, locate_record, remap_file_name,
+from .records import (AnnotationError, LoadResult, parse_json, split_from, locate_record, remap_file_name,
                       validate_record)
 
 __all__ = [
@@ -135,11 +135,11 @@ def read_dataset1_sample(root: str | os.PathLike, stem: str, *, camera=None, rgb
     depth = read_depth(dpath)
     if not jpath.is_file():
         raise FileNotFoundError(f"{jpath}: annotation JSON missing")
-    ann = _parse_json(str(jpath), jpath.read_bytes())
+    ann = parse_json(str(jpath), jpath.read_bytes())
     paths = {"depth": dpath, "annotation": jpath}
     truth = {}
     if tpath.is_file():
-        truth = _parse_json(str(tpath), tpath.read_bytes())
+        truth = parse_json(str(tpath), tpath.read_bytes())
         paths["truth"] = tpath
     weights: dict[int, float] = {}
     if lpath.is_file():
@@ -197,7 +197,7 @@ def load_dyson(root: str | os.PathLike, *, skip_bad: bool = False) -> LoadResult
         try:
             if not ann_file.exists():
                 raise AnnotationError(rgb, f"no annotation file {ann_file.name} next to the image")
-            rec = validate_record(_parse_json(str(ann_file), ann_file.read_bytes()), name=str(ann_file))
+            rec = validate_record(parse_json(str(ann_file), ann_file.read_bytes()), name=str(ann_file))
             path, exists = remap_file_name(str(rec["file_name"]), candidates=[ann_file.parent])
             if not exists:
                 path = rgb
@@ -215,7 +215,7 @@ def load_dyson(root: str | os.PathLike, *, skip_bad: bool = False) -> LoadResult
             result.skipped.append((exc.path, exc.problem))
             continue
         locate_record(rec, path=path, available=True, source=str(ann_file),
-                      split=_split_from(str(rgb.relative_to(root))), group=stem)
+                      split=split_from(str(rgb.relative_to(root))), group=stem)
         for key, suffix in (("depth_file", "_rdepth.npy"), ("label_file", "_label.npy"),
                             ("truth_file", "_truth.json"), ("bgremoved_file", "_bgremoved.png"),
                             ("pc_file", "_pc.ply")):

@@ -10,12 +10,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..schema import PLUCKABLE
+from ...schema import PLUCKABLE
 from .config import RenderConfig
 from .occlusion import CALYX, FLESH, PEDUNCLE, keypoint
-from .textures import _HALF, LIGHT_DIR, _hsv_to_rgb, _integers, _normals, _smooth_noise, _uniform
+from .textures import HALF, LIGHT_DIR, hsv_to_rgb, integers, normals, smooth_noise, uniform
 
-__all__ = ["paint_order", "ripeness_albedo", "RIPENESS_STOPS"]
+__all__ = ["paint_order", "ripeness_albedo", "RIPENESS_STOPS", "paint_berry_parts", "paint_flesh"]
 
 #: the ripening continuum of a strawberry's flesh, display RGB under a neutral sun:
 #: (ripeness, colour) stops green -> white -> blush -> red, interpolated linearly
@@ -74,7 +74,7 @@ def _paint_peduncle(img, part, inst, i, top, pick, rng, width, allowed) -> None:
     if x1 - x0 < 1 or y1 - y0 < 1:
         return
     pts = np.round((line - [x0, y0]) * 4).astype(np.int32)
-    col = _hsv_to_rgb(rng.uniform(36, 48), rng.uniform(90, 150), rng.uniform(130, 190))
+    col = hsv_to_rgb(rng.uniform(36, 48), rng.uniform(90, 150), rng.uniform(130, 190))
     m = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.polylines(m, [pts], False, 1, wpx + 1, cv2.LINE_8, 2)
     cv2.polylines(m, [pts - np.int32([max(1, wpx // 3) * 4, 0])], False, 2, max(1, wpx // 2), cv2.LINE_8, 2)
@@ -88,9 +88,9 @@ def _paint_peduncle(img, part, inst, i, top, pick, rng, width, allowed) -> None:
 
 def _paint_calyx(img, part, inst, i, top, axis, size, rng, cfg: RenderConfig, allowed) -> None:
     """Green sepals radiating from ``top``; ``axis`` is the unit vector top -> bottom."""
-    n = _integers(rng, cfg.sepals)
+    n = integers(rng, cfg.sepals)
     base = np.arctan2(-axis[1], -axis[0])  # pointing away from the flesh
-    col = _hsv_to_rgb(rng.uniform(38, 52), rng.uniform(120, 190), rng.uniform(110, 180))
+    col = hsv_to_rgb(rng.uniform(38, 52), rng.uniform(120, 190), rng.uniform(110, 180))
     x0, y0, x1, y1 = _roi(top[None], 0.45 * size + 2, part.shape)
     if x1 - x0 < 1 or y1 - y0 < 1:
         return
@@ -130,7 +130,7 @@ def _geometry(ann, poly_pts):
     return top_est.astype(np.float32), axis.astype(np.float32), max(length, 1.0), max(width, 6.0)
 
 
-def _paint_flesh(img, part, inst, i, ann, poly_pts, visible, body, rng, cfg: RenderConfig) -> None:
+def paint_flesh(img, part, inst, i, ann, poly_pts, visible, body, rng, cfg: RenderConfig) -> None:
     """Flesh by ripeness inside ``visible`` (H, W bool: the berry's polygon), shaded on ``body``.
 
     ``body`` (H, W bool) is the completed berry (polygon + what lies hidden): the dome and
@@ -147,23 +147,23 @@ def _paint_flesh(img, part, inst, i, ann, poly_pts, visible, body, rng, cfg: Ren
     dt = cv2.distanceTransform(body[y0:y1, x0:x1].astype(np.uint8), cv2.DIST_L2, 3)
     dtn = dt / (dt.max() + 1e-6)
     dome = np.sqrt(np.clip(1 - (1 - dtn) ** 2, 0, 1)).astype(np.float32)
-    nrm = _normals(cv2.GaussianBlur(dome, (0, 0), 1.0), 0.5 * max(float(dt.max()), 1.0))
+    nrm = normals(cv2.GaussianBlur(dome, (0, 0), 1.0), 0.5 * max(float(dt.max()), 1.0))
     lam = np.clip(nrm @ LIGHT_DIR, 0, 1)
-    spec_base = np.clip(nrm @ _HALF, 0, 1)
+    spec_base = np.clip(nrm @ HALF, 0, 1)
     X = np.arange(x0, x1, dtype=np.float32)[None, :] - top[0]
     Y = np.arange(y0, y1, dtype=np.float32)[:, None] - top[1]
     a, b = X * axis[0] + Y * axis[1], X * normal[0] + Y * normal[1]
     s = np.clip(a / length, 0, 1)
     ripe = PLUCKABLE == int(ann["category_id"])
-    r0 = _uniform(rng, cfg.ripeness_pluckable if ripe else cfg.ripeness_unpluckable)
+    r0 = uniform(rng, cfg.ripeness_pluckable if ripe else cfg.ripeness_unpluckable)
     # ripening runs from the tip up: the shoulders under the calyx are paler (white)
-    r = r0 - _uniform(rng, cfg.shoulder_paleness) * (1 - s) ** 2 + 0.15 * (s - 0.5) + 0.04 * _smooth_noise(rng, m.shape, 8)
+    r = r0 - uniform(rng, cfg.shoulder_paleness) * (1 - s) ** 2 + 0.15 * (s - 0.5) + 0.04 * smooth_noise(rng, m.shape, 8)
     colour = ripeness_albedo(r)
     # achenes on a jittered hexagonal lattice, compressed towards the silhouette
     pitch = float(np.clip(cfg.achene_spacing * width, 2.5, 14))
     fore = 0.45 + 0.55 * dome
-    qa = (a + 0.25 * pitch * _smooth_noise(rng, m.shape, 2 * pitch)) / fore
-    qb = b + 0.25 * pitch * _smooth_noise(rng, m.shape, 2 * pitch)
+    qa = (a + 0.25 * pitch * smooth_noise(rng, m.shape, 2 * pitch)) / fore
+    qb = b + 0.25 * pitch * smooth_noise(rng, m.shape, 2 * pitch)
     kk = 2 * np.pi / pitch
     f = sum(np.cos(kk * (qa * np.cos(t) + qb * np.sin(t))) for t in (0.0, 2 * np.pi / 3, 4 * np.pi / 3))
     dot = np.clip((f - 2.2) / 0.5, 0, 1)[..., None]
@@ -175,9 +175,9 @@ def _paint_flesh(img, part, inst, i, ann, poly_pts, visible, body, rng, cfg: Ren
     out = out * (1 - dot) + achene * sun * dot
     # gloss: a broken main highlight and many small speculars on the pit rims
     gloss = 0.5 + 0.5 * float(ripeness.mean())
-    spec = gloss * 150 * spec_base ** 50 * np.clip(0.6 + 0.6 * _smooth_noise(rng, m.shape, 3), 0, 1)
+    spec = gloss * 150 * spec_base ** 50 * np.clip(0.6 + 0.6 * smooth_noise(rng, m.shape, 3), 0, 1)
     dots = np.zeros(m.shape, np.float32)
-    n_dots = int(_uniform(rng, cfg.n_speculars) * m.sum() / 1000)
+    n_dots = int(uniform(rng, cfg.n_speculars) * m.sum() / 1000)
     if n_dots:
         yy, xx = np.nonzero(m)
         wgt = spec_base[yy, xx] ** 3 + 0.05
@@ -191,7 +191,7 @@ def _paint_flesh(img, part, inst, i, ann, poly_pts, visible, body, rng, cfg: Ren
     inst[y0:y1, x0:x1][m] = i
 
 
-def _paint_berry_parts(img, part, inst, i, ann, *, polys_mask, poly_pts, body, allowed, behind: bool,
+def paint_berry_parts(img, part, inst, i, ann, *, polys_mask, poly_pts, body, allowed, behind: bool,
                        rng, cfg: RenderConfig) -> None:
     """The peduncle and calyx of berry ``i`` (``behind``: the calyx goes behind the flesh)."""
     top, pick = keypoint(ann, 1), keypoint(ann, 0)

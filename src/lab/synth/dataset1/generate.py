@@ -10,17 +10,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import backproject_depth
-from ..io import atomic_dir, to_jsonable
-from ..params import to_dict
-from ..report import machine_line
-from ..schema import CLASSES, KEYPOINT_NAMES, RIPENESS_TO_CLASS
+from ...camera import backproject_depth
+from ...io import atomic_dir, to_jsonable
+from ...params import to_dict
+from ...report import machine_line
+from ...schema import CLASSES, KEYPOINT_NAMES, RIPENESS_TO_CLASS
 from .annotate import annotate_scene
 from .berry import RIPENESS_STAGES
 from .config import SynthConfig, camera_model, depth_focal_px
 from .depth import depth_holes, depth_noise
+from .placement import sample_scene
 from .render import render_scene
-from .scene import sample_scene
 
 __all__ = ["SAMPLE_SUFFIXES", "LABEL_COLUMNS", "make_sample", "write_sample", "generate_dataset1"]
 
@@ -123,7 +123,7 @@ def write_sample(out_dir: str | os.PathLike, stem: str, sample: dict, cfg: Synth
     truth = {
         "stem": stem,
         "camera": dataclasses.asdict(cfg.camera),
-        "camera_pose": scene.camera_pose(),
+        "camera_pose": scene.camera_pose_dict(),
         "gravity_in_camera": scene.gravity,
         "n_berries_in_scene": len(scene.berries),
         "berries": [
@@ -192,7 +192,7 @@ def generate_dataset1(cfg: SynthConfig, *, progress: bool = True) -> dict:
                 })
         elapsed = time.perf_counter() - t0
         index = {
-            "generator": "lab.synth.generate_dataset1",
+            "generator": "lab.synth.dataset1.generate_dataset1",
             "layout": "P1 Dataset-1",
             "suffixes": list(SAMPLE_SUFFIXES),
             "label_columns": list(LABEL_COLUMNS),
