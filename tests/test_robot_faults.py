@@ -533,6 +533,58 @@ def test_faults_name_no_python_internals_and_doubles_have_no_exponent(server, mo
     c("close")()
 
 
+def test_external_entities_refused_and_faults_echo_no_addresses(server):
+    """defusedxml's parser refuses a DTD / external entity; a fault echoing a caller's value
+    (a DateTime's repr holds its address) names no ``0x...`` and stays bounded."""
+    xxe = (b'<?xml version="1.0"?><!DOCTYPE m [<!ENTITY x SYSTEM "file:///etc/passwd">]>'
+           b"<methodCall><methodName>&x;</methodName></methodCall>")
+    for body in (xxe, b'<?xml version="1.0"?><!DOCTYPE m SYSTEM "http://127.0.0.1:9/x.dtd">'
+                      b"<methodCall><methodName>targets_pending</methodName></methodCall>"):
+        req = (f"POST /RPC2 HTTP/1.1\r\nHost: x\r\nContent-Length: {len(body)}\r\n\r\n").encode() + body
+        with pytest.raises(xmlrpc.client.Fault) as exc:
+            xmlrpc.client.loads(_raw(server, req).partition(b"\r\n\r\n")[2])
+        assert exc.value.faultCode == robot.FAULT_BAD_REQUEST and "DOCTYPE" in exc.value.faultString
+    c = _proxy(server)
+    stamp = xmlrpc.client.DateTime("20240102T03:04:05")
+    assert " at 0x" in repr(stamp)
+    try:
+        for call in (lambda: c.get_picking_pose(stamp), lambda: c.report_result(1, stamp),
+                     lambda: c.release_target([stamp] * 50)):
+            with pytest.raises(xmlrpc.client.Fault) as exc:
+                call()
+            text = exc.value.faultString
+            assert exc.value.faultCode == robot.FAULT_BAD_ARGUMENTS
+            assert not re.search(r"0x[0-9a-f]{4,}", text, re.I) and "DateTime" in text and len(text) <= 200, text
+    finally:
+        c("close")()
+
+
+def test_server_pool_is_bounded_and_ends_with_the_server():
+    cfg = _cfg(max_connections=3)
+    srv = robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg).start()
+    prefix = f"lab.robot:{srv.port}_"
+
+    def workers():
+        return [th for th in threading.enumerate() if th.name.startswith(prefix)]
+
+    clients = [_proxy(srv) for _ in range(4)]           # keep-alive: each holds a connection
+    try:
+        for _ in range(3):
+            assert [c.targets_pending() for c in clients[:3]] == [0, 0, 0]
+        assert 1 <= len(workers()) <= 3
+        with pytest.raises(xmlrpc.client.ProtocolError) as exc:
+            clients[3].targets_pending()               # a 4th connection: over the cap
+        assert exc.value.errcode == 503
+    finally:
+        srv.stop()                                      # with the 3 connections still open
+        for c in clients:
+            c("close")()
+    deadline = time.monotonic() + 3
+    while workers() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert workers() == []
+
+
 def test_ipv6_loopback_binds():
     if not socket.has_ipv6:
         pytest.skip("no IPv6 in this Python")

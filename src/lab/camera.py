@@ -38,6 +38,7 @@ __all__ = [
     "backproject_depth",
     "backproject_mask",
     "depth_at",
+    "depth_window",
     "stereo_depth_sd",
     "ray_plane_intersect",
     "plane_hypothesis",
@@ -353,31 +354,55 @@ def backproject_mask(camera: CameraModel, depth, mask, *, depth_scale: float = 0
     return backproject_depth(camera, np.stack([u, v], axis=1).astype(float), z)
 
 
-def depth_at(depth, uv, *, half_window: int, depth_range_m=None, depth_scale: float = 0.001) -> float:
-    """Depth (m) at pixel ``uv``: the median of the valid pixels in a (2w+1)^2 window.
+def depth_window(depth, uv, *, half_window: int, depth_range_m=None,
+                 depth_scale: float = 0.001) -> tuple[float, int]:
+    """``(z, n)`` at pixel ``uv``: the median depth (m) of the valid pixels of the (2w+1)^2
+    window and how many there are -- the one depth-window rule (:func:`depth_at`, the
+    robot loop's support check).
 
     depth : (H, W) array (uint16 mm for the default ``depth_scale``; 0 = hole); uv : (u, v)
-    pixels. Valid: finite, > 0 and, with ``depth_range_m = (lo, hi)``, inside it. NaN when
-    no pixel is valid or ``uv`` is not finite / outside the image.
+    pixels. Valid: finite, > 0 and, with ``depth_range_m = (lo, hi)``, inside it. ``(NaN,
+    0)`` when no pixel is valid or ``uv`` is not finite / outside the image.
 
     >>> d = np.zeros((10, 10), np.uint16); d[4:7, 4:7] = 500
-    >>> depth_at(d, (5, 5), half_window=2)
-    0.5
+    >>> depth_window(d, (5, 5), half_window=2)
+    (0.5, 9)
     """
     u, v = float(uv[0]), float(uv[1])
     if not (np.isfinite(u) and np.isfinite(v)):
-        return float("nan")
+        return float("nan"), 0
     h, w = depth.shape[:2]
     iu, iv = int(round(u)), int(round(v))
     if not (0 <= iu < w and 0 <= iv < h):
-        return float("nan")
+        return float("nan"), 0
     k = max(int(half_window), 0)
     patch = np.asarray(depth[max(iv - k, 0): iv + k + 1, max(iu - k, 0): iu + k + 1], dtype=float) * depth_scale
     ok = np.isfinite(patch) & (patch > 0)
     if depth_range_m is not None:
         lo, hi = depth_range_m
         ok &= (patch >= lo) & (patch <= hi)
-    return float(np.median(patch[ok])) if ok.any() else float("nan")
+    n = int(ok.sum())
+    return (float(np.median(patch[ok])) if n else float("nan")), n
+
+
+def depth_at(depth, uv, *, half_window: int, depth_range_m=None, depth_scale: float = 0.001,
+             min_valid: int = 1) -> float:
+    """Depth (m) at pixel ``uv``: the median of the valid pixels in a (2w+1)^2 window
+    (:func:`depth_window`).
+
+    depth : (H, W) array (uint16 mm for the default ``depth_scale``; 0 = hole); uv : (u, v)
+    pixels. Valid: finite, > 0 and, with ``depth_range_m = (lo, hi)``, inside it. NaN when
+    fewer than ``min_valid`` (at least 1) pixels are valid or ``uv`` is not finite / outside
+    the image.
+
+    >>> d = np.zeros((10, 10), np.uint16); d[4:7, 4:7] = 500
+    >>> depth_at(d, (5, 5), half_window=2)
+    0.5
+    >>> depth_at(d, (5, 5), half_window=2, min_valid=10)
+    nan
+    """
+    z, n = depth_window(depth, uv, half_window=half_window, depth_range_m=depth_range_m, depth_scale=depth_scale)
+    return z if n >= max(int(min_valid), 1) else float("nan")
 
 
 def stereo_depth_sd(z, *, focal_px: float, baseline: float, subpixel: float):

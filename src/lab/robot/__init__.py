@@ -88,7 +88,7 @@ from .poses import (
     pose_vector,
     tool_rotation,
 )
-from .loop import Candidate, build_loop, fill_queue, frame_targets, serve, valid_depth_px
+from .loop import Candidate, build_loop, fill_queue, frame_targets, serve
 from .picklog import LogState, PickLog, replay
 from .protocol import (
     FAULT_BAD_ARGUMENTS,
@@ -126,7 +126,6 @@ __all__ = [
     "replay",
     "Candidate",
     "frame_targets",
-    "valid_depth_px",
     "Envelope",
     "camera_pose",
     "load_extrinsics",

@@ -20,7 +20,7 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
-from ..camera import CameraModel, RigidTransform, as_camera, backproject_depth, depth_at
+from ..camera import CameraModel, RigidTransform, as_camera, backproject_depth, depth_window
 from .config import Approach, RobotConfig
 from .detectors import Instance, make_detector
 from .frames import Frame, frame_source
@@ -29,7 +29,7 @@ from .picklog import PickLog
 from .queue import TargetQueue
 from .server import TargetServer
 
-__all__ = ["Candidate", "frame_targets", "valid_depth_px", "fill_queue", "build_loop", "serve", "summary_line"]
+__all__ = ["Candidate", "frame_targets", "fill_queue", "build_loop", "serve", "summary_line"]
 
 log = logging.getLogger(__name__)
 
@@ -63,30 +63,6 @@ class Candidate:
         return self.skip is None
 
 
-def valid_depth_px(depth, uv, *, half_window: int, depth_range_m=None, depth_scale: float = 0.001) -> int:
-    """How many pixels of the (2w+1)^2 window at ``uv`` are valid depth, by the rule of
-    :func:`lab.camera.depth_at` (finite, > 0, inside ``depth_range_m``); 0 off the image.
-
-    >>> d = np.zeros((10, 10), np.uint16); d[4:7, 4:7] = 500
-    >>> valid_depth_px(d, (5, 5), half_window=2)
-    9
-    """
-    u, v = float(uv[0]), float(uv[1])
-    if not (math.isfinite(u) and math.isfinite(v)):
-        return 0
-    h, w = depth.shape[:2]
-    iu, iv = int(round(u)), int(round(v))
-    if not (0 <= iu < w and 0 <= iv < h):
-        return 0
-    k = max(int(half_window), 0)
-    patch = np.asarray(depth[max(iv - k, 0): iv + k + 1, max(iu - k, 0): iu + k + 1], dtype=float) * depth_scale
-    ok = np.isfinite(patch) & (patch > 0)
-    if depth_range_m is not None:
-        lo, hi = depth_range_m
-        ok &= (patch >= lo) & (patch <= hi)
-    return int(ok.sum())
-
-
 def _check_depth_params(cfg: RobotConfig) -> None:
     window = (2 * cfg.depth_window_px + 1) ** 2
     if not 1 <= cfg.min_valid_px <= window:
@@ -117,8 +93,8 @@ def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_ca
         if frame.depth is None:   # the detector's own 3-D point, no depth map to check it against
             p_cam, n = np.asarray(inst.point_cam, dtype=float), -1
         else:                     # the same support rule for the detector's point and the loop's
-            n = valid_depth_px(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
-                               depth_range_m=cfg.depth_range_m)
+            z, n = depth_window(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
+                                depth_range_m=cfg.depth_range_m)
             window = (2 * cfg.depth_window_px + 1) ** 2
             whose = "" if inst.point_cam is None else "detector point: "
             if n == 0:
@@ -133,8 +109,6 @@ def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_ca
             if inst.point_cam is not None:
                 p_cam = np.asarray(inst.point_cam, dtype=float)
             else:
-                z = depth_at(frame.depth, inst.picking_point, half_window=cfg.depth_window_px,
-                             depth_range_m=cfg.depth_range_m)
                 p_cam = backproject_depth(camera, np.asarray([inst.picking_point], dtype=float), np.array([z]))[0]
         use_own = approach is Approach.berry and inst.approach_axis is not None
         axis_cam = np.asarray(inst.approach_axis, dtype=float) if use_own else p_cam

@@ -1,6 +1,8 @@
 """XML-RPC on the wire, made strict: fault codes, a request parser that refuses DOCTYPE and
-entity declarations (no entity expansion, so no "billion laughs"), bounded echoes, and a
-response writer whose doubles are plain decimals (the XML-RPC spec has no exponent form).
+entity declarations (:mod:`defusedxml`'s expat parser: no entity expansion, so no "billion
+laughs", no external entities), bounded echoes without memory addresses, and responses from
+:func:`xmlrpc.client.dumps` whose doubles are plain decimals (the XML-RPC spec has no
+exponent form).
 
 >>> parse_request(b"<?xml version='1.0'?><methodCall><methodName>targets_pending</methodName>"
 ...               b"<params></params></methodCall>")
@@ -12,10 +14,14 @@ True
 from __future__ import annotations
 
 import math
+import re
 import xmlrpc.client
 from decimal import Decimal
 from typing import Any
 from xml.parsers import expat
+
+from defusedxml import DTDForbidden, EntitiesForbidden, ExternalReferenceForbidden
+from defusedxml.xmlrpc import DefusedExpatParser
 
 __all__ = [
     "FAULT_UNKNOWN_METHOD",
@@ -45,41 +51,40 @@ class BadRequest(ValueError):
     """The body is not an acceptable XML-RPC call."""
 
 
+_ADDRESS = re.compile(r"\s+at 0x[0-9a-fA-F]+")
+
+
 def short(value: Any, limit: int = ECHO_CHARS) -> str:
-    """``repr(value)`` cut to ``limit`` characters: what a fault may echo of the input.
+    """``repr(value)`` without memory addresses (`` at 0x...``), cut to ``limit``
+    characters: what a fault may echo of the input.
 
     >>> short("x" * 100, 10), len(short("x" * 100, 10))
     ("'xxxxxx...", 10)
+    >>> short(xmlrpc.client.DateTime("20240102T03:04:05"))
+    "<DateTime '20240102T03:04:05'>"
     """
-    text = repr(value)
+    text = _ADDRESS.sub("", repr(value))
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _no_doctype(*_args) -> None:
-    raise BadRequest("DOCTYPE declarations are not accepted")
-
-
-def _no_entity(*_args) -> None:
-    raise BadRequest("entity declarations are not accepted")
-
-
 def parse_request(data: bytes) -> tuple[tuple, str]:
-    """``(params, method_name)`` of an XML-RPC call; :class:`BadRequest` for anything else."""
+    """``(params, method_name)`` of an XML-RPC call; :class:`BadRequest` for anything else.
+
+    :func:`xmlrpc.client.loads` with :mod:`defusedxml`'s parser in place of the stdlib's:
+    a DOCTYPE, an entity declaration or an external entity reference is refused.
+    """
     u = xmlrpc.client.Unmarshaller(use_datetime=False, use_builtin_types=False)
-    p = expat.ParserCreate(None, None)
-    p.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
-    p.StartDoctypeDeclHandler = _no_doctype
-    p.EntityDeclHandler = _no_entity
-    p.buffer_text = True
-    p.StartElementHandler = u.start
-    p.EndElementHandler = u.end
-    p.CharacterDataHandler = u.data
-    u.xml(None, None)
+    p = DefusedExpatParser(u, forbid_dtd=True, forbid_entities=True, forbid_external=True)
     try:
-        p.Parse(data, True)
+        p.feed(data)
+        p.close()
         params, method = u.close(), u.getmethodname()
-    except BadRequest:
-        raise
+    except DTDForbidden:
+        raise BadRequest("DOCTYPE declarations are not accepted") from None
+    except EntitiesForbidden:
+        raise BadRequest("entity declarations are not accepted") from None
+    except ExternalReferenceForbidden:
+        raise BadRequest("external entity references are not accepted") from None
     except expat.ExpatError as exc:
         raise BadRequest(f"malformed XML: {expat.ErrorString(exc.code)} at line {exc.lineno}, "
                          f"column {exc.offset}") from None
@@ -99,20 +104,19 @@ def _plain_decimal(value: float) -> str:
     return text if "." in text else text + ".0"
 
 
-class _Marshaller(xmlrpc.client.Marshaller):
-    dispatch = dict(xmlrpc.client.Marshaller.dispatch)
+_DOUBLE = re.compile(r"<double>([^<]*)</double>")
 
-    def dump_double(self, value, write):
-        write("<value><double>")
-        write(_plain_decimal(value))
-        write("</double></value>\n")
 
-    dispatch[float] = dump_double
+def _plain_double(match: "re.Match[str]") -> str:
+    return f"<double>{_plain_decimal(float(match.group(1)))}</double>"
 
 
 def dump_response(result: Any) -> bytes:
-    """A methodResponse holding ``result``, or a fault for an ``xmlrpc.client.Fault``."""
-    m = _Marshaller("utf-8", allow_none=False)
-    body = m.dumps(result if isinstance(result, xmlrpc.client.Fault) else (result,))
-    return ("<?xml version='1.0'?>\n<methodResponse>\n" + body + "</methodResponse>\n").encode(
-        "utf-8", "xmlcharrefreplace")
+    """A methodResponse holding ``result``, or a fault for an ``xmlrpc.client.Fault``:
+    :func:`xmlrpc.client.dumps`, its doubles rewritten as plain decimals (a ``<double>`` tag
+    cannot occur in its text otherwise: ``<`` in strings is escaped)."""
+    if isinstance(result, xmlrpc.client.Fault):
+        body = xmlrpc.client.dumps(result, methodresponse=True)
+    else:
+        body = xmlrpc.client.dumps((result,), methodresponse=True, allow_none=False)
+    return _DOUBLE.sub(_plain_double, body).encode("utf-8", "xmlcharrefreplace")

@@ -2,7 +2,8 @@
 
 Whitelisted methods (:data:`METHODS`), faults ``FAULT_*`` of :mod:`lab.robot.protocol`;
 HTTP 411 / 413 for bodies without a length or too large, 503 beyond ``max_connections``
-open connections. A connection idle for ``connection_timeout_s`` is closed, and so is one
+open connections (served by a :class:`concurrent.futures.ThreadPoolExecutor` of as many
+workers). A connection idle for ``connection_timeout_s`` is closed, and so is one
 whose request (first byte to last) takes longer than ``request_timeout_s`` -- a client
 dripping one byte a second holds nothing. Listen backlog :data:`LISTEN_BACKLOG`; IPv4 or
 IPv6 (``host`` "::1" / "::").
@@ -12,13 +13,12 @@ from __future__ import annotations
 
 import errno
 import inspect
-import queue as queue_module
 import logging
 import socket
 import threading
 import time
 import xmlrpc.client
-from socketserver import ThreadingMixIn
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Optional
 from xmlrpc.server import SimpleXMLRPCRequestHandler, SimpleXMLRPCServer
 
@@ -175,17 +175,16 @@ def _busy_answer(message: str) -> bytes:
             b"Content-Length: " + str(len(body)).encode() + b"\r\n\r\n" + body)
 
 
-class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
-    """Threaded XML-RPC server (HTTP/1.1) serving a :class:`TargetQueue`: one thread per
-    open connection, at most ``max_connections`` (a pool started by :meth:`start`).
+class TargetServer(SimpleXMLRPCServer):
+    """Threaded XML-RPC server (HTTP/1.1) serving a :class:`TargetQueue`: one pool thread
+    per open connection, at most ``max_connections`` (a ``ThreadPoolExecutor`` of that many
+    workers; the connections over the cap get HTTP 503 on the accepting thread).
 
     ``port=0`` picks a free port (see :attr:`port`). Refuses :data:`RESERVED_PORTS`; an
     address that cannot be listened on is a ValueError naming it. Use as a context manager
     or call :meth:`start` / :meth:`stop`.
     """
 
-    daemon_threads = True
-    block_on_close = False
     allow_reuse_address = True
     request_queue_size = LISTEN_BACKLOG
 
@@ -207,8 +206,9 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
         self._conn_lock = threading.Lock()
         self._active = 0
         self._lingering: dict[socket.socket, float] = {}   # refused connections -> close time
-        self._work: queue_module.SimpleQueue = queue_module.SimpleQueue()   # accepted connections
-        self._workers: list[threading.Thread] = []
+        self._open: set[socket.socket] = set()          # connections a worker is serving
+        self._stopping = False
+        self._pool: Optional[ThreadPoolExecutor] = None
         self._deadlines: dict[int, tuple[float, socket.socket]] = {}
         self._tls = threading.local()
         self._thread: Optional[threading.Thread] = None
@@ -264,27 +264,37 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
     # -- connections: a cap, a whole-request deadline, no tracebacks on stderr
     def process_request(self, request, client_address):
         with self._conn_lock:
+            stopping = self._stopping
             busy = self._active >= self.max_connections
-            if not busy:
+            if not (busy or stopping):
                 self._active += 1
-        if busy:
+                if self._pool is None:   # its threads start as connections come, up to the cap
+                    self._pool = ThreadPoolExecutor(max_workers=self.max_connections,
+                                                    thread_name_prefix=f"lab.robot:{self.port}")
+                pool = self._pool
+        if stopping:
+            self.shutdown_request(request)
+        elif busy:
             self._refuse_busy(request)
-            return
-        if self._workers:       # started: a waiting worker takes it (no thread start per connection)
-            self._work.put((request, client_address))
         else:
-            super().process_request(request, client_address)
+            pool.submit(self._serve_connection, request, client_address)
 
-    def _worker(self) -> None:
-        while (item := self._work.get()) is not None:
-            self.process_request_thread(*item)
-
-    def process_request_thread(self, request, client_address):
+    def _serve_connection(self, request, client_address) -> None:
+        """A pool worker: the connection's requests until it closes (``_Handler.handle``)."""
         try:
-            super().process_request_thread(request, client_address)
+            with self._conn_lock:
+                stopping = self._stopping
+                if not stopping:
+                    self._open.add(request)
+            if not stopping:
+                self.finish_request(request, client_address)
+        except Exception:  # noqa: BLE001 -- as socketserver does: logged, the connection closed
+            self.handle_error(request, client_address)
         finally:
             with self._conn_lock:
+                self._open.discard(request)
                 self._active -= 1
+            self.shutdown_request(request)
 
     def shutdown_request(self, request):
         if request in self._lingering:   # a refused connection, closed later by service_actions
@@ -461,12 +471,8 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
 
     # -- lifecycle
     def start(self) -> "TargetServer":
-        """Serve in the background: one accepting thread and ``max_connections`` handler
-        threads started up front, so a burst of connections waits for no thread start."""
-        for k in range(self.max_connections):
-            th = threading.Thread(target=self._worker, name=f"lab.robot:{self.port}:{k}", daemon=True)
-            th.start()
-            self._workers.append(th)
+        """Serve in the background: one accepting thread; each connection is served by a
+        worker of the pool (at most ``max_connections``)."""
         self._thread = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.05},
                                         name=f"lab.robot:{self.port}", daemon=True)
         self._thread.start()
@@ -477,14 +483,25 @@ class TargetServer(ThreadingMixIn, SimpleXMLRPCServer):
             self.shutdown()
             self._thread.join(timeout=5)
             self._thread = None
-        for _ in self._workers:   # each worker ends after its current connection
-            self._work.put(None)
-        self._workers = []
+        self.server_close()
+
+    def server_close(self) -> None:
+        """Close the listening socket, the refused connections still lingering, and the open
+        ones (their workers end, and so does the pool: no thread outlives the server)."""
         with self._conn_lock:
+            self._stopping = True
             lingering, self._lingering = list(self._lingering), {}
+            open_, pool, self._pool = list(self._open), self._pool, None
         for r in lingering:
             r.close()
-        self.server_close()
+        for sock in open_:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        if pool is not None:
+            pool.shutdown(wait=False)
+        super().server_close()
 
     def __enter__(self) -> "TargetServer":
         return self.start()
