@@ -105,9 +105,10 @@ calibration:
   square_mm: 25.0
   n_views: 25
   min_views: 10
-  # P2's camera (its Table 1): the ground truth the synthetic photos are rendered from
-  truth: {width: 1920, height: 1080, fx: 1385.42, fy: 1382.17, cx: 963.58, cy: 544.21,
-          k1: 0.0524, k2: -0.1241, p1: -0.0008, p2: 0.0013, k3: 0.0895}
+  # the ground truth the synthetic photos are rendered from: a published camera, named here
+  # (DVC tracks the name) and written once in lab.papers.CAMERAS (P2's Table 1; src/lab/papers.py
+  # is a dep of the stages that read it, so a change of its numbers reruns them too)
+  truth: p2_table1
   render:
     distance_m: [0.35, 0.7]       # board centre distance from the camera
     tilt_deg: 35.0                # max rotation about the board's x and y axes
@@ -296,7 +297,7 @@ weight:
 localization:
   seed: 2022
   camera_json: *camera_json   # recovered K + distortion (calibration stage)
-  camera_truth: null          # null: params calibration.truth (the K the photos were rendered with)
+  camera_truth: null          # null: the camera calibration.truth names (the K the photos were rendered with); else fx fy cx cy width height k1 k2 p1 p2 k3
   metrics: reports/metrics/05_localization_error.json
   plots_dir: reports/plots/05_localization_error
   n_targets: 50               # targets per configuration (P2: 50)

@@ -18,15 +18,18 @@ from lab.camera import CameraModel, load_camera
 from lab.params import ConfigError, load_config
 
 CFG = load_config(C.CalibrationConfig, None, section="calibration")
-P2_TRUTH = dict(CFG.truth)
+P2_TRUTH = papers.camera_params(CFG.truth)   # params names the camera, lab.papers holds its numbers
 # a small camera keeps the tests fast; same distortion as P2's
 SMALL = {**P2_TRUTH, "width": 640, "height": 480, "fx": 560.0, "fy": 558.0, "cx": 321.3, "cy": 238.6}
 RENDER = dataclasses.replace(CFG.render, distance_m=[0.45, 0.8])
 
 
-def test_params_truth_is_p2_table1():
-    for k in ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "width", "height"):
-        assert P2_TRUTH[k] == papers.P2_TABLE1_CALIBRATION[k], k
+def test_truth_is_a_published_camera_named_in_params():
+    assert CFG.truth == "p2_table1"
+    cam = C.truth_camera(CFG.truth)
+    assert cam.fx == papers.P2_TABLE1_CALIBRATION["fx"] and cam.dist[0] == papers.P2_TABLE1_CALIBRATION["k1"]
+    with pytest.raises(ConfigError, match="truth must name a published camera"):
+        load_config(C.CalibrationConfig, {**dataclasses.asdict(CFG), "truth": "p2_tabel1"}, section="calibration")
 
 
 def test_config_errors_name_the_key():

@@ -7,7 +7,7 @@ import pytest
 
 from lab import camera as C
 
-# P2's camera (params calibration.truth), with its distortion
+# P2's camera (lab.papers, named by params calibration.truth), with its distortion
 P2 = dict(width=1920, height=1080, fx=1385.42, fy=1382.17, cx=963.58, cy=544.21,
           k1=0.0524, k2=-0.1241, p1=-0.0008, p2=0.0013, k3=0.0895)
 # camera axes in a base frame with x right, y forward, z up: x -> x, y -> -z, z -> y
@@ -154,3 +154,15 @@ def test_project_rejects_points_behind(p2):
         C.project(p2, [[0.0, 0.0, -1.0]])
     with pytest.raises(ValueError, match=r"\(N, 2\)"):
         C.pixel_to_ray(p2, np.zeros((3, 3)))
+
+
+def test_a_misspelt_or_missing_distortion_key_is_an_error_naming_it():
+    bad = {k: v for k, v in P2.items() if k != "k1"}
+    with pytest.raises(ValueError, match="p2 camera: unknown key 'k_1'"):
+        C.CameraModel.from_params({**bad, "k_1": 0.05}, source="p2 camera")
+    with pytest.raises(ValueError, match="missing distortion key 'k1'"):
+        C.CameraModel.from_params(bad)
+    with pytest.raises(ValueError, match="robot.camera: unknown key 'k_1'"):
+        C.as_camera({**D435I, "k_1": 0.05}, source="robot.camera")
+    assert C.CameraModel.from_params(D435I).is_pinhole        # no distortion keys at all: a pinhole
+    assert C.CameraModel.from_params(C.LensParams(**P2)).dist[0] == 0.0524

@@ -9,6 +9,7 @@ import pytest
 
 from lab import camera as C
 from lab import localization as L
+from lab import papers
 from lab.config import load_params
 from lab.params import ConfigError, load_config
 
@@ -20,7 +21,7 @@ def params():
 
 @pytest.fixture(scope="module")
 def truth():
-    return load_params("calibration")["truth"]
+    return papers.camera_params(load_params("calibration")["truth"])
 
 
 def _detector_metrics(**override) -> dict:

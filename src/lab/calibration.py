@@ -33,12 +33,14 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from .camera import CameraModel, save_camera
-from .params import MISSING
+from .camera import CameraModel, LensParams, save_camera
+from .papers import CAMERAS, camera_params
+from .params import MISSING, load_config
 
 __all__ = [
     "CalibrationConfig",
     "RenderConfig",
+    "truth_camera",
     "CalibrationError",
     "CalibrationResult",
     "RenderedView",
@@ -91,8 +93,23 @@ class CalibrationConfig:
     square_mm: float = MISSING
     n_views: int = MISSING
     min_views: int = MISSING
-    truth: dict[str, float] = MISSING      # the camera the synthetic photos are rendered with
+    truth: str = MISSING                   # the published camera (lab.papers.CAMERAS) the synthetic photos are rendered with
     render: RenderConfig = MISSING
+
+    def __post_init__(self):
+        if self.truth not in CAMERAS:
+            raise ValueError(f"truth must name a published camera ({', '.join(sorted(CAMERAS))}), got {self.truth!r}")
+
+
+def truth_camera(name: str) -> CameraModel:
+    """The published camera ``name`` (``calibration.truth``, :func:`lab.papers.camera_params`),
+    validated as a :class:`~lab.camera.LensParams` (every distortion term given).
+
+    >>> truth_camera("p2_table1").fx
+    1385.42
+    """
+    lens = load_config(LensParams, camera_params(name), section=f"lab.papers camera {name!r}")
+    return CameraModel.from_params(lens)
 
 
 # --------------------------------------------------------------------------- board

@@ -27,6 +27,9 @@ from .params import MISSING
 
 __all__ = [
     "PinholeParams",
+    "LensParams",
+    "PINHOLE_KEYS",
+    "DISTORTION_KEYS",
     "CameraModel",
     "load_camera",
     "save_camera",
@@ -53,9 +56,16 @@ _ROTATION_ATOL = 1e-4
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
 
+#: the intrinsics every params camera has, pixels
+PINHOLE_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
+#: OpenCV's 5-term distortion: all five or none (a distortion-free camera)
+DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
+
+
 @dataclass
 class PinholeParams:
-    """The params.yaml schema of a distortion-free camera (``cameras.d435i``), pixels."""
+    """The params.yaml schema of a distortion-free camera, pixels: an RGB-D stream whose
+    colour is already rectified (``cameras.d435i``) writes no distortion keys at all."""
 
     fx: float = MISSING
     fy: float = MISSING
@@ -63,6 +73,19 @@ class PinholeParams:
     cy: float = MISSING
     width: int = MISSING
     height: int = MISSING
+
+
+@dataclass
+class LensParams(PinholeParams):
+    """The params.yaml schema of a camera with a real lens: :class:`PinholeParams` plus all
+    five OpenCV distortion terms, each required (a misspelt or missing term is an error,
+    never a perfect lens)."""
+
+    k1: float = MISSING
+    k2: float = MISSING
+    p1: float = MISSING
+    p2: float = MISSING
+    k3: float = MISSING
 
 
 @dataclass(frozen=True)
@@ -104,20 +127,36 @@ class CameraModel:
         return float(self.K[1, 2])
 
     @classmethod
-    def from_params(cls, p) -> "CameraModel":
-        """From a params mapping with fx, fy, cx, cy, width, height and optional k1 k2 p1 p2 k3
-        (absent distortion terms are zero: a pinhole).
+    def from_params(cls, p, *, source: str = "camera") -> "CameraModel":
+        """From a :class:`PinholeParams` / :class:`LensParams` or a params mapping with
+        fx, fy, cx, cy, width, height and either none of k1 k2 p1 p2 k3 (a distortion-free
+        camera) or all five. A missing or unknown key is a ValueError naming it and
+        ``source`` (where the mapping came from).
 
         >>> CameraModel.from_params({"fx": 600, "fy": 600, "cx": 320, "cy": 240, "width": 640, "height": 480}).cx
         320.0
+        >>> CameraModel.from_params({"fx": 600, "fy": 600, "cx": 320, "cy": 240, "width": 640, "height": 480,
+        ...                          "k_1": 0.05, "k2": 0, "p1": 0, "p2": 0, "k3": 0}, source="demo")
+        Traceback (most recent call last):
+        ...
+        ValueError: demo: unknown key 'k_1' (a camera has fx fy cx cy width height [k1 k2 p1 p2 k3])
         """
         if dataclasses.is_dataclass(p):
             p = dataclasses.asdict(p)
-        missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in p]
+        unknown = [k for k in p if k not in PINHOLE_KEYS + DISTORTION_KEYS]
+        if unknown:
+            raise ValueError(f"{source}: unknown key {', '.join(repr(k) for k in unknown)} "
+                             f"(a camera has fx fy cx cy width height [k1 k2 p1 p2 k3])")
+        missing = [k for k in PINHOLE_KEYS if k not in p]
         if missing:
-            raise ValueError(f"camera: missing {', '.join(missing)} (need fx fy cx cy width height)")
+            raise ValueError(f"{source}: missing {', '.join(missing)} (need fx fy cx cy width height)")
+        given = [k for k in DISTORTION_KEYS if k in p]
+        if given and len(given) < len(DISTORTION_KEYS):
+            absent = [k for k in DISTORTION_KEYS if k not in p]
+            raise ValueError(f"{source}: missing distortion key {', '.join(repr(k) for k in absent)} "
+                             f"(write all of k1 k2 p1 p2 k3, or none for a distortion-free camera)")
         K = np.array([[p["fx"], 0.0, p["cx"]], [0.0, p["fy"], p["cy"]], [0.0, 0.0, 1.0]], dtype=float)
-        dist = [p.get(k) or 0.0 for k in ("k1", "k2", "p1", "p2", "k3")]
+        dist = [float(p[k]) for k in DISTORTION_KEYS] if given else [0.0] * len(DISTORTION_KEYS)
         return cls(K=K, dist=np.array(dist, dtype=float), image_size=(p["width"], p["height"]))
 
     def crop(self, x0: int, y0: int, width: int, height: int) -> "CameraModel":
@@ -166,12 +205,13 @@ def save_camera(path: str | os.PathLike, camera: CameraModel, **extra) -> Path:
     return write_json(path, {**camera.to_dict(), **extra})
 
 
-def as_camera(spec) -> CameraModel:
+def as_camera(spec, *, source: str = "camera") -> CameraModel:
     """The one reader of intrinsics, whatever form they come in.
 
     spec : a :class:`CameraModel`; a :class:`PinholeParams`; a path to a ``camera.json``; a mapping with
     ``K``, ``dist``, ``image_size`` (a camera.json's content, e.g. in a ``_truth.json``) or
-    with ``fx fy cx cy width height [k1 k2 p1 p2 k3]`` (params.yaml).
+    with ``fx fy cx cy width height [k1 k2 p1 p2 k3]`` (params.yaml; a missing or unknown
+    key is a ValueError naming it and ``source``).
 
     >>> as_camera({"fx": 612.41, "fy": 610.65, "cx": 314.25, "cy": 237.78, "width": 640, "height": 480}).fy
     610.65
@@ -181,7 +221,7 @@ def as_camera(spec) -> CameraModel:
     if isinstance(spec, (str, os.PathLike)):
         return load_camera(spec)
     if dataclasses.is_dataclass(spec):
-        return CameraModel.from_params(spec)
+        return CameraModel.from_params(spec, source=source)
     if hasattr(spec, "keys"):
         if "K" in spec:
             size = spec.get("image_size") or (spec.get("width"), spec.get("height"))
@@ -189,7 +229,7 @@ def as_camera(spec) -> CameraModel:
                 raise ValueError("camera: a K matrix needs image_size (or width and height)")
             return CameraModel(K=np.asarray(spec["K"], float), dist=np.asarray(spec["dist"] if spec.get("dist") is not None else np.zeros(5), float),
                                image_size=tuple(size))
-        return CameraModel.from_params(spec)
+        return CameraModel.from_params(spec, source=source)
     raise TypeError(f"camera: cannot read intrinsics from a {type(spec).__name__}")
 
 

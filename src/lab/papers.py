@@ -24,7 +24,7 @@ __all__ = [
     "P1_WEIGHT_PCW", "P1_PCW_TOLERANCES", "P1_WEIGHT_GOAL_ACCURACY_PCT",
     "P2_TABLE1_CALIBRATION", "P2_TABLE2_LOCALIZATION_MM", "P2_TABLE3_DETECTOR",
     "P2_ABSTRACT_DETECTOR", "P2_TABLE4_ROBOT_MM", "P2_TABLE5_ILLUMINATION_PCT",
-    "table3_rows",
+    "table3_rows", "CAMERAS", "camera_params",
 ]
 
 P1 = "Tafuro et al., ICRA 2022"
@@ -86,6 +86,25 @@ P2_TABLE1_CALIBRATION = {
     "k1": 0.0524, "k2": -0.1241, "p1": -0.0008, "p2": 0.0013, "k3": 0.0895,
     "mean_reprojection_error_px": 0.184,
 }
+#: the published cameras a params value names (``calibration.truth: p2_table1``): the numbers
+#: live here once, params.yaml holds the name DVC tracks (and this file is a dep of every stage
+#: that reads one)
+CAMERAS = {"p2_table1": P2_TABLE1_CALIBRATION}
+_CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def camera_params(name: str) -> dict:
+    """The intrinsics of published camera ``name`` (a key of :data:`CAMERAS`) as a params
+    mapping: fx fy cx cy width height k1 k2 p1 p2 k3.
+
+    >>> camera_params("p2_table1")["fx"]
+    1385.42
+    """
+    if name not in CAMERAS:
+        raise ValueError(f"unknown published camera {name!r}; one of {', '.join(sorted(CAMERAS))}")
+    return {k: CAMERAS[name][k] for k in _CAMERA_KEYS}
+
+
 #: P2 Table 2: localization error of the vertical-plane hypothesis (50 points)
 P2_TABLE2_LOCALIZATION_MM = {"n_points": 50, "mean": 4.23, "std": 1.85, "max": 8.42, "min": 0.91,
                              "distance_mm": (350, 650), "angle_deg": (-15, 15)}

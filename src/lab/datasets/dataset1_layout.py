@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..camera import CameraModel, as_camera
+from ..camera import DISTORTION_KEYS, PINHOLE_KEYS, CameraModel, as_camera
 from .archive import is_junk
 from .records import (AnnotationError, LoadResult, parse_json, split_from, locate_record, remap_file_name,
                       validate_record)
@@ -87,12 +87,14 @@ def _truth_camera_spec(truth: dict) -> dict | None:
         d = truth.get(key)
         if isinstance(d, dict) and isinstance(d.get("intrinsics"), dict):
             d = {**d, **d["intrinsics"]}
-        if isinstance(d, dict) and ("K" in d or all(k in d for k in ("fx", "fy", "cx", "cy"))):
+        if isinstance(d, dict) and "K" in d:
             return d
+        if isinstance(d, dict) and all(k in d for k in ("fx", "fy", "cx", "cy")):
+            return {k: d[k] for k in PINHOLE_KEYS + DISTORTION_KEYS if k in d}
     if isinstance(truth.get("K"), list):
         return {k: truth[k] for k in ("K", "dist", "image_size", "width", "height") if k in truth}
     if all(k in truth for k in ("fx", "fy", "cx", "cy")):
-        return truth
+        return {k: truth[k] for k in PINHOLE_KEYS + DISTORTION_KEYS if k in truth}
     return None
 
 

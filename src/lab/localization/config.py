@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Optional
 
+from ..camera import LensParams, PinholeParams
 from ..papers import P2_TABLE2_LOCALIZATION_MM, P2_TABLE4_ROBOT_MM
 from ..params import MISSING
 
@@ -91,7 +92,7 @@ class LocalizationConfig:
 
     seed: int = MISSING
     camera_json: str = MISSING
-    camera_truth: Optional[dict[str, float]] = MISSING
+    camera_truth: Optional[LensParams] = MISSING   # None: the published camera calibration.truth names
     metrics: str = MISSING
     plots_dir: str = MISSING
     n_targets: int = MISSING
@@ -100,7 +101,7 @@ class LocalizationConfig:
     angle_axis: str = MISSING
     margin: float = MISSING
     plane_camera: str = MISSING
-    rgbd_camera: dict[str, float] = MISSING
+    rgbd_camera: PinholeParams = MISSING
     camera_mount: MountConfig = MISSING
     errors: ErrorSources = MISSING
     pixel_noise_px: Optional[float] = MISSING

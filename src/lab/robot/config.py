@@ -4,9 +4,13 @@ Types only, no values: every value lives in ``params.yaml`` and is validated by
 :func:`lab.params.load_config`, so a missing, unknown or mistyped key is an error naming it.
 
 >>> from lab.params import load_config
->>> cfg = load_config(RobotConfig, None, section="robot")
->>> cfg.approach.value, cfg.envelope.min_distance_m > 0
-('berry', True)
+>>> env = {"box_min": [0.1, -0.4, 0.0], "box_max": [0.8, 0.4, 0.8], "min_distance_m": 0.2, "max_distance_m": None}
+>>> load_config(EnvelopeConfig, env, section="robot.envelope").max_distance_m is None
+True
+>>> load_config(EnvelopeConfig, {**env, "max_distance": 0.85}, section="robot.envelope")
+Traceback (most recent call last):
+...
+lab.params.ConfigError: params.yaml section 'robot.envelope': unknown key 'max_distance'
 """
 
 from __future__ import annotations
