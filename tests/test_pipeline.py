@@ -98,6 +98,20 @@ def test_index_links_reports_and_names_the_machine(tmp_path):
     assert "<script" not in page
 
 
+def test_index_escapes_every_value(tmp_path):
+    (tmp_path / "metrics").mkdir()
+    io.write_json(tmp_path / "metrics" / "99_<b>odd.json", {"a<b": 1, "machine": "<script>x</script> & co"})
+    page = report.build_index(tmp_path).read_text()
+    assert "<b>" not in page and "<script" not in page
+    assert "99_&lt;b&gt;odd" in page and "a&lt;b" in page and "&lt;script&gt;x&lt;/script&gt; &amp; co" in page
+    assert page.count("<section>") == 1 and "<table><tr><td>a&lt;b</td><td>1</td></tr></table>" in page
+
+
+def test_index_without_stages(tmp_path):
+    page = report.build_index(tmp_path).read_text()
+    assert "No stage has run yet." in page and "<section>" not in page
+
+
 def test_headline_skips_machine_and_non_numbers():
     rows = dict(report.headline({"a": 1.5, "b": "text", "machine": {"cores": 2}, "c": {"d": 3}, "flag": True}))
     assert rows == {"a": 1.5, "c.d": 3}

@@ -476,3 +476,74 @@ def main(args: argparse.Namespace) -> int:
     print("dist (k1 k2 p1 p2 k3) =", result.camera.dist)
     print(f"wrote {args.out}")
     return 0
+
+
+# --------------------------------------------------------------------------- the stage's steps
+__all__ += ["write_views", "stage_photos", "parameter_table", "stage_metrics"]
+
+#: the rows of :func:`parameter_table`: intrinsics, then distortion (k1 k2 p1 p2 k3)
+PARAMETER_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def write_views(views: Sequence[RenderedView], folder: str | os.PathLike) -> Path:
+    """Write rendered photos as ``view_00.png``, ``view_01.png`` ... into ``folder``, which is
+    replaced as a whole (written to a temporary folder first, then renamed)."""
+    from .io import atomic_dir
+
+    with atomic_dir(folder) as tmp:
+        for i, v in enumerate(views):
+            if not cv2.imwrite(str(tmp / f"view_{i:02d}.png"), v.image):
+                raise CalibrationError(f"{folder}: cannot write view {i}")
+    return Path(folder)
+
+
+def stage_photos(cfg: CalibrationConfig, truth: CameraModel, *, progress: bool = True
+                 ) -> tuple[list[RenderedView] | None, str, list[tuple[str, np.ndarray]]]:
+    """The calibration stage's photos: rendered from ``truth`` and written to
+    ``cfg.out_images`` when ``cfg.images`` is ``"synthetic"``, else read from the folder
+    ``cfg.images`` (``cfg.out_images`` is then made empty, as the stage's declared out).
+
+    Returns (rendered views or None, the folder the photos were read from, the photos as
+    :func:`read_images` gives them).
+    """
+    if cfg.images == "synthetic":
+        views = render_views(truth, pattern=tuple(cfg.pattern), square_mm=cfg.square_mm, n_views=cfg.n_views,
+                             seed=cfg.seed, render=cfg.render, progress=progress)
+        write_views(views, cfg.out_images)
+        photo_dir = cfg.out_images
+    else:
+        views = None
+        Path(cfg.out_images).mkdir(parents=True, exist_ok=True)
+        photo_dir = cfg.images
+    return views, photo_dir, read_images(photo_dir)
+
+
+def parameter_table(recovered: CameraModel, published: dict, truth: CameraModel | None = None):
+    """P2's Table 1 beside the recovered intrinsics and distortion (a pandas DataFrame indexed
+    by :data:`PARAMETER_NAMES`); with ``truth``, also the truth and the absolute and relative
+    (%) errors of the recovered values."""
+    import pandas as pd
+
+    def values(c: CameraModel) -> list[float]:
+        return [c.fx, c.fy, c.cx, c.cy, *c.dist[:5]]
+
+    names = list(PARAMETER_NAMES)
+    table = pd.DataFrame({"P2 Table 1": [published[k] for k in names], "recovered": values(recovered)}, index=names)
+    if truth is not None:
+        table.insert(1, "truth", values(truth))
+        table["abs error"] = (table["recovered"] - table["truth"]).abs()
+        table["rel error %"] = 100 * table["abs error"] / table["truth"].abs()
+    return table
+
+
+def stage_metrics(result: CalibrationResult, *, source: str, seconds: dict[str, float], machine: dict,
+                  truth: CameraModel | None = None, corner_errors: dict[str, float] | None = None) -> dict:
+    """The stage's ``metrics`` JSON: RMS, views used and skipped, where the photos came from,
+    timings, the machine; with ``truth`` (synthetic photos), the relative errors of fx, fy,
+    cx, cy and the corner-detection errors."""
+    out = {"rms_px": result.rms_px, "n_views": len(result.views), "n_skipped": len(result.skipped),
+           "source": source, "seconds": seconds, "machine": machine}
+    if truth is not None:
+        out["relative_error"] = relative_errors(result.camera, truth)
+        out["corner_detection"] = corner_errors
+    return out

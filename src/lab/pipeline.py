@@ -12,6 +12,8 @@ section. Nothing is written to the report path unless both steps succeed.
 from __future__ import annotations
 
 import argparse
+import importlib.abc
+import importlib.util
 import os
 import sys
 import tempfile
@@ -20,9 +22,71 @@ from pathlib import Path
 from .config import load_params, project_root
 from .io import atomic_path
 
-__all__ = ["run_notebook", "render_html", "TEMPLATE_DIR"]
+__all__ = ["run_notebook", "render_html", "quiet_kernel", "TEMPLATE_DIR"]
 
 TEMPLATE_DIR = Path(__file__).parent / "templates" / "nbconvert"
+
+#: what the stage kernel runs before the notebook (see :func:`quiet_kernel`)
+KERNEL_SETUP = "import lab.pipeline; lab.pipeline.quiet_kernel()"
+
+
+class _NoDashComm(importlib.abc.MetaPathFinder):
+    """Import ``dash._jupyter`` with ``comm.create_comm`` returning a ``DummyComm``.
+
+    ``import open3d`` imports ``open3d.visualization.draw_plotly``, which imports ``dash``;
+    inside a kernel, ``dash._jupyter`` opens a ``'dash'`` comm at import time, which no
+    papermill frontend handles ("No handler found for comm target 'dash'"). No stage runs a
+    Dash app, so the comm is made a local dummy and never opened.
+    """
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "dash._jupyter":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None:
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_quietly(module):
+            import comm
+
+            create = comm.create_comm
+            comm.create_comm = comm.DummyComm
+            try:
+                exec_module(module)
+            finally:
+                comm.create_comm = create
+
+        spec.loader.exec_module = exec_quietly
+        return spec
+
+
+def quiet_kernel() -> None:
+    """Run in the stage kernel before the notebook: no Jupyter side effects of imports.
+
+    ``open3d`` imported in a kernel enables its WebRTC web visualizer (turned off with
+    ``OPEN3D_DISABLE_WEB_VISUALIZER``) and, through ``dash``, opens a comm nothing answers.
+    """
+    os.environ["OPEN3D_DISABLE_WEB_VISUALIZER"] = "true"
+    if "dash._jupyter" not in sys.modules and not any(isinstance(f, _NoDashComm) for f in sys.meta_path):
+        sys.meta_path.insert(0, _NoDashComm())
+
+
+def ipc_kernel_manager(socket_dir: str | os.PathLike) -> type:
+    """A jupyter_client ``KernelManager`` class whose kernel talks over IPC sockets in
+    ``socket_dir`` (not TCP on localhost: no "running over TCP without encryption")."""
+    from jupyter_client.manager import KernelManager
+
+    prefix = str(Path(socket_dir) / "kernel")
+
+    class IPCKernelManager(KernelManager):
+        def __init__(self, **kwargs):
+            kwargs.setdefault("transport", "ipc")
+            kwargs.setdefault("ip", prefix)
+            super().__init__(**kwargs)
+
+    return IPCKernelManager
 
 
 def render_html(notebook: str | os.PathLike, html: str | os.PathLike) -> Path:
@@ -83,6 +147,8 @@ def run_notebook(
             cwd=str(root),
             progress_bar=progress,
             log_output=False,
+            kernel_manager_class=ipc_kernel_manager(tmpdir),
+            extra_arguments=[f"--IPKernelApp.exec_lines={KERNEL_SETUP}"],
         )
         _stamp_machine(str(root / params["metrics"]) if params.get("metrics") else None)
         render_html(out, html)

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import html
 import json
 import os
 import platform
 from pathlib import Path
 from typing import Any
 
-from .io import write_text
+from .io import flatten, write_text
 
 __all__ = ["machine_info", "machine_line", "headline", "build_index", "STAGES"]
 
@@ -89,20 +88,10 @@ def machine_line(info: dict | None = None) -> str:
     return f"{info.get('cpu')} ({info.get('cores')} cores{mem}), {gpu}, Python {info.get('python')}"
 
 
-def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    if isinstance(d, dict):
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-    else:
-        out[prefix[:-1]] = d
-    return out
-
-
 def headline(metrics: dict, *, prefer: tuple[str, ...] = (), limit: int = 8) -> list[tuple[str, Any]]:
     """Up to ``limit`` scalar metrics: keys starting with a ``prefer`` prefix first, in
     that order, then the rest (machine details left out, timings last)."""
-    flat = _flatten({k: v for k, v in metrics.items() if k not in ("machine",)})
+    flat = flatten({k: v for k, v in metrics.items() if k not in ("machine",)})
     rows = [(k, v) for k, v in flat.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
     first = [r for p in prefer for r in rows if r[0].startswith(p)]
     first = list(dict.fromkeys(first))
@@ -112,13 +101,26 @@ def headline(metrics: dict, *, prefer: tuple[str, ...] = (), limit: int = 8) -> 
 
 
 def _fmt(v: Any) -> str:
+    """A metric as shown on the index (the template escapes it)."""
     if isinstance(v, float):
         return f"{v:.4g}"
-    return html.escape(str(v))
+    return str(v)
+
+
+TEMPLATES = Path(__file__).parent / "templates"
+
+
+def _template(name: str):
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), autoescape=True,
+                             undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
+    return env.get_template(name)
 
 
 def build_index(reports_dir: str | os.PathLike = "reports", *, out: str | os.PathLike | None = None) -> Path:
-    """Write ``reports/index.html`` linking every stage report found, with its metrics."""
+    """Write ``reports/index.html`` linking every stage report found, with its metrics
+    (``templates/index.html.j2``, every value HTML-escaped)."""
     reports_dir = Path(reports_dir)
     out = Path(out) if out else reports_dir / "index.html"
     metrics_dir = reports_dir / "metrics"
@@ -134,34 +136,15 @@ def build_index(reports_dir: str | os.PathLike = "reports", *, out: str | os.Pat
             prefer = ("table3.keypoints.pluckable", "table3.segm.pluckable", "benchmark")
         mfile = metrics_dir / f"{stem}.json"
         metrics = json.loads(mfile.read_text()) if mfile.is_file() else {}
-        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in headline(metrics, prefer=prefer))
         m = metrics.get("machine")
         machine = machine_line(m) if isinstance(m, dict) else (m if isinstance(m, str) and m else "not recorded")
-        link = f'<a href="{html.escape(stem)}.html">{html.escape(title)}</a>' if (reports_dir / f"{stem}.html").is_file() else html.escape(title)
-        sections.append(
-            f"<section><h2>{link}</h2><p>{html.escape(what)}</p>"
-            f"<table>{rows or '<tr><td>no metrics</td></tr>'}</table>"
-            f"<p class='machine'>measured on: {html.escape(machine)}</p></section>"
-        )
+        sections.append({
+            "href": f"{stem}.html" if (reports_dir / f"{stem}.html").is_file() else None,
+            "title": title, "what": what, "machine": machine,
+            "rows": [(k, _fmt(v)) for k, v in headline(metrics, prefer=prefer)],
+        })
     now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>strawberry-lab reports</title>
-<style>
-body {{ font-family: system-ui, sans-serif; max-width: 60rem; margin: 2rem auto; color: #222; }}
-h1 {{ color: #b3122e; }} section {{ border-top: 1px solid #ddd; padding: .5rem 0; }}
-table {{ border-collapse: collapse; }} td {{ padding: .15rem .8rem; border-bottom: 1px solid #eee; }}
-td:last-child {{ text-align: right; font-variant-numeric: tabular-nums; }}
-.machine {{ color: #666; font-size: .9rem; }}
-</style></head><body>
-<h1>strawberry-lab</h1>
-<p>Every result of the two seed papers, rebuilt by <code>dvc repro</code>. P1: Tafuro et al.,
-"Strawberry picking point localization ripeness and weight estimation", ICRA 2022.
-P2: a UR5e strawberry-harvesting framework (calibration, detection, vertical-plane
-localization, XML-RPC). Built {now}.</p>
-{''.join(sections) or '<p>No stage has run yet.</p>'}
-</body></html>
-"""
-    return write_text(out, page)
+    return write_text(out, _template("index.html.j2").render(sections=sections, built=now))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
