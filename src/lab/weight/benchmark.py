@@ -25,7 +25,9 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
 
     Single-process pass: per-step shares (revolution = the solid of revolution, cloud =
     back-projection + outlier removal, hull, PCA, other = box/mask/histogram), berries/s (file
-    reading and the noise sweeps excluded). Then a
+    reading and the noise sweeps excluded; ``single_process_berries_per_s`` over the wall time, as
+    the stage reports it, and ``single_process_cpu_berries_per_s`` over the process's CPU time,
+    which other jobs sharing the cores inflate less). Then a
     ``cfg.n_jobs``-process pass over the same images including file reading.
     """
     import multiprocessing as mp
@@ -42,7 +44,7 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
     rng = np.random.default_rng(cfg.seed)
     tot = {"revolution": 0.0, "cloud": 0.0, "hull": 0.0, "pca": 0.0, "other": 0.0}
     done = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for smp, masks in samples:
         for _, m, kp in masks:
             try:
@@ -52,7 +54,7 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
             done += 1
             for k in tot:
                 tot[k] += tm[k]
-    wall1 = time.perf_counter() - t0
+    wall1, cpu1 = time.perf_counter() - t0, time.process_time() - c0
     gt_cfg = dataclasses.replace(cfg, masks="gt")
     jobs = [(gt_cfg, smp.stem, None, False) for smp, _ in samples]
     t1 = time.perf_counter()
@@ -69,6 +71,7 @@ def benchmark_features(cfg: WeightConfig) -> dict[str, Any]:
         "load_average_1min": float(os.getloadavg()[0]) if hasattr(os, "getloadavg") else float("nan"),
         "berries": done,
         "single_process_berries_per_s": done / wall1 if wall1 else float("nan"),
+        "single_process_cpu_berries_per_s": done / cpu1 if cpu1 else float("nan"),
         "share_revolution_pct": 100 * tot["revolution"] / core,
         "share_cloud_pct": 100 * tot["cloud"] / core,
         "share_hull_pct": 100 * tot["hull"] / core,

@@ -29,7 +29,7 @@ from ..camera import CameraModel, backproject_mask
 from ..geometry import principal_axis
 from ..schema import KEYPOINT_NAMES
 from .config import FeaturesConfig, RevolutionConfig
-from .revolution import revolution_volume
+from .revolution import fast_median, mask_box, revolution_volume
 
 __all__ = [
     "N_BINS",
@@ -101,13 +101,13 @@ def feature_columns(feature_set) -> list[str]:
 
 def _depth_gate(z: np.ndarray, cfg: FeaturesConfig) -> np.ndarray:
     """(N,) bool: |z - median| <= max(gate_k * 1.4826 MAD, gate_min_m)."""
-    med = np.median(z)
-    mad = 1.4826 * np.median(np.abs(z - med))
+    med = fast_median(z)
+    mad = 1.4826 * fast_median(np.abs(z - med))
     return np.abs(z - med) <= max(cfg.gate_k * mad, cfg.gate_min_m)
 
 
 def clean_cloud(points: np.ndarray, *, cfg: FeaturesConfig, edge: Optional[np.ndarray] = None,
-                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                rng: np.random.Generator, gate: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
     """Remove outliers from a segmented berry cloud.
 
     points : (N, 3) m -> ((M, 3) m, (M,) bool silhouette flags), M <= ``cfg.max_points``.
@@ -117,13 +117,13 @@ def clean_cloud(points: np.ndarray, *, cfg: FeaturesConfig, edge: Optional[np.nd
     spaced silhouette points (``edge``, (N,) bool; they bound the hull), the rest drawn at
     random from the interior; Open3D's statistical outlier removal (``sor_neighbors`` = 0
     disables it) drops flying pixels. Raises :class:`SkipBerry` when fewer than
-    ``min_points`` remain.
+    ``min_points`` remain. ``gate``: the depth gate of ``points`` when the caller has it.
     """
     import open3d as o3d
 
     if len(points) < cfg.min_points:
         raise SkipBerry("no_depth" if len(points) == 0 else "too_few_points")
-    keep = _depth_gate(points[:, 2], cfg)
+    keep = _depth_gate(points[:, 2], cfg) if gate is None else gate
     points = points[keep]
     e = np.zeros(len(points), bool) if edge is None else np.asarray(edge, bool)[keep]
     n_max = cfg.max_points
@@ -210,13 +210,14 @@ def berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *,
     import cv2
 
     t0 = time.perf_counter()
-    sor = berry_revolution(depth_mm, mask, camera, rev, keypoints)
+    mask = np.asarray(mask, bool)
+    box = mask_box(mask)  # once: the full-image mask is touched only here
+    sor = berry_revolution(depth_mm, mask, camera, rev, keypoints, box=box)
     tr = time.perf_counter()
-    m8 = np.ascontiguousarray(mask, dtype=np.uint8)
-    x0, y0, bw, bh = cv2.boundingRect(m8)
+    x0, y0, bw, bh = box
     if bw == 0 or bh == 0:
         raise SkipBerry("empty_mask")
-    sub = m8[y0 : y0 + bh, x0 : x0 + bw].astype(bool)
+    sub = np.ascontiguousarray(mask[y0 : y0 + bh, x0 : x0 + bw])
     dsub = depth_mm[y0 : y0 + bh, x0 : x0 + bw]
     # silhouette pixels (mask minus its erosion): they bound the hull, so a subsample keeps them
     eroded = cv2.erode(sub.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
@@ -225,7 +226,8 @@ def berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *,
     raw = backproject_mask(camera.crop(x0, y0, bw, bh), dsub, sub)
     if len(raw) == 0:
         raise SkipBerry("no_depth")
-    pts, is_edge = clean_cloud(raw, cfg=cfg, edge=edge[valid], rng=rng)
+    gate = _depth_gate(raw[:, 2], cfg) if len(raw) >= cfg.min_points else None  # the cloud's and the histogram's
+    pts, is_edge = clean_cloud(raw, cfg=cfg, edge=edge[valid], rng=rng, gate=gate)
     t1 = time.perf_counter()
     use_edge = cfg.rim == "edge" and is_edge.sum() >= _MIN_EDGE_POINTS
     rim_z = float(np.quantile(pts[is_edge, 2], cfg.rim_quantile)) if use_edge else None
@@ -245,7 +247,7 @@ def berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *,
         zmm = np.round(pts[:, 2] * 1000.0, _HIST_DECIMALS_MM)
     else:
         zraw = raw[:, 2]
-        zmm = np.round(zraw[_depth_gate(zraw, cfg)] * 1000.0, _HIST_DECIMALS_MM)
+        zmm = np.round(zraw[gate] * 1000.0, _HIST_DECIMALS_MM)
     hr = cfg.hist_range
     lo, hi = (zmm.min(), zmm.max()) if hr in (None, "berry") else (float(hr[0]), float(hr[1]))
     if hi <= lo:
@@ -261,7 +263,7 @@ def berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *,
         "pc1_y": float(d[1]),
         "pc1_z": float(d[2]),
         "pc1_sd_mm": sd * 1000.0,
-        "distance_m": float(np.median(pts[:, 2])),
+        "distance_m": fast_median(pts[:, 2]),
         "hull_volume_cm3": vol * 1e6,
         "n_points": float(len(pts)),
         **sor,

@@ -39,14 +39,16 @@ Flags (camera-side, no truth): ``revolution_fill`` (mask area / the solid's silh
 
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..camera import CameraModel, backproject_depth
 from ..geometry import principal_axis
 
-__all__ = ["REVOLUTION_COLUMNS", "rectifying_rotation", "revolution_volume", "perturb_mask", "fit_density"]
+__all__ = ["REVOLUTION_COLUMNS", "fast_median", "mask_box", "rectifying_rotation", "revolution_volume", "perturb_mask", "fit_density"]
 
 #: columns :func:`revolution_volume` adds to a berry's feature row
 REVOLUTION_COLUMNS = ("revolution_volume_cm3", "revolution_length_mm", "revolution_tilt_deg", "axis_depth_m",
@@ -61,6 +63,44 @@ _HULL_GAP = 0.05
 _MIN_DEPTH_PX = 8
 
 
+def fast_median(a: np.ndarray) -> float:
+    """``np.median`` of a 1-D float array, the same value (one partition, no wrapper layers:
+    the per-berry features take several medians of a few hundred values each).
+
+    >>> x = np.array([3.0, 1.0, 4.0, 1.5]); bool(fast_median(x) == np.median(x)), bool(fast_median(x[:3]) == np.median(x[:3]))
+    (True, True)
+    """
+    a = np.asarray(a, float).ravel()
+    n = a.size
+    if n == 0 or np.isnan(a).any():
+        return float(np.median(a))
+    h = n // 2
+    if n % 2:
+        return float(np.partition(a, h)[h])
+    p = np.partition(a, (h - 1, h))
+    return float((p[h - 1] + p[h]) / 2.0)
+
+
+def mask_box(mask) -> tuple[int, int, int, int]:
+    """``cv2.boundingRect`` (x0, y0, width, height) of a bool mask, without a full-image copy:
+    pycocotools' masks are Fortran-ordered, and converting one to C-ordered uint8 costs more
+    than all of a berry's features (all zeros: (0, 0, 0, 0)).
+
+    >>> m = np.zeros((6, 8), bool); m[1:3, 2:7] = True
+    >>> mask_box(m), mask_box(np.asfortranarray(m))
+    ((2, 1, 5, 2), (2, 1, 5, 2))
+    """
+    import cv2
+
+    m = np.asarray(mask, bool)
+    if m.flags.c_contiguous:
+        return tuple(int(a) for a in cv2.boundingRect(m.view(np.uint8)))
+    if m.flags.f_contiguous:
+        y0, x0, bh, bw = cv2.boundingRect(m.T.view(np.uint8))
+        return int(x0), int(y0), int(bw), int(bh)
+    return tuple(int(a) for a in cv2.boundingRect(np.ascontiguousarray(m, dtype=np.uint8)))
+
+
 def rectifying_rotation(ray) -> np.ndarray:
     """(3, 3) rotation R with ``R @ unit(ray) = +z`` (the smallest such rotation).
 
@@ -70,13 +110,11 @@ def rectifying_rotation(ray) -> np.ndarray:
     """
     d = np.asarray(ray, float)
     d = d / np.linalg.norm(d)
-    ax = np.array([d[1], -d[0], 0.0])  # d x z
+    ax = np.array([d[1], -d[0], 0.0])  # d x z: the rotation's axis, |d x z| = sin(angle)
     s, c = float(np.linalg.norm(ax)), float(d[2])
     if s < 1e-12:
         return np.eye(3)
-    k = ax / s
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)  # Rodrigues (rotations as in scipy's Rotation)
+    return Rotation.from_rotvec(ax * (math.atan2(s, c) / s)).as_matrix()
 
 
 def _rectified(R: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,11 +159,14 @@ def _upper_hull_profile(s: np.ndarray, r: np.ndarray, ends: tuple[float, float])
     if inside.sum() < 3:
         return r
     xs, ys = s[inside], r[inside]
+    # Andrew's monotone chain (upper part) on Python floats: the same float64 arithmetic as
+    # on numpy scalars, without their per-element indexing cost
+    px, py = xs.tolist(), ys.tolist()
     hull: list[int] = []
-    for i in range(len(xs)):
+    for i, (xi, yi) in enumerate(zip(px, py)):
         while len(hull) >= 2:
             a, b = hull[-2], hull[-1]
-            if (xs[b] - xs[a]) * (ys[i] - ys[a]) - (ys[b] - ys[a]) * (xs[i] - xs[a]) >= 0:
+            if (px[b] - px[a]) * (yi - py[a]) - (py[b] - py[a]) * (xi - px[a]) >= 0:
                 hull.pop()
             else:
                 break
@@ -171,7 +212,8 @@ def _refit_axis(xy, w, origin, direction, lo, hi, step):
 
 def revolution_volume(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraModel, *,
                       top_uv: Optional[tuple], bottom_uv: Optional[tuple], slice_px: float, axis_refit: int,
-                      end_margin_px: float, radius: str, tilt: bool, kp_hidden: bool = False) -> dict:
+                      end_margin_px: float, radius: str, tilt: bool, kp_hidden: bool = False,
+                      box: Optional[tuple] = None) -> dict:
     """Volume of the solid of revolution of one berry, and its flags.
 
     depth_mm : (H, W) uint16, mm (0 = hole); mask : (H, W) bool; top_uv / bottom_uv : (u, v)
@@ -179,7 +221,8 @@ def revolution_volume(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraMode
     axis and extent); slice_px : slice width, pixels; axis_refit : re-fits of the axis to the
     mask (0: the key-points' axis as given); end_margin_px : the slices run this far past
     either key-point (the mask bounds them); radius : ``"mean"`` of the two sides' half-widths
-    or their ``"max"`` (a side hidden by a leaf does not shrink the berry).
+    or their ``"max"`` (a side hidden by a leaf does not shrink the berry); box : the mask's
+    :func:`mask_box`, when the caller has it.
     tilt : fit the axis's lean towards the camera from the depth (False: the axis is taken
     parallel to the image plane; a lean fitted on a self-occluded berry overshoots).
     Returns {revolution_volume_cm3, revolution_length_mm, revolution_tilt_deg, axis_depth_m
@@ -187,12 +230,9 @@ def revolution_volume(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraMode
     silhouette: below 1 where something hides the berry), frame_cut, kp_hidden, asymmetric}
     (volume NaN when the mask or its depth is empty).
     """
-    import cv2
-
     mask = np.asarray(mask, bool)
     H, W = mask.shape
-    m8 = np.ascontiguousarray(mask, dtype=np.uint8)
-    x0, y0, bw, bh = cv2.boundingRect(m8)
+    x0, y0, bw, bh = mask_box(mask) if box is None else box
     out = {"revolution_volume_cm3": np.nan, "revolution_length_mm": np.nan, "revolution_tilt_deg": np.nan,
            "axis_depth_m": np.nan, "revolution_fill": np.nan,
            "frame_cut": float(x0 == 0 or y0 == 0 or x0 + bw >= W or y0 + bh >= H) if bw else 0.0,
@@ -266,12 +306,12 @@ def revolution_volume(depth_mm: np.ndarray, mask: np.ndarray, camera: CameraMode
     bulge = np.sqrt(np.clip(rk[near] ** 2 - st[near, 1] ** 2, 0.0, None))
     za = zr[near] / (1.0 - bulge)
     sn = st[near, 0]
-    med = np.median(za)
-    keep = np.abs(za - med) <= max(3 * 1.4826 * np.median(np.abs(za - med)), 2e-3)
+    med = fast_median(za)
+    keep = np.abs(za - med) <= max(3 * 1.4826 * fast_median(np.abs(za - med)), 2e-3)
     if tilt and keep.sum() >= _MIN_DEPTH_PX and np.ptp(sn[keep]) > 4 * step:
         slope, icpt = _line_fit(sn[keep], za[keep], np.ones(int(keep.sum())))
     else:
-        slope, icpt = 0.0, float(np.median(za[keep]))
+        slope, icpt = 0.0, fast_median(za[keep])
     sc = 0.5 * (edges[:-1] + edges[1:])
     zs = icpt + slope * sc
     # the axis in 3-D (rectified frame): Z(s) [origin + s d, 1]; metric radius r Z
@@ -301,12 +341,22 @@ def perturb_mask(mask: np.ndarray, px: int) -> np.ndarray:
     """
     import cv2
 
+    mask = np.asarray(mask, bool)
     if px == 0:
-        return np.asarray(mask, bool)
+        return mask
     k = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-    m8 = np.ascontiguousarray(mask, dtype=np.uint8)
     op = cv2.dilate if px > 0 else cv2.erode
-    return op(m8, k, iterations=abs(int(px)), borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    out = np.zeros(mask.shape, bool)
+    x0, y0, bw, bh = mask_box(mask)
+    if bw == 0:
+        return out
+    # only the box grown by |px| + 1 can change: the same result as on the whole image, without
+    # its copies (the zero border stands for the zeros around the box)
+    g = abs(int(px)) + 1
+    ya, yb, xa, xb = max(y0 - g, 0), min(y0 + bh + g, mask.shape[0]), max(x0 - g, 0), min(x0 + bw + g, mask.shape[1])
+    m8 = np.ascontiguousarray(mask[ya:yb, xa:xb], dtype=np.uint8)
+    out[ya:yb, xa:xb] = op(m8, k, iterations=abs(int(px)), borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    return out
 
 
 def fit_density(weight_g, volume_cm3) -> float:
