@@ -62,6 +62,7 @@ stages:
       - src/lab/config.py
       - src/lab/datasets
       - src/lab/draw.py
+      - src/lab/geometry.py
       - src/lab/io.py
       - src/lab/masks.py
       - src/lab/params.py

@@ -20,6 +20,17 @@ def test_square_polygon_area_and_rle_roundtrip():
     assert masks.segmentation_to_mask(rle, 20, 20).sum() == 100
 
 
+def test_bitmap_to_rle_and_iou_against_a_polygon():
+    # a bool mask is one compressed RLE, as COCO stores it; its IoU with a polygon is pycocotools'
+    b = np.zeros((20, 20), bool)
+    b[3:13, 2:12] = True
+    rle = masks.to_rle(b, 20, 20)
+    assert rle["size"] == [20, 20] and isinstance(rle["counts"], bytes)
+    assert np.array_equal(masks.segmentation_to_mask(rle, 20, 20), b)
+    assert masks.mask_iou([_square(2, 3, 10)], [rle], 20, 20)[0, 0] == pytest.approx(1.0)
+    assert masks.mask_iou([_square(7, 3, 10)], [b], 20, 20)[0, 0] == pytest.approx(1 / 3)
+
+
 def test_mask_to_polygons_roundtrip():
     m = np.zeros((20, 20), bool)
     m[4:10, 5:15] = True

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["unit", "principal_axis"]
+__all__ = ["unit", "principal_components", "principal_axis"]
 
 _TIE = 1e-12
 
@@ -23,6 +23,21 @@ def unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     n = float(np.linalg.norm(v))
     return v / n if n > 0 else np.full_like(v, np.nan)
+
+
+def principal_components(points) -> tuple[np.ndarray, np.ndarray]:
+    """The PCA of a point set: (variances (D,) ascending, axes (D, D), column i the axis of
+    variance i), from the sample covariance (N - 1); the axes' signs are LAPACK's.
+
+    points : (N, D) array of finite values (see :func:`principal_axis` for NaN rows and the sign).
+
+    >>> w, v = principal_components(np.array([[0.0, 0.0], [0.0, 2.0], [0.0, 4.0]]))
+    >>> w.round(6).tolist(), np.abs(v[:, -1]).tolist()
+    ([0.0, 4.0], [0.0, 1.0])
+    """
+    pts = np.asarray(points, dtype=float)
+    c = pts - pts.mean(axis=0)
+    return np.linalg.eigh(c.T @ c / max(len(pts) - 1, 1))
 
 
 def principal_axis(points, *, towards=None) -> tuple[np.ndarray, float]:
@@ -42,8 +57,7 @@ def principal_axis(points, *, towards=None) -> tuple[np.ndarray, float]:
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts) < 2:
         raise ValueError(f"need at least 2 points for a principal axis, got {len(pts)}")
-    c = pts - pts.mean(axis=0)
-    w, v = np.linalg.eigh(c.T @ c / max(len(pts) - 1, 1))
+    w, v = principal_components(pts)
     d = v[:, -1]
     ref = np.eye(pts.shape[1])[1] if towards is None else np.asarray(towards, dtype=float)
     s = float(d @ ref)

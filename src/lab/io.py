@@ -1,6 +1,8 @@
 """Atomic file output: write to a temporary sibling, then rename.
 
-Nothing half-written is ever left at the final path, whatever fails in between.
+Nothing half-written is ever left at the final path, whatever fails in between. Also the
+one reader of an image file as RGB (:func:`read_rgb`) and the nested-key lookup of metric
+dicts (:func:`get_path`, :func:`flatten`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-__all__ = ["atomic_path", "atomic_dir", "write_json", "write_text", "read_json", "to_jsonable"]
+__all__ = ["atomic_path", "atomic_dir", "write_json", "write_text", "read_json", "to_jsonable", "read_rgb",
+           "get_path", "flatten"]
 
 
 @contextlib.contextmanager
@@ -104,3 +107,52 @@ def read_json(path: str | os.PathLike) -> Any:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from exc
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """An image file as (H, W, 3) uint8 RGB; ValueError naming the file when it cannot be read.
+
+    >>> import tempfile, pathlib
+    >>> bad = pathlib.Path(tempfile.mkdtemp()) / "x.png"
+    >>> _ = bad.write_text("not a picture")
+    >>> read_rgb(bad)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ValueError: .../x.png: cannot read the image (missing or not an image file)
+    """
+    import cv2
+
+    path = Path(path)
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
+    if img is None:
+        raise ValueError(f"{path}: cannot read the image (missing or not an image file)")
+    return img[:, :, ::-1].copy()
+
+
+def get_path(d: Any, path: str | tuple | list, default: Any = None) -> Any:
+    """The value of nested dicts at ``path`` ("a.b.c", or a sequence of keys); ``default``
+    where a key is missing or a value on the way is no dict.
+
+    >>> m = {"p2": {"all": {"map50": 61.5}}, "n": 3}
+    >>> get_path(m, "p2.all.map50"), get_path(m, ("p2", "all", "map50")), get_path(m, "n.x"), get_path(m, "q", 0)
+    (61.5, 61.5, None, 0)
+    """
+    for k in (path.split(".") if isinstance(path, str) else path):
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    return d
+
+
+def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    """Nested dicts -> one dict of dotted keys (the inverse of :func:`get_path`'s lookup).
+
+    >>> flatten({"a": {"b": 1, "c": {"d": 2}}, "e": 3})
+    {'a.b': 1, 'a.c.d': 2, 'e': 3}
+    """
+    out: dict[str, Any] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(flatten(v, f"{prefix}{k}."))
+    else:
+        out[prefix[:-1]] = d
+    return out

@@ -18,9 +18,17 @@ __all__ = ["to_rle", "segmentation_to_mask", "mask_to_polygons", "mask_iou", "gr
 
 
 def to_rle(segmentation, height: int, width: int) -> dict:
-    """Polygons, uncompressed RLE or compressed RLE -> one compressed RLE (a union)."""
+    """Polygons, uncompressed RLE, compressed RLE or an (H, W) bool mask -> one compressed RLE
+    (a union of the polygons).
+
+    >>> m = np.zeros((4, 4), bool); m[1:3, 1:3] = True
+    >>> r = to_rle(m, 4, 4); r["size"], r["counts"]
+    ([4, 4], b'52203')
+    """
     from pycocotools import mask as mask_utils
 
+    if isinstance(segmentation, np.ndarray):
+        return mask_utils.encode(np.asfortranarray(segmentation.astype(np.uint8)))
     if isinstance(segmentation, dict):
         if isinstance(segmentation.get("counts"), list):
             return mask_utils.frPyObjects(segmentation, height, width)
@@ -75,13 +83,8 @@ def mask_iou(dts: Sequence, gts: Sequence, height: int, width: int) -> np.ndarra
 
     if len(dts) == 0 or len(gts) == 0:
         return np.zeros((len(dts), len(gts)))
-
-    def rle(s):
-        if isinstance(s, np.ndarray):
-            return mask_utils.encode(np.asfortranarray(s.astype(np.uint8)))
-        return to_rle(s, height, width)
-
-    return np.asarray(mask_utils.iou([rle(d) for d in dts], [rle(g) for g in gts], [0] * len(gts)), dtype=float)
+    return np.asarray(mask_utils.iou([to_rle(d, height, width) for d in dts], [to_rle(g, height, width) for g in gts],
+                                     [0] * len(gts)), dtype=float)
 
 
 def greedy_match(ious, *, min_iou: float) -> list[tuple[int, int]]:

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import schema
 from ..datasets import SPLITS
+from ..io import read_rgb
 from .coco import berry_box, box_holds_keypoints
 
 __all__ = ["count_table", "visibility_table", "containment", "label_iou_summary", "label_iou_table", "stage_metrics",
@@ -158,9 +159,7 @@ def draw_example(ax, coco: dict, image_id: int, *, root: str | os.PathLike | Non
     if image is None:
         path = resolve_image(img, image_root=root or project_root())
         if path.exists():
-            import cv2
-
-            image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            image = read_rgb(path)
         else:
             image = np.full((img["height"], img["width"], 3), 200, np.uint8)
     anns = [a for a in coco["annotations"] if a["image_id"] == image_id]

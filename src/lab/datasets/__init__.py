@@ -29,7 +29,8 @@ from __future__ import annotations
 import os
 
 from .archive import is_junk, iter_annotation_files, junk_counts, junk_kind
-from .dataset1_layout import Dataset1Sample, dataset1_stems, load_dyson, read_dataset1_sample, read_depth, read_label
+from .dataset1_layout import (STEM_SUFFIXES, Dataset1Sample, dataset1_stems, load_dyson, read_dataset1_sample, read_depth,
+                              read_label, sample_stem)
 from .detectron import register_coco_split, register_datasets
 from .records import SPLITS, AnnotationError, LoadResult, candidate_paths, parse_record, remap_file_name, validate_record
 from .sdi import (SDI_TEST_COUNTS, SDI_TEST_SHA256, attach_label_masks, is_published_test_zip, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,
@@ -59,6 +60,8 @@ __all__ = [
     "load_dataset",
     "Dataset1Sample",
     "dataset1_stems",
+    "sample_stem",
+    "STEM_SUFFIXES",
     "read_dataset1_sample",
     "read_depth",
     "read_label",

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..camera import DISTORTION_KEYS, PINHOLE_KEYS, CameraModel, as_camera
+from ..io import read_rgb
 from .archive import is_junk
 from .records import (AnnotationError, LoadResult, parse_json, split_from, locate_record, remap_file_name,
                       validate_record)
@@ -22,6 +23,8 @@ from .records import (AnnotationError, LoadResult, parse_json, split_from, locat
 __all__ = [
     "Dataset1Sample",
     "dataset1_stems",
+    "sample_stem",
+    "STEM_SUFFIXES",
     "read_dataset1_sample",
     "load_dyson",
     "read_depth",
@@ -53,6 +56,24 @@ class Dataset1Sample:
     weights: dict[int, float]
     truth: dict[int, dict]
     paths: dict[str, Path] = field(default_factory=dict)
+
+
+#: the endings a Dataset-1 sample's image may be named by (file name, COCO ``file_name``,
+#: predictions key), stripped by :func:`sample_stem`; the first that matches
+STEM_SUFFIXES = ("_rgb.png", ".png", ".json")
+
+
+def sample_stem(name: str | os.PathLike) -> str:
+    """The Dataset-1 stem a file name or path names: its last part less one of :data:`STEM_SUFFIXES`.
+
+    >>> sample_stem("images/test/0007_rgb.png"), sample_stem("0007.json"), sample_stem("0007")
+    ('0007', '0007', '0007')
+    """
+    stem = Path(str(name)).name
+    for suf in STEM_SUFFIXES:
+        if stem.endswith(suf):
+            return stem[: -len(suf)]
+    return stem
 
 
 def dataset1_stems(root: str | os.PathLike) -> list[str]:
@@ -129,8 +150,6 @@ def read_dataset1_sample(root: str | os.PathLike, stem: str, *, camera=None, rgb
     Bad files raise naming the file (depth not (H, W) uint16 mm, a label without 7 columns,
     a missing annotation JSON or image).
     """
-    import cv2
-
     d = Path(root)
     dpath, jpath = d / f"{stem}_rdepth.npy", d / f"{stem}.json"
     tpath, lpath = d / f"{stem}_truth.json", d / f"{stem}_label.npy"
@@ -156,10 +175,9 @@ def read_dataset1_sample(root: str | os.PathLike, stem: str, *, camera=None, rgb
         ipath = Path(fname) if os.path.isabs(fname) else d / fname
         if not ipath.is_file():
             ipath = d / f"{stem}_rgb.png"
-        bgr = cv2.imread(str(ipath), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise FileNotFoundError(f"{ipath}: RGB image missing or unreadable")
-        img = bgr[..., ::-1].copy()
+        if not ipath.is_file():
+            raise FileNotFoundError(f"{ipath}: RGB image missing")
+        img = read_rgb(ipath)
         paths["rgb"] = ipath
     height, width = int(ann.get("height", depth.shape[0])), int(ann.get("width", depth.shape[1]))
     return Dataset1Sample(
@@ -194,7 +212,7 @@ def load_dyson(root: str | os.PathLike, *, skip_bad: bool = False) -> LoadResult
         if is_junk(f.relative_to(root).as_posix()) and f.is_file():
             result.junk.append(f.relative_to(root).as_posix())
     for rgb in sorted(p for p in root.rglob("*_rgb.png") if not is_junk(p.relative_to(root).as_posix())):
-        stem = rgb.name[: -len("_rgb.png")]
+        stem = sample_stem(rgb.name)
         ann_file = rgb.with_name(f"{stem}.json")
         try:
             if not ann_file.exists():

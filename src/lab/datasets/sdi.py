@@ -10,7 +10,7 @@ import numpy as np
 
 from ..masks import mask_to_polygons
 from .archive import iter_annotation_files
-from .records import (LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, parse_json, split_from,
+from .records import (LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, parse_json, parse_record, split_from,
                       candidate_paths, locate_record, remap_file_name, validate_record)
 
 __all__ = ["SDI_TEST_COUNTS", "SDI_TEST_SHA256", "is_published_test_zip", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
@@ -39,6 +39,7 @@ def load_sdi(
     skip_bad: bool = False,
     check_images: bool | None = None,
     label_min_iou: float | None = None,
+    as_stored: bool = False,
 ) -> LoadResult:
     """Read StrawDI-layout annotations (a ``.zip``, a folder of JSONs, or a data-set root).
 
@@ -58,6 +59,10 @@ def load_sdi(
     an extra level or a polygon-vs-label IoU below ``label_min_iou`` is an
     :class:`AnnotationError` naming the label file (or the file is skipped with ``skip_bad``).
     ``label_min_iou`` None: the label masks are not read (``label_file`` is still recorded).
+
+    ``as_stored``: each record is the file's dataset dict exactly as stored, after validation
+    (not normalised, no image lookup, no label masks), in member order; the Dataset-2
+    renderer reads its layouts so.
     """
     annotations = Path(annotations)
     if check_images is None:
@@ -71,6 +76,9 @@ def load_sdi(
         if PurePosixPath(member).name.endswith("_truth.json"):
             continue
         try:
+            if as_stored:
+                result.records.append(parse_record(name, raw))
+                continue
             rec = validate_record(parse_json(name, raw), name=name)
             member_dir = PurePosixPath(member).parent
             cands = [images]
@@ -111,9 +119,7 @@ def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: flo
     :class:`AnnotationError` naming ``label_file`` for a size that differs from the record,
     a level count that differs from the annotations, or an IoU below ``min_iou``.
     """
-    from pycocotools import mask as mask_util
-
-    from ..masks import to_rle
+    from ..masks import mask_iou, to_rle
 
     mask = read_instance_mask(label_file)
     h, w = int(rec["height"]), int(rec["width"])
@@ -126,10 +132,9 @@ def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: flo
         raise AnnotationError(label_file, f"grey levels {levels} do not match the {n} annotations "
                                           f"(expected levels 1..{n}, level k = annotation k - 1)")
     for k, ann in enumerate(rec["annotations"]):
-        m = np.asfortranarray((mask == k + 1).astype(np.uint8))
-        rle = mask_util.encode(m)
-        poly = to_rle(ann["segmentation"], h, w)
-        iou = float(mask_util.iou([poly], [rle], [0])[0][0])
+        m = mask == k + 1
+        rle = to_rle(m, h, w)
+        iou = float(mask_iou([ann["segmentation"]], [rle], h, w)[0, 0])
         if iou < min_iou:
             raise AnnotationError(label_file, f"level {k + 1} overlaps annotation {k}'s polygon with IoU {iou:.2f} "
                                               f"< {min_iou} (label and JSON disagree)")

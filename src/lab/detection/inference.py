@@ -9,23 +9,13 @@ import numpy as np
 
 from .. import picking
 from ..camera import CameraModel, as_camera
+from ..io import read_rgb  # re-exported: lab.detection.read_rgb
 from ..masks import mask_to_polygons
 from ..schema import CLASSES, KEYPOINT_NAMES
 from .config import add_strawberry_config, check_strawberry_config
 from .heads import register_heads
 
 __all__ = ["read_rgb", "load_predictor", "predict_instances", "drawable_instances", "draw_predictions"]
-
-
-def read_rgb(path: str | os.PathLike) -> np.ndarray:
-    """An image file as (H, W, 3) uint8 RGB; ValueError naming the file when it cannot be read."""
-    import cv2
-
-    path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
-    if img is None:
-        raise ValueError(f"{path}: cannot read the image (missing or not an image file)")
-    return img[:, :, ::-1].copy()
 
 
 def load_predictor(model_dir: str | os.PathLike):

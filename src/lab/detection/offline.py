@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import read_json, write_json
+from ..io import get_path, read_json, write_json
 from ..params import MISSING
 from ..schema import CLASSES, KEYPOINT_NAMES
 
@@ -217,9 +217,7 @@ def headline(scores: dict) -> dict:
     """
     out = {}
     for name, path in _HEADLINE.items():
-        v = scores
-        for k in path:
-            v = v.get(k) if isinstance(v, dict) else None
+        v = get_path(scores, path)
         out[name] = None if v is None else float(v)
     return out
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import read_json, write_json
+from ..io import get_path, read_json, write_json
 from ..report import machine_info, machine_line
 from .config import DetectionConfig, build_config, dataset_name
 from .evaluate import (
@@ -242,20 +242,12 @@ def summary_metrics(models: list[dict], *, serve: dict | None = None) -> dict:
         "profile": x["profile"], "table3": x["table3"], "map50": x["p2"]["all"]["map50"],
         "box_map50": x["p2"]["all"]["map50"],
         "pluckable_kpt_AP50": x["table3"]["keypoints"]["pluckable"]["AP50"],
-        "coco_sigmas": {"keypoints": {"pluckable": {"AP50": _get(x, "coco_sigmas", "keypoints", "pluckable", "AP50")}}},
+        "coco_sigmas": {"keypoints": {"pluckable": {"AP50": get_path(x, "coco_sigmas.keypoints.pluckable.AP50")}}},
         "p2": {"precision": x["p2"]["all"]["pluckable_precision"], "recall": x["p2"]["all"]["pluckable_recall"]},
         "picking": {"median_px": x["picking"]["pluckable"]["pick_err_px_median"]},
         "benchmark": {k: v for k, v in x["benchmark"].items() if k != "components"},
     } for x in models}, "train_total_s": float(sum(x["benchmark"]["train_wall_s"] for x in models)),
         **({"serve_benchmark": serve} if serve is not None else {})}
-
-
-def _get(d: dict, *keys):
-    for k in keys:
-        if not isinstance(d, dict) or k not in d:
-            return None
-        d = d[k]
-    return d
 
 
 def summary_table(metrics: list[dict]):

@@ -7,6 +7,8 @@ missed target is reported with by how much.
 
 from __future__ import annotations
 
+from ..io import get_path as _get
+
 __all__ = ["CPU_TARGETS", "ALL_MODELS_BOX_MAP50", "TRAIN_TOTAL_S", "target_table"]
 
 #: (metric path in a model's metrics file, comparison, target) for R50-FPN on Dataset-1, whole test split
@@ -24,14 +26,6 @@ CPU_TARGETS: tuple[tuple[str, str, float], ...] = (
 ALL_MODELS_BOX_MAP50 = 50.0
 #: all six trainings + evaluations within this many seconds
 TRAIN_TOTAL_S = 1800.0
-
-
-def _get(d, path: str):
-    for k in path.split("."):
-        if not isinstance(d, dict) or k not in d:
-            return None
-        d = d[k]
-    return d
 
 
 def target_table(metrics: list[dict]):

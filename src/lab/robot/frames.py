@@ -12,6 +12,7 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..datasets import dataset1_stems, read_dataset1_sample
+from ..io import read_rgb
 
 __all__ = ["Frame", "iter_frames", "iter_camera_frames", "frame_source"]
 
@@ -44,17 +45,12 @@ def _dataset1_frames(folder: Path, camera: CameraModel) -> Iterator[Frame]:
 
 
 def _picture_frames(folder: Path) -> Iterator[Frame]:
-    import cv2
-
     files = sorted(folder.glob("*_rgb.png"))
     if not files:
         files = sorted(p for p in folder.iterdir()
                        if p.suffix.lower() in _PICTURE_SUFFIXES and not p.name.startswith("."))
     for path in files:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"{path}: not a readable image")
-        yield Frame(stem=_frame_stem(path), rgb=bgr[:, :, ::-1].copy(), depth=None, path=path)
+        yield Frame(stem=_frame_stem(path), rgb=read_rgb(path), depth=None, path=path)
 
 
 def iter_frames(folder: str | os.PathLike, *, camera: CameraModel) -> Iterator[Frame]:

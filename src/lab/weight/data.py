@@ -18,18 +18,14 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..datasets import Dataset1Sample, dataset1_stems, read_dataset1_sample
+from ..datasets import Dataset1Sample, dataset1_stems, read_dataset1_sample, sample_stem
 from ..io import read_json
 from ..masks import greedy_match, mask_iou, segmentation_to_mask
 from .config import WeightConfig
 from .features import SkipBerry, berry_core, berry_revolution, cnn_input
 from .revolution import perturb_mask
 
-__all__ = ["WeightData", "load_predictions", "berry_masks", "berry_instances", "sweep_columns", "extract_dataset", "extract_one",
-           "IMAGE_SUFFIXES"]
-
-#: the suffixes a predictions file may key an image by (file name or stem)
-IMAGE_SUFFIXES = ("_rgb.png", ".png", ".json")
+__all__ = ["WeightData", "load_predictions", "berry_masks", "berry_instances", "sweep_columns", "extract_dataset", "extract_one"]
 
 
 @dataclass
@@ -82,11 +78,7 @@ def load_predictions(path: str | os.PathLike, *, coco_images: str | os.PathLike 
         raise ValueError(f"{path}: expected a dict of image -> instances")
     out = {}
     for k, v in obj.items():
-        stem = Path(str(k)).name
-        for suf in IMAGE_SUFFIXES:
-            if stem.endswith(suf):
-                stem = stem[: -len(suf)]
-                break
+        stem = sample_stem(k)
         if not isinstance(v, list):
             raise ValueError(f"{path}: instances of '{k}' must be a list")
         out[stem] = v

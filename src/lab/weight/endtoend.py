@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..datasets import read_dataset1_sample
+from ..datasets import read_dataset1_sample, sample_stem
 from ..io import read_json
 from ..papers import P1_PCW_TOLERANCES
 from .config import WeightConfig
-from .data import IMAGE_SUFFIXES, berry_instances, load_predictions
+from .data import berry_instances, load_predictions
 from .evaluation import mae, pcw
 from .features import berry_revolution
 from .revolution import fit_density
@@ -36,15 +36,7 @@ def coco_stems(coco_json: str | Path) -> list[str]:
     p = Path(coco_json)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: COCO file of the detection test split not found (run the convert stage)")
-    out = []
-    for im in read_json(p).get("images", []):
-        stem = Path(str(im["file_name"])).name
-        for suf in IMAGE_SUFFIXES:
-            if stem.endswith(suf):
-                stem = stem[: -len(suf)]
-                break
-        out.append(stem)
-    return out
+    return [sample_stem(im["file_name"]) for im in read_json(p).get("images", [])]
 
 
 def _matched(cfg: WeightConfig, stems: list[str], preds: dict, threshold: float):

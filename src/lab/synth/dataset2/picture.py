@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ...geometry import principal_components
 from ...masks import segmentation_to_mask
 from .berries import paint_berry_parts, paint_flesh, paint_order
 from .config import CameraConfig, RenderConfig
@@ -66,7 +67,7 @@ def _paint_occluder(img, part, inst, need: np.ndarray, allowed: np.ndarray, keep
     pts = np.stack([xs + x0, ys + y0], 1).astype(np.float32)
     c = pts.mean(0)
     if len(pts) > 2:
-        evals, evecs = np.linalg.eigh(np.cov((pts - c).T))
+        evals, evecs = principal_components(pts - c)
         d = evecs[:, 1]
         spread = 2.2 * np.sqrt(np.maximum(evals, 1.0))
     else:

@@ -26,7 +26,7 @@ from pathlib import Path, PurePosixPath
 import cv2
 import numpy as np
 
-from ...datasets import iter_annotation_files, junk_counts, parse_record
+from ...datasets import junk_counts, load_sdi
 from ...io import atomic_dir, write_json
 from ...params import to_dict
 from ...schema import PLUCKABLE, UNPLUCKABLE
@@ -56,16 +56,16 @@ def _natural_key(name: str) -> tuple:
 
 def read_sdi_annotations(path: str | os.PathLike) -> tuple[list[dict], dict[str, int]]:
     """The StrawDI key-point JSONs of a ``.zip`` or folder, through :mod:`lab.datasets`' one
-    reader (its junk rule), each validated and returned unchanged, in natural order of the
-    image stem (``9.png`` before ``10.png``: Dataset-2's image ids follow it).
+    reader (:func:`lab.datasets.load_sdi` with ``as_stored``: its junk rule), each validated and
+    returned unchanged, sorted here into natural order of the image stem (``9.png`` before
+    ``10.png``: Dataset-2's image ids follow it; the reader's order is the member names').
 
     Returns ``(records, skipped)``, skipped = ``{"macosx": n, "ds_store": n, "appledouble": n}``.
     Raises :class:`lab.datasets.AnnotationError` (a ValueError) naming the bad file.
     """
-    junk: list[str] = []
-    records = [parse_record(name, raw) for name, _, raw in iter_annotation_files(path, junk=junk)]
-    records.sort(key=lambda r: _natural_key(_stem(r)))
-    return records, junk_counts(junk)
+    read = load_sdi(path, as_stored=True)
+    records = sorted(read.records, key=lambda r: _natural_key(_stem(r)))
+    return records, junk_counts(read.junk)
 
 
 def _stem(record: dict) -> str:
