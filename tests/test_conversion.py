@@ -277,3 +277,85 @@ def test_notebook_runs_on_fixtures(tmp_path):
     m = json.loads((tmp_path / "m.json").read_text())
     assert m["sdi"]["berries"] == 1132 and m["dataset1"]["images"] == 3 and m["dataset2"]["images"] == 9
     assert m["sdi"]["boxes_holding_keypoints_after"] == 1.0 and m["sdi"]["seconds_per_1000_berries"] > 0
+
+
+# ----------------------------------------------------------------------------- the notebook's report helpers
+
+def _meta(images=(2, 1, 1), berries=(3, 1, 2)):
+    splits = {s: {"images": i, "berries": b, "per_class": {"pluckable": b, "unpluckable": 0}}
+              for s, i, b in zip(ds.SPLITS, images, berries)}
+    total = {"images": sum(images), "berries": sum(berries), "keypoints_inside": 1.0, "keypoints_inside_d2": 1.0,
+             "visible_outside": 0, "per_class": {"pluckable": sum(berries), "unpluckable": 0}}
+    return {"total": total, "splits": splits, "keypoint_names": list(schema.KEYPOINT_NAMES),
+            "oks_sigmas": list(schema.OKS_SIGMAS), "images_available": False, "missing_images": 4,
+            "label_masks": {"train": 2, "val": 0, "test": 1}, "split_from_folders": True, "junk_skipped": 5,
+            "bad_skipped": [{"file": "x.json", "problem": "bad"}]}
+
+
+def test_source_and_metrics_tables():
+    t = cv.source_table({"a": {"root": "r/a"}}, {"a": _meta()})
+    assert t.loc["a"].to_dict() == {"root": "r/a", "images available": False, "images missing": 4, "label masks": 3,
+                                    "splits from folders": True, "archive junk skipped": 5, "bad files skipped": 1}
+    m = cv.metrics_table({"machine": "m", "a": {"images": 4, "berries": 6, "seconds": 2.0,
+                                                "seconds_per_1000_berries": 333.0, "junk_skipped": 1}})
+    assert list(m.index) == ["a"] and list(m.columns) == ["images", "berries", "seconds", "seconds_per_1000_berries"]
+    assert m.loc["a", "berries"] == 6 and m.loc["a", "seconds_per_1000_berries"] == 333.0
+
+
+def test_read_outputs_visibility_and_examples(tmp_path):
+    kp = [1, 1, 2, 2, 2, 1, 0, 0, 0, 3, 3, 2, 4, 4, 2]  # picking point, left and right grasp visible, top occluded
+    coco = {"images": [], "annotations": [{"keypoints": kp}, {"keypoints": kp}]}
+    for s in ds.SPLITS:
+        (tmp_path / "d").mkdir(exist_ok=True)
+        (tmp_path / "d" / f"{s}.json").write_text(json.dumps(coco if s == "val" else {"images": [], "annotations": []}))
+    cocos = cv.read_outputs(tmp_path, ["d"])
+    assert list(cocos) == ["d"] and cocos["d"]["val"] == coco and cocos["d"]["train"]["annotations"] == []
+    vis = cv.visibility_by_dataset(cocos)
+    assert vis.loc[("d", "top"), "v1 occluded"] == 2 and vis.loc[("d", "bottom"), "v0 not annotated"] == 2
+    assert vis.loc[("d", "picking_point"), "annotated %"] == 100.0 and vis.loc[("d", "bottom"), "annotated %"] == 0.0
+    # examples: the first split with images, one image per picture group, at most n
+    images = [{"id": 7, "group": 1}, {"id": 8, "group": 1}, {"id": 9, "group": 2}, {"id": 10}]
+    splits = {"train": {"images": []}, "val": {"images": images, "info": {"image_root": "pics"}}, "test": {"images": [{"id": 1}]}}
+    c, ids, root = cv.example_images(tmp_path, "d", splits, n=5)
+    assert c is splits["val"] and ids == [7, 9, 10] and root == (tmp_path / "d" / "pics").resolve()
+    assert cv.example_images(tmp_path, "d", splits, n=2)[1] == [7, 9]
+
+
+def test_containment_table(tmp_path):
+    from types import SimpleNamespace
+
+    res = ds.load_dyson(make_dyson(tmp_path / "d1", n=2))
+    t = cv.containment_table({"d1": {"loaded": SimpleNamespace(records=res.records)}}, margin=1.0)
+    assert list(t.columns) == ["boxes", "before growing", "after growing", "after, as Detectron-2 reads",
+                               "before, as Detectron-2 reads"]
+    assert t.loc["d1"].tolist() == [4.0, 0.0, 1.0, 1.0, 0.0]
+
+
+def test_check_conversion(tmp_path, monkeypatch):
+    monkeypatch.setattr(cv.report, "output_problems", lambda out, name: [])
+    cv.check_conversion({"a": _meta()}, tmp_path, sdi_splits={}, skip_bad=False)  # passes
+    for change in ({"images": 0}, {"keypoints_inside_d2": 0.5}, {"images": 5}, {"visible_outside": 1}):
+        meta = _meta()
+        meta["total"].update(change)
+        with pytest.raises(AssertionError, match="^a$"):
+            cv.check_conversion({"a": meta}, tmp_path, sdi_splits={}, skip_bad=False)
+    meta = _meta()
+    meta["missing_images"] = 0  # no images and none counted missing
+    with pytest.raises(AssertionError, match="^a$"):
+        cv.check_conversion({"a": meta}, tmp_path, sdi_splits={}, skip_bad=False)
+    meta = _meta()
+    meta["oks_sigmas"] = [0.1] * 5
+    with pytest.raises(AssertionError):
+        cv.check_conversion({"a": meta}, tmp_path, sdi_splits={}, skip_bad=False)
+    monkeypatch.setattr(cv.report, "output_problems", lambda out, name: [f"p{i}" for i in range(9)])
+    with pytest.raises(AssertionError, match=r"\['p0', 'p1', 'p2', 'p3', 'p4'\]"):
+        cv.check_conversion({"a": _meta()}, tmp_path, sdi_splits={}, skip_bad=False)
+    # the published SDI test zip: its counts must be the published ones (unless files were skipped)
+    monkeypatch.setattr(cv.report, "output_problems", lambda out, name: [])
+    sdi = {"test": {"annotations": SDI_ZIP}}
+    with pytest.raises(AssertionError):
+        cv.check_conversion({"sdi": _meta()}, tmp_path, sdi_splits=sdi, skip_bad=False)
+    cv.check_conversion({"sdi": _meta()}, tmp_path, sdi_splits=sdi, skip_bad=True)
+    meta = _meta(images=(0, 0, 200), berries=(0, 0, 1132))
+    meta["splits"]["test"]["per_class"] = {"pluckable": 152, "unpluckable": 980}
+    cv.check_conversion({"sdi": meta}, tmp_path, sdi_splits=sdi, skip_bad=False)

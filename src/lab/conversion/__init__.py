@@ -28,6 +28,8 @@ from .config import ConvertConfig, sources_from_config
 from .coco import grow_box, clip_box, berry_box, box_holds_keypoints, polygon_area, assign_splits, records_to_coco, coco_summary, convert_dataset, output_problems, convert_sources
 from .tables import (count_table, visibility_table, containment, label_iou_summary, label_iou_table, stage_metrics,
                      draw_example)
+from .report import (source_table, read_outputs, visibility_by_dataset, containment_table, example_images,
+                     metrics_table, check_conversion)
 from .cli import add_arguments, main
 
 __all__ = [
@@ -51,6 +53,13 @@ __all__ = [
     "label_iou_table",
     "stage_metrics",
     "draw_example",
+    "source_table",
+    "read_outputs",
+    "visibility_by_dataset",
+    "containment_table",
+    "example_images",
+    "metrics_table",
+    "check_conversion",
     "add_arguments",
     "main",
 ]
