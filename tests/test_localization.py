@@ -349,3 +349,101 @@ def test_the_stage_reruns_when_the_detection_metrics_change():
     assert writers == ["detection@R50-FPN-dataset1"]
     assert index.graph.has_edge(loc, stages[writers[0]])
     assert "localization.detector_metrics" in yaml.safe_load((root / "dvc.yaml").read_text())["stages"]["localization"]["params"]
+
+
+# ----------------------------------------------------------------------------- the notebook's report helpers
+
+def _all_off():
+    return L.ErrorSources(pixel_noise=False, calibration=False, off_plane=False, depth_noise=False, extrinsics=False)
+
+
+def test_camera_truth_and_intrinsics_table(params, truth):
+    assert L.camera_truth(dataclasses.replace(params, camera_truth=None)) == truth
+    assert L.camera_truth(dataclasses.replace(params, camera_truth=truth)) is truth
+    from types import SimpleNamespace
+
+    K1, K2 = np.array([[500.0, 0, 320], [0, 501, 240], [0, 0, 1]]), np.array([[510.0, 0, 321], [0, 511, 239], [0, 0, 1]])
+    t = L.intrinsics_table(SimpleNamespace(plane_truth=SimpleNamespace(K=K1), plane_est=SimpleNamespace(K=K2)))
+    assert t["truth (rendering)"].tolist() == [500.0, 501.0, 320.0, 240.0]
+    assert t["used by the plane hypothesis"].to_dict() == {"fx": 510.0, "fy": 511.0, "cx": 321.0, "cy": 239.0}
+
+
+def test_depth_sd_and_settings_table():
+    from types import SimpleNamespace
+
+    cams = SimpleNamespace(rgbd=SimpleNamespace(fx=400.0))
+    p = SimpleNamespace(distance_mm=[500, 1000.0], errors=_all_off(),
+                        depth=SimpleNamespace(focal_px=None, baseline_mm=50.0, subpixel=0.1))
+    # sigma_z = z^2 s / (f B): 500^2 * 0.1 / (400 * 50) = 1.25 mm; 1000 mm: 5 mm
+    assert L.depth_sd_at(p, cams) == {"depth_sd_at_500_mm": 1.25, "depth_sd_at_1000_mm": 5.0}
+    p.depth.focal_px = 500.0  # the configured depth focal wins over the RGB-D camera's
+    assert L.depth_sd_at(p, cams)["depth_sd_at_500_mm"] == 1.0
+    results = {"noise": {"used": {"pixel_noise_px": 9.0}, "source": {"pixel_noise_px": "override"}}}
+    t = L.settings_table(p, cams, results)
+    assert list(t.columns) == ["setting"]
+    assert t["setting"].to_dict() == {"pixel_noise": False, "calibration": False, "off_plane": False,
+                                      "depth_noise": False, "extrinsics": False, "pixel_noise_px": 9.0,
+                                      "pixel_noise_px from": "override", "depth_sd_at_500_mm": 1.0,
+                                      "depth_sd_at_1000_mm": 4.0}
+
+
+def test_implied_crossover_and_off_plane_tables():
+    imp = {"target_mm": 8.5, "mean_px": 4.0, "std_px": 0.5, "rms_px_mean": 3.0, "n_bracketed": 2, "n_seeds": 2,
+           "per_seed": [1, 2]}
+    t = L.implied_table(imp)
+    assert t.columns.tolist() == ["P2's 8.5 mm is consistent with this box-centre error (sd per axis, px of P2's camera)"]
+    assert t.iloc[:, 0].to_dict() == {k: imp[k] for k in ("target_mm", "mean_px", "std_px", "rms_px_mean",
+                                                          "n_bracketed", "n_seeds")}
+    c = L.crossover_table({"crossover_off_plane_mm": {"a_beats_b": 12.5, "c_beats_d": None}})
+    assert c.index.tolist() == ["a_beats_b", "c_beats_d"] and c.iloc[0, 0] == 12.5 and pd.isna(c.iloc[1, 0])
+    means = {"plane_box_centre": (1.0, 20.0), "plane_picking_point": (2.0, 22.0),
+             "rgbd_mask_median": (5.0, 6.0), "rgbd_picking_point": (4.0, 7.5)}
+    sw = pd.DataFrame([{"variable": "off_plane_mm", "value": v, "method": m, "mean_mm": ms[i]}
+                       for m, ms in means.items() for i, v in enumerate([0.0, 30.0])])
+    off = L.off_plane_differences(sw)
+    assert off.index.tolist() == [0.0, 30.0]
+    assert off["plane (a) - rgbd (c), mm"].tolist() == [-4.0, 14.0]
+    assert off["plane (b) - rgbd (d), mm"].tolist() == [-2.0, 14.5]
+
+
+def test_check_stage(tmp_path):
+    from types import SimpleNamespace
+
+    def table(mean=1.0):
+        return pd.DataFrame({"mean_mm": mean, "std_mm": 0.5, "max_mm": 2.0, "min_mm": 0.0, "n": 3}, index=list(L.METHODS))
+
+    curve = pd.DataFrame({"method": ["plane_box_centre"] * 2, "noise_px": [0.0, 10.0], "mean_mm": [1.0, 3.0]})
+    results = {"table": table(), "table_off_plane": table(), "noise_curve": curve, "implied": {"mean_px": 5.0}}
+    paths = []
+    for var, n in (("distance_mm", 2), ("angle_deg", 3), ("off_plane_mm", 1)):
+        paths.append(tmp_path / f"vs_{var}.csv")
+        pd.DataFrame({var: range(n)}).to_csv(paths[-1], index=False)
+    metrics = tmp_path / "m.json"
+    saved = {"on_plane": {"plane_box_centre": {"mean_mm": 1.0}}, "noise_sweep": {m: {} for m in L.METHODS},
+             "lab_detector": {"source": "det.json", "table2_row": {"mean_mm": 1.0}}}
+    metrics.write_text(json.dumps(saved))
+    p = SimpleNamespace(n_targets=3, errors=L.ErrorSources(pixel_noise=True, calibration=False, off_plane=False,
+                                                           depth_noise=False, extrinsics=False),
+                        sweep=SimpleNamespace(distance_mm=[1, 2], angle_deg=[1, 2, 3], off_plane_mm=[0]),
+                        noise_sweep=SimpleNamespace(noise_px=[0.0, 10.0]), metrics=str(metrics),
+                        detector_metrics="det.json")
+    L.check_stage(results, p, paths)  # passes
+
+    def fails(match, results=results, p=p, paths=paths):
+        with pytest.raises(AssertionError, match=match):
+            L.check_stage(results, p, paths)
+
+    fails("not the methods", results={**results, "table": table().iloc[::-1]})
+    fails("non-finite", results={**results, "table_off_plane": table(mean=np.nan)})
+    fails("other than 4 targets", p=SimpleNamespace(**{**vars(p), "n_targets": 4}))
+    fails("min <= mean <= max", results={**results, "table_off_plane": table(mean=3.0)})
+    fails("exact inputs", p=SimpleNamespace(**{**vars(p), "errors": _all_off()}))
+    fails("sweep.angle_deg", p=SimpleNamespace(**{**vars(p), "sweep": SimpleNamespace(distance_mm=[1, 2], angle_deg=[1],
+                                                                                       off_plane_mm=[0])}))
+    fails("on_plane mean", results={**results, "table": table(mean=1.5), "table_off_plane": table(mean=1.5)})
+    fails("lab_detector source", p=SimpleNamespace(**{**vars(p), "detector_metrics": "other.json"}))
+    fails("more detection error", results={**results, "noise_curve": curve.assign(mean_mm=[3.0, 1.0])})
+    fails("outside the swept", results={**results, "implied": {"mean_px": 12.0}})
+    L.check_stage({**results, "implied": {"mean_px": None}}, p, paths)  # no implied noise: nothing to check
+    metrics.write_text(json.dumps({**saved, "lab_detector": {"source": "det.json", "table2_row": {"mean_mm": float("nan")}}}))
+    fails("Table 2 mean is not finite")

@@ -80,6 +80,8 @@ from .stage import (
     write_plots,
 )
 from .tables import SWEEP_VARIABLES, TABLE_STATS, crossover, error_table, sweep, sweep_wide
+from .report import (camera_truth, intrinsics_table, depth_sd_at, settings_table, implied_table, crossover_table,
+                     off_plane_differences, check_stage)
 
 __all__ = [
     "LocalizationConfig", "ErrorSources", "MountConfig", "BerryConfig", "DepthConfig", "SweepConfig", "NoiseSweepConfig",
@@ -91,4 +93,5 @@ __all__ = [
     "with_noise", "noise_sweep", "noise_curve", "solve_noise", "implied_noise", "pooled_table",
     "TABLE2_METHOD", "TABLE2_COLUMNS", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",
     "stage_metrics", "write_plots",
+    "camera_truth", "intrinsics_table", "depth_sd_at", "settings_table", "implied_table", "crossover_table", "off_plane_differences", "check_stage",
 ]
