@@ -363,3 +363,74 @@ def test_hole_fraction_and_stage_metrics(tiny):
     assert m["weight_g_mean"] == pytest.approx(np.mean(w)) and m["weight_g_max"] == max(w)
     assert m["oracle_pcw_at_0.05"] == emp[0.05] and m["depth_hole_fraction"] == holes
     assert list(m)[-1] == "depth_hole_fraction"
+
+
+# ----------------------------------------------------------------------------- the notebook's report helpers
+
+def test_ripeness_table_and_keypoint_visibility():
+    import pandas as pd
+
+    berries = pd.DataFrame({"ripeness": ["ripe", "ripe", "unripe", "over_ripe"],
+                            **{f"v_{n}": [2, 2, 1, 0] for n in KEYPOINT_NAMES}})
+    berries["v_top"] = [0, 0, 0, 0]
+    t = dataset1.ripeness_table(berries)
+    assert t.index.tolist() == list(dataset1.RIPENESS_STAGES)
+    assert t["berries"].tolist() == [1, 0, 0, 2, 1]
+    assert t["class"].tolist() == ["unpluckable", "unpluckable", "pluckable", "pluckable", "unpluckable"]
+    vis = dataset1.keypoint_visibility(berries)
+    assert vis.index.tolist() == list(KEYPOINT_NAMES) and vis.columns.tolist() == ["v=0 outside", "v=1 occluded", "v=2 visible"]
+    assert vis.loc["picking_point"].tolist() == [0.25, 0.25, 0.5] and vis.loc["top"].tolist() == [1.0, 0.0, 0.0]
+
+
+def test_pcw_ceiling_and_depth_noise_model():
+    import pandas as pd
+
+    density = dataset1.DensityConfig(mean=1.0, sd=0.05, min=0.8, max=1.2)
+    berries = pd.DataFrame({"volume_cm3": [10.0, 10.0], "density_g_cm3": [1.0, 1.2]})
+    # true weights 10 g and 12 g, the oracle says 10 g for both: off by 0 and by 2/12 = 16.7 %
+    emp, exp, table = dataset1.pcw_ceiling(berries, density, thresholds=(0.05, 0.2))
+    assert emp == {0.05: 0.5, 0.2: 1.0} and exp == dataset1.oracle_pcw_expected(density, (0.05, 0.2))
+    assert table.columns.tolist() == ["tau", "oracle PCW (generated berries)", "expected from the distribution"]
+    assert table["tau"].tolist() == [0.05, 0.2] and table["oracle PCW (generated berries)"].tolist() == [0.5, 1.0]
+    assert list(dataset1.pcw_ceiling(berries, density)[0]) == list(P1_PCW_TOLERANCES)
+    z, sd, sd_q = dataset1.depth_noise_model(BASE, 0.5, 2.0, n=4)
+    dn, f = BASE.depth_noise, dataset1.depth_focal_px(BASE)
+    assert z.tolist() == [0.5, 1.0, 1.5, 2.0]
+    assert np.allclose(sd, z**2 * dn.subpixel / (f * dn.baseline_m), rtol=1e-12, atol=0)
+    assert np.allclose(sd_q, np.sqrt(sd**2 + (dn.unit_mm / 1000) ** 2 / 12), rtol=1e-12, atol=0)
+    assert len(dataset1.depth_noise_model(BASE, 0.2, 2.0)[0]) == 200
+
+
+def test_check_dataset1(tiny, tmp_path):
+    import shutil
+
+    import pandas as pd
+
+    src, summary = tiny
+    out = tmp_path / "dataset1"
+    shutil.copytree(src, out)
+    cfg = replace(SMALL, n_images=3, seed=7, out_dir=str(out))
+    stems = json.loads((out / "index.json").read_text())["stems"]
+    berries = pd.DataFrame(summary["berries"])
+    pcw = {t: 0.5 for t in P1_PCW_TOLERANCES}
+    kw = dict(measured=pcw, expected=pcw, study={"raw_rel_error": 0.05},
+              metrics={"n_berries": summary["n_berries"], "depth_hole_fraction": 0.2})
+    dataset1.check_dataset1(cfg, summary, stems, berries, **kw)  # passes
+
+    def fails(match, cfg=cfg, summary=summary, stems=stems, berries=berries, **over):
+        with pytest.raises(AssertionError, match=match):
+            dataset1.check_dataset1(cfg, summary, stems, berries, **{**kw, **over})
+
+    fails("3 images made, 4 asked for", cfg=replace(cfg, n_images=4))
+    fails("berries in 3 images", summary={**summary, "n_berries": 1})
+    fails("a class has no berry", summary={**summary, "n_berries_per_class": {"pluckable": 0, "unpluckable": 3}})
+    fails("not volume x density", berries=berries.assign(weight_g=berries.weight_g + 1))
+    fails("outside 3..70 g", berries=berries.assign(weight_g=80.0, volume_cm3=80.0, density_g_cm3=1.0))
+    fails(r"oracle PCW@0.05: 0.0 measured, 1.0 expected", measured={**pcw, 0.05: 0.0}, expected={**pcw, 0.05: 1.0})
+    fails("off the model", study={"raw_rel_error": 0.2})
+    fails("hole fraction 0.0", metrics={"n_berries": summary["n_berries"], "depth_hole_fraction": 0.0})
+    (out / "stray.txt").write_text("x")
+    fails("files other than")
+    (out / "stray.txt").unlink()
+    np.save(out / f"{stems[0]}_label.npy", np.zeros((2, 3)))
+    fails(f"{stems[0]}_label.npy: shape \\(2, 3\\)")

@@ -82,6 +82,7 @@ from .metrics import HOLE_FRACTION_IMAGES, NOISE_STUDY_Z_M, depth_noise_study, h
 from .oracle import oracle_pcw, oracle_pcw_expected
 from .placement import Leaf, Scene, sample_scene
 from .render import render_scene
+from .report import check_dataset1, depth_noise_model, keypoint_visibility, pcw_ceiling, ripeness_table
 
 __all__ = [
     # config
@@ -123,4 +124,10 @@ __all__ = [
     "depth_noise_study",
     "hole_fraction",
     "stage_metrics",
+    # the notebook's tables and checks
+    "ripeness_table",
+    "pcw_ceiling",
+    "depth_noise_model",
+    "keypoint_visibility",
+    "check_dataset1",
 ]
