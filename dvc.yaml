@@ -44,6 +44,7 @@ stages:
       - synth.odepth_range_m
       - synth.pc_stride
       - synth.rgb_noise
+      - synth.shading
     outs:
       - ${synth.out_dir}
       - reports/00_synthesize_dataset1.html
@@ -221,6 +222,7 @@ stages:
       - detection.kpt_sigmas_avg
       - detection.augment
       - detection.picking
+      - detection.targets
       - detection.profiles.${detection.profile}
     outs:
       - ${detection.models_dir}/${item.backbone}_${item.dataset}
@@ -268,6 +270,7 @@ stages:
       - detection.coco_root
       - detection.eval_split
       - detection.bench_images
+      - detection.targets
       - robot
     outs:
       - reports/03_detectron2_backbones.html

@@ -49,6 +49,23 @@ synth:
   odepth_range_m: [0.2, 1.6]
   pc_stride: 2
   rgb_noise: 2.0                   # sensor noise, grey levels
+  shading:                         # the renderer's materials: Lambert + Blinn-Phong (lab.synth.dataset1.render)
+    ambient: 0.45                  # share of the light every surface gets
+    flesh:                         # per ripeness stage: albedo (0-1 RGB) before / after the ripening front, specular strength
+      unripe: {pale: [0.66, 0.80, 0.50], red: [0.80, 0.05, 0.07], ks: 0.25}
+      semi_ripe: {pale: [0.90, 0.88, 0.72], red: [0.80, 0.05, 0.07], ks: 0.35}
+      nearly_ripe: {pale: [0.92, 0.85, 0.70], red: [0.80, 0.05, 0.07], ks: 0.5}
+      ripe: {pale: [0.92, 0.85, 0.70], red: [0.80, 0.05, 0.07], ks: 0.65}
+      over_ripe: {pale: [0.92, 0.85, 0.70], red: [0.40, 0.02, 0.05], ks: 0.35}
+    flesh_shininess: 45.0          # Blinn-Phong exponent of the flesh
+    achene_on_red: [0.85, 0.7, 0.25]   # achene albedo on ripe flesh (yellowish)
+    achene_on_pale: [0.55, 0.65, 0.35] # ... and on pale flesh (green)
+    leaf: {ks: 0.12, shininess: 12.0}  # leaf albedo: drawn per leaf
+    stem: {rgb: [0.30, 0.45, 0.18], ks: 0.05, shininess: 20.0}       # truss stems
+    calyx: {rgb: [0.18, 0.42, 0.12], ks: 0.1, shininess: 15.0}       # sepals
+    peduncle: {rgb: [0.32, 0.50, 0.20], ks: 0.08, shininess: 15.0}
+    mulch_rgb: [0.06, 0.06, 0.07]      # background plane albedo: plastic mulch ...
+    foliage_rgb: [0.10, 0.22, 0.08]    # ... or distant foliage
 
 synth2:
   # semi-synthetic Dataset-2: real StrawDI layouts (CC-BY-NC-SA, see the README there)
@@ -83,6 +100,11 @@ synth2:
     peduncle_width_px: [2.0, 6.0]
     occluder_margin_px: 3.0        # an occluding leaf overlaps the hidden part by this much
     hidden_point_radius_px: 6.0    # an occluded key-point is covered this far around
+    flesh_stops:                   # the flesh along the ripening continuum, display RGB under a neutral sun, interpolated linearly
+      - {ripeness: 0.0, rgb: [165.0, 190.0, 72.0]}    # green
+      - {ripeness: 0.35, rgb: [240.0, 230.0, 155.0]}  # white
+      - {ripeness: 0.65, rgb: [252.0, 160.0, 118.0]}  # blush
+      - {ripeness: 1.0, rgb: [255.0, 70.0, 84.0]}     # red
   camera:
     background_defocus_px: [0.0, 0.5]  # Gaussian sigma, mulch and back leaves (behind the focus)
     berry_defocus_px: [0.0, 0.4]   # Gaussian sigma, the whole picture (the berries' plane)
@@ -171,6 +193,19 @@ detection:
     keypoint_visible_thresh: 0.02   # a key-point counts as seen above this heat-map score
     offset_ratio: 0.25       # unseen picking point: this fraction of top->bottom above the top
     depth_half_window_px: 2  # depth of a key-point: median of a (2w+1)^2 window
+  targets:                   # what the cpu profile aims at on the 2-core lab machine (issue 11; lab.detection.targets)
+    model: R50-FPN_dataset1  # the model the per-metric targets below apply to, whole test split
+    metrics:                 # a metric path in its metrics file, >= or <=, the target
+      - {metric: table3.keypoints.pluckable.AP50, op: ">=", target: 85.0}        # P1's averaged OKS
+      - {metric: coco_sigmas.keypoints.pluckable.AP50, op: ">=", target: 60.0}   # COCO-style sigmas
+      - {metric: table3.segm.pluckable.AP50, op: ">=", target: 85.0}
+      - {metric: box_map50, op: ">=", target: 90.0}
+      - {metric: picking.pluckable.pick_err_px_median, op: "<=", target: 6.0}
+      - {metric: p2.all.pluckable_precision, op: ">=", target: 0.8}
+      - {metric: p2.all.pluckable_recall, op: ">=", target: 0.8}
+      - {metric: benchmark.speedup_vs_fp32, op: ">=", target: 3.0}
+    all_models_box_map50: 50.0   # every model: box mAP@0.5 at least this
+    train_total_s: 1800.0        # all the trainings + evaluations within this many seconds
   profiles:
     cpu:                     # all six models + evaluations <= 30 min on the 2-core lab machine
       # iterations: R50-FPN gets the most (it is the robot's model); the X101s what their measured

@@ -147,7 +147,7 @@ def _annotate(scene, render, depth, cfg):
 def test_keypoints_land_on_the_rendered_body():
     berry = _berry(top=(0.0, -0.02, 0.35), axis=(0.0, 1.0, 0.0))
     scene, p = _single_berry_scene(berry)
-    render = dataset1.render_scene(scene)
+    render = dataset1.render_scene(scene, shading=BASE.shading)
     depth = np.round(render["z"] * 1000).astype(np.uint16)
     (ann,) = _annotate(scene, render, depth, p)
     kp = np.array(ann["annotation"]["keypoints"]).reshape(5, 3)
@@ -184,7 +184,7 @@ def test_occluded_keypoint_gets_visibility_1():
                       e1=np.array([1.0, 0.0, 0.0]), half_length=0.05, half_width=0.03, serration=10,
                       colour=np.array([0.2, 0.4, 0.1]))
     scene.leaves = [leaf]
-    render = dataset1.render_scene(scene)
+    render = dataset1.render_scene(scene, shading=BASE.shading)
     (ann,) = _annotate(scene, render, np.zeros(render["z"].shape, np.uint16), p)
     v = ann["annotation"]["keypoints"][2::3]
     assert v[2] == 1  # the tip is behind the leaf
@@ -363,6 +363,18 @@ def test_hole_fraction_and_stage_metrics(tiny):
     assert m["weight_g_mean"] == pytest.approx(np.mean(w)) and m["weight_g_max"] == max(w)
     assert m["oracle_pcw_at_0.05"] == emp[0.05] and m["depth_hole_fraction"] == holes
     assert list(m)[-1] == "depth_hole_fraction"
+
+
+def test_shading_is_params_and_a_bad_colour_is_named():
+    sh = BASE.shading
+    assert sh.flesh.over_ripe.red == [0.40, 0.02, 0.05] and sh.flesh.ripe.pale == sh.flesh.nearly_ripe.pale
+    section = load_params("synth")
+    bad = {**section, "shading": {**section["shading"], "mulch_rgb": [0.06, 0.06]}}
+    with pytest.raises(ConfigError, match="shading.mulch_rgb"):
+        load_config(dataset1.SynthConfig, bad, section="synth")
+    with pytest.raises(ConfigError, match="unknown key 'shading.leaf.shine'"):
+        load_config(dataset1.SynthConfig, {**section, "shading": {**section["shading"], "leaf": {"ks": 0.1, "shine": 1.0}}},
+                    section="synth")
 
 
 # ----------------------------------------------------------------------------- the notebook's report helpers

@@ -161,8 +161,19 @@ def test_domain_gap_table_flags_the_targets():
 
 
 def test_ripeness_continuum():
-    r = dataset2.ripeness_albedo(np.linspace(0, 1, 11))
+    r = dataset2.ripeness_albedo(np.linspace(0, 1, 11), CFG.render.flesh_stops)
     assert r[0, 1] > r[0, 0] and r[-1, 0] > 2 * r[-1, 1]       # green, then red
     assert np.all(np.diff(r[:, 0]) >= 0)                        # redder all along
-    white = dataset2.ripeness_albedo(np.array(0.35))
+    white = dataset2.ripeness_albedo(np.array(0.35), CFG.render.flesh_stops)
     assert white.min() > 150                                    # the white stage is pale
+
+
+def test_flesh_stops_are_params_and_must_run_0_to_1():
+    from lab.config import load_params
+    from lab.params import ConfigError
+
+    assert [s.ripeness for s in CFG.render.flesh_stops] == [0.0, 0.35, 0.65, 1.0]
+    section = load_params("synth2")
+    stops = list(reversed(section["render"]["flesh_stops"]))
+    with pytest.raises(ConfigError, match="flesh_stops must run from ripeness 0 to 1"):
+        load_config(dataset2.Synth2Config, {**section, "render": {**section["render"], "flesh_stops": stops}}, section="synth2")

@@ -386,7 +386,7 @@ def test_summary_metrics_and_tables():
                       "speedup_vs_fp32": 2.5}}},
         "train_total_s": 60.0, "serve_benchmark": {"outside_forward_fraction": 0.2}}
     assert D.component_table([m]).loc[("dataset1", "X101", "trunk"), "speed-up"] == 2.0
-    t = D.target_table([m]).set_index("metric")
+    t = D.target_table([m], CFG.targets).set_index("metric")
     assert t.loc["box_map50", "margin"] == -47.0 and not t.loc["box_map50", "met"]
     piv = D.table3_pivot([m])
     assert piv.loc[("dataset1", "X101"), ("keypoints", "pluckable", "AP70")] == 8.0
@@ -554,3 +554,11 @@ def test_cpu_schedule_builds_for_every_backbone(dataset):
             for part in k.split("."):
                 node = node[part]
             assert node == (tuple(v) if isinstance(v, list) else v), k
+
+
+def test_targets_are_params_and_a_bad_comparison_is_named():
+    assert CFG.targets.model == "R50-FPN_dataset1" and CFG.targets.all_models_box_map50 == 50.0
+    assert [t.op for t in CFG.targets.metrics].count("<=") == 1
+    bad = {**PARAMS, "targets": {**PARAMS["targets"], "metrics": [{"metric": "box_map50", "op": "=>", "target": 90.0}]}}
+    with pytest.raises(ConfigError, match="op of 'box_map50'"):
+        load_config(D.DetectionConfig, bad, section="detection")

@@ -52,7 +52,7 @@ from .evaluate import (
 )
 from .benchmark import component_table, serve_benchmark, training_benchmark
 from .heads import register_heads
-from .targets import target_table
+from .targets import Target, TargetsConfig, target_table
 from .inference import draw_predictions, drawable_instances, load_predictor, predict_instances, read_rgb
 from .stage import (
     benchmark_table,
@@ -128,6 +128,8 @@ __all__ = [
     "serve_benchmark",
     "training_benchmark",
     "target_table",
+    "Target",
+    "TargetsConfig",
     "add_arguments",
     "main",
 ]

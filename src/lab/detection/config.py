@@ -29,6 +29,7 @@ from typing import Any, Iterable
 
 from ..params import MISSING, load_config
 from ..schema import CLASSES, KEYPOINT_NAMES, OKS_SIGMAS
+from .targets import TargetsConfig
 from .train import resolve_precision
 
 __all__ = [
@@ -129,6 +130,7 @@ class DetectionConfig:
     kpt_sigmas_avg: list[float] = MISSING
     augment: AugmentConfig = MISSING
     picking: PickingConfig = MISSING
+    targets: TargetsConfig = MISSING  # what the cpu profile aims at (the summary's targets table)
     profiles: dict[str, Profile] = MISSING
 
     def __post_init__(self):

@@ -72,6 +72,7 @@ from .config import (
     DepthNoiseConfig,
     LeavesConfig,
     RipenessConfig,
+    ShadingConfig,
     SynthConfig,
     camera_model,
     depth_focal_px,
@@ -86,6 +87,7 @@ from .report import check_dataset1, depth_noise_model, keypoint_visibility, pcw_
 
 __all__ = [
     # config
+    "ShadingConfig",
     "SynthConfig",
     "BerryConfig",
     "DensityConfig",

@@ -19,6 +19,11 @@ __all__ = [
     "RipenessConfig",
     "LeavesConfig",
     "DepthNoiseConfig",
+    "GlossConfig",
+    "MaterialConfig",
+    "FleshConfig",
+    "FleshStagesConfig",
+    "ShadingConfig",
     "SynthConfig",
     "camera_model",
     "depth_focal_px",
@@ -83,6 +88,70 @@ class DepthNoiseConfig:
 
 
 @dataclass
+class GlossConfig:
+    """Blinn-Phong highlight of a material: specular strength and exponent."""
+
+    ks: float = MISSING
+    shininess: float = MISSING
+
+
+@dataclass
+class MaterialConfig(GlossConfig):
+    """A material of one albedo (0-1 RGB) and its highlight."""
+
+    rgb: list[float] = MISSING
+
+
+@dataclass
+class FleshConfig:
+    """The flesh of one ripeness stage: albedo before the ripening front (``pale``) and
+    after it (``red``), 0-1 RGB, and its specular strength."""
+
+    pale: list[float] = MISSING
+    red: list[float] = MISSING
+    ks: float = MISSING
+
+
+@dataclass
+class FleshStagesConfig:
+    """:class:`FleshConfig` per ripeness stage (the stages of :class:`RipenessConfig`)."""
+
+    unripe: FleshConfig = MISSING
+    semi_ripe: FleshConfig = MISSING
+    nearly_ripe: FleshConfig = MISSING
+    ripe: FleshConfig = MISSING
+    over_ripe: FleshConfig = MISSING
+
+
+@dataclass
+class ShadingConfig:
+    """``synth.shading``: the renderer's materials (Lambert + Blinn-Phong, :mod:`.render`)."""
+
+    ambient: float = MISSING               # share of the light every surface gets
+    flesh: FleshStagesConfig = MISSING
+    flesh_shininess: float = MISSING
+    achene_on_red: list[float] = MISSING   # achene albedo on ripe flesh, 0-1 RGB
+    achene_on_pale: list[float] = MISSING  # ... and on pale flesh
+    leaf: GlossConfig = MISSING            # leaf albedo: drawn per leaf (placement)
+    stem: MaterialConfig = MISSING         # truss stems
+    calyx: MaterialConfig = MISSING
+    peduncle: MaterialConfig = MISSING
+    mulch_rgb: list[float] = MISSING       # background plane albedo, mulch
+    foliage_rgb: list[float] = MISSING     # ... distant foliage
+
+    def __post_init__(self):
+        rgbs = {"achene_on_red": self.achene_on_red, "achene_on_pale": self.achene_on_pale,
+                "stem.rgb": self.stem.rgb, "calyx.rgb": self.calyx.rgb, "peduncle.rgb": self.peduncle.rgb,
+                "mulch_rgb": self.mulch_rgb, "foliage_rgb": self.foliage_rgb}
+        for stage in ("unripe", "semi_ripe", "nearly_ripe", "ripe", "over_ripe"):
+            f = getattr(self.flesh, stage)
+            rgbs[f"flesh.{stage}.pale"], rgbs[f"flesh.{stage}.red"] = f.pale, f.red
+        for k, v in rgbs.items():
+            if len(v) != 3 or not all(0.0 <= c <= 1.0 for c in v):
+                raise ValueError(f"shading.{k} must be 3 RGB values in [0, 1], got {list(v)}")
+
+
+@dataclass
 class SynthConfig:
     """``params.yaml`` section ``synth``: load it with
     ``lab.params.load_config(SynthConfig, params, section="synth")``."""
@@ -104,6 +173,7 @@ class SynthConfig:
     odepth_range_m: list[float] = MISSING
     pc_stride: int = MISSING
     rgb_noise: float = MISSING
+    shading: ShadingConfig = MISSING
     out_dir: str = MISSING
     metrics: str = MISSING
 

@@ -55,7 +55,7 @@ def make_sample(index: int, cfg: SynthConfig) -> dict:
     """
     rng = np.random.default_rng([int(cfg.seed), int(index)])
     scene = sample_scene(rng, cfg, first_id=index * 100)
-    render = render_scene(scene)
+    render = render_scene(scene, shading=cfg.shading)
     import cv2
 
     rgb = cv2.GaussianBlur(render["rgb"].astype(np.float32), (0, 0), 0.6)

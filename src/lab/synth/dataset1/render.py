@@ -13,6 +13,7 @@ import numpy as np
 
 from ...camera import CameraModel, backproject_depth
 from .berry import Berry, perp_basis, u_star, unit_rows, profile_radius
+from .config import ShadingConfig
 from .placement import Leaf, Scene
 
 __all__ = ["render_scene"]
@@ -93,7 +94,7 @@ class _Buffers:
         self.spec[i] = spec[win]
 
 
-def _shade(n, d, light, base, *, ks=0.0, shin=20.0, ambient=0.45):
+def _shade(n, d, light, base, *, ks: float, shin: float, ambient: float):
     """Lambert + Blinn-Phong. n, d : (N, 3) unit normals and rays; base : (N, 3). Returns rgb, spec."""
     n = np.where((np.sum(n * d, axis=1) > 0)[:, None], -n, n)  # face the camera
     ldir = -light
@@ -248,15 +249,11 @@ def _ray_berry(d, berry: Berry, *, n_steps: int = 32, n_bisect: int = 12):
     return t, nrm, uu, az
 
 
-_RED = {"ripe": np.array([0.80, 0.05, 0.07]), "over_ripe": np.array([0.40, 0.02, 0.05])}
-_PALE = {"unripe": np.array([0.66, 0.80, 0.50]), "semi_ripe": np.array([0.90, 0.88, 0.72]),
-         "nearly_ripe": np.array([0.92, 0.85, 0.70])}
-
-
-def _berry_albedo(berry: Berry, u, az):
-    """Flesh colour at (u, azimuth): pale before the ripening front, red after it; achenes."""
-    red = _RED["over_ripe"] if berry.ripeness == "over_ripe" else _RED["ripe"]
-    pale = _PALE.get(berry.ripeness, _PALE["nearly_ripe"])
+def _berry_albedo(berry: Berry, u, az, shading: ShadingConfig):
+    """Flesh colour at (u, azimuth): pale before the ripening front, red after it
+    (``shading.flesh.<ripeness>``); achenes."""
+    flesh = getattr(shading.flesh, berry.ripeness)
+    red, pale = np.array(flesh.red, dtype=float), np.array(flesh.pale, dtype=float)
     if berry.ripeness == "unripe":
         pale = pale * (0.9 + 0.15 * u[:, None])  # greener at the shoulder
     m = 1.0 / (1.0 + np.exp(-(u - berry.front) / 0.06))
@@ -269,7 +266,7 @@ def _berry_albedo(berry: Berry, u, az):
     fx = (az / (2 * np.pi) * k + phase) % 1.0 - 0.5
     fy = row % 1.0 - 0.5
     seed = (fx * fx + fy * fy) < 0.045
-    seedcol = np.where(m[:, None] > 0.5, np.array([0.85, 0.7, 0.25]), np.array([0.55, 0.65, 0.35]))
+    seedcol = np.where(m[:, None] > 0.5, np.array(shading.achene_on_red, dtype=float), np.array(shading.achene_on_pale, dtype=float))
     base = np.where(seed[:, None], 0.6 * base + 0.4 * seedcol, base)
     return np.clip(base, 0, 1)
 
@@ -289,8 +286,8 @@ def _leaf_hit(d, leaf: Leaf):
     return t, x, y
 
 
-def render_scene(scene: Scene) -> dict[str, np.ndarray]:
-    """Ray-cast ``scene`` into a z-buffer.
+def render_scene(scene: Scene, *, shading: ShadingConfig) -> dict[str, np.ndarray]:
+    """Ray-cast ``scene`` into a z-buffer, its materials ``shading`` (params ``synth.shading``).
 
     Returns rgb (H, W, 3) float 0-1 (noise-free), z (H, W) float m (inf = nothing), ids
     (H, W) int32 (-1 background, 1000+j leaf j, 2000 truss stems, 10 + 3k + part for
@@ -312,9 +309,9 @@ def render_scene(scene: Scene) -> dict[str, np.ndarray]:
     noise = cv2.resize(brng.random((H // 16 + 1, W // 16 + 1)), (W, H), interpolation=cv2.INTER_CUBIC).ravel()
     fine = cv2.resize(brng.random((H // 4 + 1, W // 4 + 1)), (W, H), interpolation=cv2.INTER_LINEAR).ravel()
     if bg["kind"] == "mulch":
-        col = np.array([0.06, 0.06, 0.07])[None, :] * (0.6 + 0.8 * fine[:, None]) + 0.05 * (noise > 0.8)[:, None]
+        col = np.array(shading.mulch_rgb, dtype=float)[None, :] * (0.6 + 0.8 * fine[:, None]) + 0.05 * (noise > 0.8)[:, None]
     else:
-        col = np.array([0.10, 0.22, 0.08])[None, :] * (0.4 + 1.0 * noise[:, None]) * (0.8 + 0.4 * fine[:, None])
+        col = np.array(shading.foliage_rgb, dtype=float)[None, :] * (0.4 + 1.0 * noise[:, None]) * (0.8 + 0.4 * fine[:, None])
     buf.z = tb * dz
     buf.rgb = np.clip(col, 0, 1)
 
@@ -330,7 +327,8 @@ def render_scene(scene: Scene) -> dict[str, np.ndarray]:
         idx, d, t, x, y = idx[m], d[m], t[m], x[m], y[m]
         vein = (np.abs(y) < 0.05) | (np.abs(((y - 0.35 * np.abs(x)) * 4) % 1 - 0.5) < 0.04)
         base = leaf.colour[None, :] * (0.85 + 0.25 * vein[:, None]) * (1 + 0.1 * x[:, None])
-        rgb, spec = _shade(np.repeat(leaf.normal[None, :], len(d), 0), d, light, base, ks=0.12, shin=12)
+        rgb, spec = _shade(np.repeat(leaf.normal[None, :], len(d), 0), d, light, base, ks=shading.leaf.ks,
+                           shin=shading.leaf.shininess, ambient=shading.ambient)
         buf.composite(idx, t, 1000 + j, rgb, spec)
 
     for p0, p1, r in scene.stems:
@@ -339,7 +337,8 @@ def render_scene(scene: Scene) -> dict[str, np.ndarray]:
             continue
         t, n = _ray_capsule(d_all[idx], p0, p1, r)
         m = np.isfinite(t)
-        rgb, spec = _shade(n[m], d_all[idx][m], light, np.tile([0.30, 0.45, 0.18], (m.sum(), 1)), ks=0.05)
+        rgb, spec = _shade(n[m], d_all[idx][m], light, np.tile(shading.stem.rgb, (m.sum(), 1)), ks=shading.stem.ks,
+                           shin=shading.stem.shininess, ambient=shading.ambient)
         buf.composite(idx[m], t[m], 2000, rgb, spec)
 
     flesh = []
@@ -353,9 +352,9 @@ def render_scene(scene: Scene) -> dict[str, np.ndarray]:
             t, n, u, az = _ray_berry(d, berry)
             m = np.isfinite(t)
             if m.any():
-                alb = _berry_albedo(berry, u[m], az[m])
-                ks = {"unripe": 0.25, "semi_ripe": 0.35, "nearly_ripe": 0.5, "ripe": 0.65, "over_ripe": 0.35}[berry.ripeness]
-                rgb, spec = _shade(n[m], d[m], light, alb, ks=ks, shin=45)
+                alb = _berry_albedo(berry, u[m], az[m], shading)
+                rgb, spec = _shade(n[m], d[m], light, alb, ks=getattr(shading.flesh, berry.ripeness).ks,
+                                   shin=shading.flesh_shininess, ambient=shading.ambient)
                 buf.composite(idx[m], t[m], base_id, rgb, spec)
                 fl_idx, fl_z = idx[m], t[m] * buf.dz[idx[m]]
         flesh.append((fl_idx, fl_z))
@@ -369,8 +368,9 @@ def render_scene(scene: Scene) -> dict[str, np.ndarray]:
             m = np.isfinite(t)
             if not m.any():
                 continue
-            base = np.tile([0.18, 0.42, 0.12], (m.sum(), 1))
-            rgb, spec = _shade(n[m], d[m], light, base, ks=0.1, shin=15)
+            base = np.tile(shading.calyx.rgb, (m.sum(), 1))
+            rgb, spec = _shade(n[m], d[m], light, base, ks=shading.calyx.ks, shin=shading.calyx.shininess,
+                               ambient=shading.ambient)
             buf.composite(idx[m], t[m], base_id + 1, rgb, spec)
         # peduncle
         for p0, p1 in zip(berry.peduncle[:-1], berry.peduncle[1:]):
@@ -382,8 +382,9 @@ def render_scene(scene: Scene) -> dict[str, np.ndarray]:
             m = np.isfinite(t)
             if not m.any():
                 continue
-            base = np.tile([0.32, 0.50, 0.20], (m.sum(), 1))
-            rgb, spec = _shade(n[m], d[m], light, base, ks=0.08, shin=15)
+            base = np.tile(shading.peduncle.rgb, (m.sum(), 1))
+            rgb, spec = _shade(n[m], d[m], light, base, ks=shading.peduncle.ks, shin=shading.peduncle.shininess,
+                               ambient=shading.ambient)
             buf.composite(idx[m], t[m], base_id + 2, rgb, spec)
 
     return {

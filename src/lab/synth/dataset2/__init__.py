@@ -36,8 +36,8 @@ no peduncle. The annotations are copied unchanged into the output JSON.
 
 from __future__ import annotations
 
-from .berries import RIPENESS_STOPS, paint_order, ripeness_albedo
-from .config import CameraConfig, LightConfig, RenderConfig, Synth2Config
+from .berries import paint_order, ripeness_albedo
+from .config import CameraConfig, FleshStop, LightConfig, RenderConfig, Synth2Config
 from .illumination import ILLUMINATIONS, apply_illumination, exposure_gain, expose, kelvin_to_rgb, mean_brightness
 from .occlusion import PARTS, complete_body, keypoints_drawn_visible, occluder_coverage
 from .picture import Scene, render_scene
@@ -49,12 +49,12 @@ __all__ = [
     "ILLUMINATIONS",
     "ATTRIBUTION",
     "RenderConfig",
+    "FleshStop",
     "CameraConfig",
     "LightConfig",
     "Synth2Config",
     "read_sdi_annotations",
     "paint_order",
-    "RIPENESS_STOPS",
     "ripeness_albedo",
     "Scene",
     "render_scene",

@@ -11,22 +11,11 @@ import cv2
 import numpy as np
 
 from ...schema import PLUCKABLE
-from .config import RenderConfig
+from .config import FleshStop, RenderConfig
 from .occlusion import CALYX, FLESH, PEDUNCLE, keypoint
 from .textures import HALF, LIGHT_DIR, hsv_to_rgb, integers, normals, smooth_noise, uniform
 
-__all__ = ["paint_order", "ripeness_albedo", "RIPENESS_STOPS", "paint_berry_parts", "paint_flesh"]
-
-#: the ripening continuum of a strawberry's flesh, display RGB under a neutral sun:
-#: (ripeness, colour) stops green -> white -> blush -> red, interpolated linearly
-RIPENESS_STOPS: tuple[tuple[float, tuple[float, float, float]], ...] = (
-    (0.0, (165.0, 190.0, 72.0)),    # green
-    (0.35, (240.0, 230.0, 155.0)),  # white
-    (0.65, (252.0, 160.0, 118.0)),  # blush
-    (1.0, (255.0, 70.0, 84.0)),     # red
-)
-_STOP_R = np.array([r for r, _ in RIPENESS_STOPS], np.float32)
-_STOP_C = np.array([c for _, c in RIPENESS_STOPS], np.float32)
+__all__ = ["paint_order", "ripeness_albedo", "paint_berry_parts", "paint_flesh"]
 
 
 def paint_order(annotations: list[dict]) -> list[int]:
@@ -38,14 +27,18 @@ def paint_order(annotations: list[dict]) -> list[int]:
     return sorted(range(len(annotations)), key=lambda i: (float(annotations[i]["bbox"][3]), i))
 
 
-def ripeness_albedo(ripeness: np.ndarray) -> np.ndarray:
-    """(..., 3) float32 display RGB of the flesh at ``ripeness`` (0 green ... 1 red, clipped).
+def ripeness_albedo(ripeness: np.ndarray, stops: list[FleshStop]) -> np.ndarray:
+    """(..., 3) float32 display RGB of the flesh at ``ripeness`` (0 green ... 1 red, clipped):
+    the ``stops`` (params ``synth2.render.flesh_stops``) interpolated linearly.
 
-    >>> ripeness_albedo(np.array([0.0, 1.0])).round().tolist()
-    [[165.0, 190.0, 72.0], [255.0, 70.0, 84.0]]
+    >>> stops = [FleshStop(0.0, [165.0, 190.0, 72.0]), FleshStop(1.0, [255.0, 70.0, 84.0])]
+    >>> ripeness_albedo(np.array([0.0, 0.5, 1.0]), stops).round().tolist()
+    [[165.0, 190.0, 72.0], [210.0, 130.0, 78.0], [255.0, 70.0, 84.0]]
     """
+    stop_r = np.array([st.ripeness for st in stops], np.float32)
+    stop_c = np.array([st.rgb for st in stops], np.float32)
     r = np.clip(np.asarray(ripeness, np.float32), 0, 1)
-    return np.stack([np.interp(r, _STOP_R, _STOP_C[:, k]) for k in range(3)], -1).astype(np.float32)
+    return np.stack([np.interp(r, stop_r, stop_c[:, k]) for k in range(3)], -1).astype(np.float32)
 
 
 def _roi(pts: np.ndarray, pad: float, shape) -> tuple[int, int, int, int]:
@@ -158,7 +151,7 @@ def paint_flesh(img, part, inst, i, ann, poly_pts, visible, body, rng, cfg: Rend
     r0 = uniform(rng, cfg.ripeness_pluckable if ripe else cfg.ripeness_unpluckable)
     # ripening runs from the tip up: the shoulders under the calyx are paler (white)
     r = r0 - uniform(rng, cfg.shoulder_paleness) * (1 - s) ** 2 + 0.15 * (s - 0.5) + 0.04 * smooth_noise(rng, m.shape, 8)
-    colour = ripeness_albedo(r)
+    colour = ripeness_albedo(r, cfg.flesh_stops)
     # achenes on a jittered hexagonal lattice, compressed towards the silhouette
     pitch = float(np.clip(cfg.achene_spacing * width, 2.5, 14))
     fore = 0.45 + 0.55 * dome

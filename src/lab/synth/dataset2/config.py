@@ -11,12 +11,21 @@ from typing import Optional
 
 from ...params import MISSING
 
-__all__ = ["RenderConfig", "CameraConfig", "LightConfig", "Synth2Config"]
+__all__ = ["FleshStop", "RenderConfig", "CameraConfig", "LightConfig", "Synth2Config"]
 
 
 def _check_range(name: str, r: list, lo: float = float("-inf"), hi: float = float("inf")) -> None:
     if len(r) != 2 or not (lo <= r[0] <= r[1] <= hi):
         raise ValueError(f"{name} must be [lo, hi] with {lo} <= lo <= hi <= {hi}, got {list(r)}")
+
+
+@dataclass
+class FleshStop:
+    """One stop of the flesh's ripening continuum: ripeness (0 green .. 1 red) and its
+    display RGB (0-255) under a neutral sun."""
+
+    ripeness: float = MISSING
+    rgb: list[float] = MISSING
 
 
 @dataclass
@@ -44,6 +53,7 @@ class RenderConfig:
     peduncle_width_px: list[float] = MISSING  # clip range of the stem width
     occluder_margin_px: float = MISSING  # an occluding leaf overlaps the hidden part by this much
     hidden_point_radius_px: float = MISSING  # an occluded key-point is covered this far around
+    flesh_stops: list[FleshStop] = MISSING  # flesh albedo along the ripening continuum, interpolated linearly
 
     def __post_init__(self) -> None:
         for k in ("n_leaves", "leaf_length_px", "leaf_value", "leaf_saturation", "leaf_sheen", "mulch_grey",
@@ -54,6 +64,12 @@ class RenderConfig:
             raise ValueError(f"synth2.render.mulch_tint must be 3 positive RGB factors, got {list(self.mulch_tint)}")
         for k in ("ripeness_pluckable", "ripeness_unpluckable"):
             _check_range(f"synth2.render.{k}", getattr(self, k), 0, 1)
+        r = [st.ripeness for st in self.flesh_stops]
+        if len(r) < 2 or r != sorted(r) or r[0] != 0.0 or r[-1] != 1.0:
+            raise ValueError(f"synth2.render.flesh_stops must run from ripeness 0 to 1 in increasing order, got {r}")
+        for st in self.flesh_stops:
+            if len(st.rgb) != 3 or not all(0 <= c <= 255 for c in st.rgb):
+                raise ValueError(f"synth2.render.flesh_stops: rgb must be 3 values in [0, 255], got {list(st.rgb)}")
 
 
 @dataclass
