@@ -447,3 +447,14 @@ def test_check_stage(tmp_path):
     L.check_stage({**results, "implied": {"mean_px": None}}, p, paths)  # no implied noise: nothing to check
     metrics.write_text(json.dumps({**saved, "lab_detector": {"source": "det.json", "table2_row": {"mean_mm": float("nan")}}}))
     fails("Table 2 mean is not finite")
+
+
+def test_off_plane_and_extrinsic_noise_are_typed(params):
+    assert (params.off_plane_mm.dist, params.extrinsic_noise.translation_mm) == ("normal", 1.0)
+    section = load_params("localization")
+    with pytest.raises(ConfigError, match="unknown key 'extrinsic_noise.rotation'"):
+        load_config(L.LocalizationConfig, {**section, "extrinsic_noise": {"translation_mm": 1.0, "rotation": 0.2}},
+                    section="localization")
+    with pytest.raises(ConfigError, match="rgbd_camera.k_1"):
+        load_config(L.LocalizationConfig, {**section, "rgbd_camera": {**section["rgbd_camera"], "k_1": 0.05}},
+                    section="localization")

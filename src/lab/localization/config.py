@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Optional
 
 from ..camera import LensParams, PinholeParams
 from ..papers import P2_TABLE2_LOCALIZATION_MM, P2_TABLE4_ROBOT_MM
 from ..params import MISSING
 
 __all__ = ["LocalizationConfig", "ErrorSources", "MountConfig", "BerryConfig", "DepthConfig", "SweepConfig",
+           "OffPlaneConfig", "ExtrinsicNoiseConfig",
            "NoiseSweepConfig", "METHODS", "P2_TABLE2", "P2_TABLE4", "DETECTOR_GROUPS", "DETECTOR_STATISTICS"]
 
 METHODS = ("plane_box_centre", "plane_picking_point", "rgbd_mask_median", "rgbd_picking_point")
@@ -65,6 +66,28 @@ class DepthConfig:
 
 
 @dataclass
+class OffPlaneConfig:
+    """``localization.off_plane_mm``: the berry centre off the plane, mm (+ towards the
+    camera), a normal distribution (``dist: normal``)."""
+
+    dist: str = MISSING
+    mean: float = MISSING
+    sd: float = MISSING
+
+    def __post_init__(self):
+        if self.dist != "normal":
+            raise ValueError(f"off_plane_mm.dist must be 'normal', got {self.dist!r}")
+
+
+@dataclass
+class ExtrinsicNoiseConfig:
+    """``localization.extrinsic_noise``: the hand-eye error, sd per axis."""
+
+    translation_mm: float = MISSING
+    rotation_deg: float = MISSING
+
+
+@dataclass
 class SweepConfig:
     repeats: int = MISSING
     distance_mm: list[float] = MISSING
@@ -110,11 +133,11 @@ class LocalizationConfig:
     detector_group: str = MISSING
     detector_statistic: str = MISSING
     noise_sweep: NoiseSweepConfig = MISSING
-    off_plane_mm: dict[str, Any] = MISSING
+    off_plane_mm: OffPlaneConfig = MISSING
     berry: BerryConfig = MISSING
     depth: DepthConfig = MISSING
     picking_depth_window_px: int = MISSING
-    extrinsic_noise: dict[str, float] = MISSING    # hand-eye error sd: translation_mm, rotation_deg
+    extrinsic_noise: ExtrinsicNoiseConfig = MISSING
     robot_noise_mm: float = MISSING
     tolerance_mm: float = MISSING
     sweep: SweepConfig = MISSING

@@ -207,7 +207,7 @@ def simulate(
     if off_plane_mm is not None:
         dev = _draw(rng, off_plane_mm, n)
     else:
-        dev = _draw(rng, p.off_plane_mm, n) if err.off_plane else np.zeros(n)
+        dev = _draw(rng, dataclasses.asdict(p.off_plane_mm), n) if err.off_plane else np.zeros(n)
     berry = p.berry
     rad = _draw(rng, berry.radius_mm, n)
     # where on the plane: uniform over the part both cameras see, keeping a margin
@@ -219,8 +219,8 @@ def simulate(
     noise = {k: rng.normal(size=(n, 2)) for k in ("box_p", "pick_p", "box_d", "pick_d")}
     robot = rng.normal(size=(len(METHODS), n, 3)) * p.robot_noise_mm
     ext = p.extrinsic_noise
-    ext_t = rng.normal(size=(n, 3)) * ext["translation_mm"] / 1000.0
-    ext_r = rng.normal(size=(n, 3)) * ext["rotation_deg"]
+    ext_t = rng.normal(size=(n, 3)) * ext.translation_mm / 1000.0
+    ext_r = rng.normal(size=(n, 3)) * ext.rotation_deg
 
     f_ref = cameras.plane_truth.fx
     if err.pixel_noise and (p.pixel_noise_px is None or p.picking_point_noise_px is None):
