@@ -383,3 +383,108 @@ def test_bad_masks_mode_is_an_error(dataset):
     section = load_params("weight")
     with pytest.raises(ConfigError, match="weight'.*masks must be 'gt' or 'pred', got 'predicted'"):
         load_config(W.WeightConfig, {**section, "masks": "predicted"}, section="weight")
+
+
+# --------------------------------------------------------------------------- the notebook's report helpers
+
+
+def test_pcw_plot_series():
+    summary = {"rf": {"pcw@0.05": {"mean": 10.0, "std": 1.0}, "pcw@0.20": {"mean": 50.0, "std": 2.0}},
+               "oracle": {"pcw@0.05": {"mean": 40.0, "std": 0.0}, "pcw@0.20": {"mean": 90.0, "std": 0.5}}}
+    series, p1 = W.pcw_plot_series(summary, tolerances=(0.05, 0.2))
+    assert series == {"rf": ([0.05, 0.2], [10.0, 50.0], [1.0, 2.0]), "oracle": ([0.05, 0.2], [40.0, 90.0], [0.0, 0.5])}
+    assert p1 == ([0.05, 0.20], [29.63, 81.99])  # P1's RF+PCA (lab.papers)
+
+
+def test_occlusion_split():
+    from types import SimpleNamespace
+
+    tab = pd.DataFrame({"visible_fraction": [0.2, 0.9, 0.5, 1.0]})
+    # rows 0 and 2 occluded (visible < 0.6); row 2 is 50 % off in both seeds, every other berry exact
+    pred = pd.DataFrame([{"method": "m", "seed": s, "row": r, "true": 10.0, "pred": 15.0 if r == 2 else 10.0}
+                         for s in (0, 1) for r in range(4)])
+    occ, shown = W.occlusion_split(tab, pred, SimpleNamespace(occluded_below=0.6, methods=["m"]))
+    assert occ["n_occluded"] == 2 and set(occ) == {"occluded", "unoccluded", "n_occluded"}
+    assert occ["occluded"]["m"]["pcw@0.30"] == {"mean": 50.0, "std": 0.0}
+    assert occ["unoccluded"]["m"]["pcw@0.05"] == {"mean": 100.0, "std": 0.0}
+    assert occ["occluded"]["m"]["mae_g"]["mean"] == 2.5
+    assert shown.loc["m"].tolist() == [50.0, 50.0, 100.0, 100.0, 2]
+    assert list(shown.columns) == [("occluded", "pcw@0.05"), ("occluded", "pcw@0.20"), ("unoccluded", "pcw@0.05"),
+                                   ("unoccluded", "pcw@0.20"), ("n_occluded", "")]
+
+
+def test_median_error_by_bin():
+    tab = pd.DataFrame({"distance_m": [1.0, 2, 3, 4, 5, 6], "true_distance_m": 0.0, "volume_cm3": 1.0,
+                        "visible_fraction": 1.0})
+    # relative errors 0.1 .. 0.6 along the depth (revolution), twice that for rf_p1; "other" is not shown
+    pred = pd.DataFrame([{"method": m, "row": r, "true": 10.0, "pred": 10.0 + f * (r + 1)}
+                         for m, f in (("rf_p1", 2.0), ("revolution", 1.0), ("other", 1.0)) for r in range(6)])
+    out = W.median_error_by_bin(pred, tab, {"rf_p1": {}, "revolution": {}, "other": {}}, keys=("distance_m",), n_bins=2)
+    assert list(out) == ["distance_m"] and list(out["distance_m"]) == ["revolution", "rf_p1"]  # in ERROR_BIN_METHODS' order
+    mids, med = out["distance_m"]["revolution"]
+    # bins at the quantiles of all predictions, 1, 3.5, 6 (pandas opens the first to 0.9995 * ...): depths 1-3 and 4-6
+    assert mids == pytest.approx([2.2495, 4.75]) and med.tolist() == pytest.approx([0.2, 0.5])
+    assert out["distance_m"]["rf_p1"][1].tolist() == pytest.approx([0.4, 1.0])
+
+
+def test_figure2_examples(dataset):
+    stems = sorted(p.name[:-5] for p in dataset.glob("s*.json") if "_" not in p.name)
+    ids = {s: [a["berry_id"] for a in json.loads((dataset / f"{s}.json").read_text())["annotations"]] for s in stems}
+    tab = pd.DataFrame({"stem": [stems[1], stems[0], stems[0]], "berry_id": [ids[stems[1]][0], ids[stems[0]][1],
+                                                                               ids[stems[0]][0]]})
+    cfg = _cfg(dataset, fig2_berries=2)
+    ex = W.figure2_examples(cfg, tab)
+    assert [(e["stem"], e["berry_id"]) for e in ex] == [(stems[0], ids[stems[0]][1]), (stems[1], ids[stems[1]][0])]
+    assert len(W.figure2_examples(_cfg(dataset, fig2_berries=1), tab)) == 1
+    assert W.figure2_examples(_cfg(dataset, fig2_berries=0), tab) == []
+    e = ex[0]
+    ann = next(a for a in json.loads((dataset / f"{e['stem']}.json").read_text())["annotations"]
+               if a["berry_id"] == e["berry_id"])
+    mask = segmentation_to_mask(ann["segmentation"], 480, 640)
+    ys, xs = np.nonzero(mask)
+    crop = (ys.max() - ys.min() + 11, xs.max() - xs.min() + 11)  # the mask's box plus 5 px each side
+    assert e["depth"].shape == crop and e["rgb"].shape == (*crop, 3)
+    inside = mask[ys.min() - 5:ys.max() + 6, xs.min() - 5:xs.max() + 6]
+    assert np.isnan(e["depth"][~inside]).all() and not e["rgb"][~inside].any()
+    assert e["points"].shape[1] == 3 and e["triangles"].shape[1] == 3 and e["hull"].shape[1] == 3
+    # the axis segment: centre -/+ 2.5 sd along a unit axis, 5 sd long, about the hull's centre
+    seg = e["axis_segment"]
+    assert seg.shape == (3, 2) and np.linalg.norm(seg[:, 1] - seg[:, 0]) == pytest.approx(5 * e["sd_mm"])
+    assert seg.mean(axis=1) == pytest.approx(e["hull"].mean(axis=0))
+    assert e["hull_volume_cm3"] > 0
+
+
+def test_check_weight_stage(tmp_path):
+    from types import SimpleNamespace
+
+    metrics = tmp_path / "m.json"
+    metrics.write_text("{}")
+    curve = tmp_path / "pcw.csv"
+    curve.write_text("x\n")
+    pc = {f"pcw@{t:.2f}": {"mean": 60.0, "std": 1.0} for t in P1_PCW_TOLERANCES}
+    summary = {"rf": pc, "oracle": {**pc, "pcw@0.30": {"mean": 62.0, "std": 0.0}}}
+    tab = pd.DataFrame({"weight_g": [10.0, 12.0], "revolution_volume_cm3": [9.0, 11.0]})
+    data = SimpleNamespace(table=tab, clouds=np.zeros((2, 8, 3)))
+    cfg = SimpleNamespace(metrics=str(metrics), methods=["rf"])
+    kw = dict(best="rf", effect={"mean": 1.5}, e2e={"detection_rate": 50.0, "n_matched": 1, "n_truth": 2},
+              curve_files=[curve])
+    W.check_weight_stage(cfg, data, summary, **kw)  # passes
+
+    def fails(match, cfg=cfg, data=data, summary=summary, **over):
+        with pytest.raises(AssertionError, match=match):
+            W.check_weight_stage(cfg, data, summary, **{**kw, **over})
+
+    fails("or a PCW curve file is missing", curve_files=[tmp_path / "none.csv"])
+    fails("or a PCW curve file is missing", cfg=SimpleNamespace(metrics=str(tmp_path / "no.json"), methods=["rf"]))
+    fails(r"\('rf', 0.05\): 101.0", summary={**summary, "rf": {**pc, "pcw@0.05": {"mean": 101.0, "std": 0.0}}})
+    fails("2 berries, 1 clouds", data=SimpleNamespace(table=tab, clouds=np.zeros((1, 8, 3))))
+    fails("or a weight missing", data=SimpleNamespace(table=tab.assign(weight_g=[10.0, np.nan]), clouds=data.clouds))
+    fails("PCA effect nan", effect={"mean": float("nan")})
+    fails("PCA effect 150", effect={"mean": 150.0})
+    fails("oracle's PCW@0.30", summary={**summary, "rf": {**pc, "pcw@0.30": {"mean": 70.0, "std": 0.0}}})
+    W.check_weight_stage(cfg, data, {"rf": pc}, **kw)  # no oracle run: no ceiling to check
+    fails("best camera-only method 'oracle'", best="oracle")
+    fails("without a revolution volume", data=SimpleNamespace(table=tab.assign(revolution_volume_cm3=[9.0, np.nan]),
+                                                              clouds=data.clouds))
+    fails("detection rate 120", e2e={"detection_rate": 120.0, "n_matched": 1, "n_truth": 2})
+    fails("3 matched of 2", e2e={"detection_rate": 50.0, "n_matched": 3, "n_truth": 2})

@@ -33,6 +33,8 @@ from .features import (FEATURE_GROUPS, FEATURE_SETS, N_BINS, SkipBerry, berry_fe
                        closed_shell, cnn_input, convex_hull, feature_columns, hull_volume)
 from .evaluation import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
 from .punnets import compare_punnets, punnet_comparison, sort_punnets
+from .report import (ERROR_BIN_METHODS, check_weight_stage, figure2_examples, median_error_by_bin, occlusion_split,
+                     pcw_plot_series)
 
 __all__ = [
     # config
@@ -61,4 +63,7 @@ __all__ = [
     "TABLE_KEYS", "sweep_table", "split_table", "end_to_end_note", "end_to_end_table",
     # benchmark
     "benchmark_features",
+    # the notebook's figures and checks
+    "ERROR_BIN_METHODS", "pcw_plot_series", "occlusion_split", "median_error_by_bin", "figure2_examples",
+    "check_weight_stage",
 ]
