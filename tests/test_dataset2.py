@@ -236,3 +236,94 @@ def test_config_validation_names_the_key():
         load_config(dataset2.Synth2Config, section="synth2", params={**params, "render": {**params["render"], "ripeness_pluckable": [0.5, 1.5]}})
     with pytest.raises(ConfigError, match="synth2.*missing key.*'seed'"):
         load_config(dataset2.Synth2Config, section="synth2", params={k: v for k, v in params.items() if k != "seed"})
+
+
+# ----------------------------------------------------------------------------- the notebook's report helpers
+
+def test_source_tables():
+    a, b = _record("7"), _record("8", anns=[_berry(PLUCKABLE, 20, 50, 40, top=False)])
+    t = dataset2.source_table([a, b], {"macosx": 2, "non_json": 0})
+    assert t.iloc[0].to_dict() == {"images": 2, "berries": 3, "pluckable": 2, "unpluckable": 1, "max berries / image": 2,
+                                   "skipped macosx": 2, "skipped non_json": 0}
+    v = dataset2.source_visibility([a, b])
+    assert v.columns.tolist() == ["not annotated (v=0)", "occluded (v=1)", "visible (v=2)"]
+    assert v.loc["top"].tolist() == [1, 0, 2] and v.loc["picking_point"].tolist() == [0, 0, 3]
+
+
+def test_per_light_table_and_examples():
+    import pandas as pd
+
+    rows = pd.DataFrame({"stem": ["2", "2", "1", "1", "3", "3"], "illumination": ["low", "high"] * 3,
+                         "file_name": [f"img/{i}.png" for i in range(6)], "n_berries": [2, 2, 1, 1, 3, 3],
+                         "n_pluckable": [0, 0, 1, 1, 1, 1], "n_unpluckable": [2, 2, 0, 0, 2, 2],
+                         "mean_brightness": [60.0, 160.0, 70.0, 170.0, 80.0, 180.0]})
+    t = dataset2.per_light_table(rows)
+    assert t.index.tolist() == ["low", "high"]  # the lights' order, not sorted
+    assert t.loc["low"].tolist() == [3, 6, 2, 4, 70.0, 10.0] and t.loc["high", "mean_brightness"] == 170.0
+    recs = [_record("1", anns=[_berry(PLUCKABLE, 20, 50, 40)]),
+            _record("2", anns=[_berry(UNPLUCKABLE, 20, 50, 40)] * 2),
+            _record("3", anns=[_berry(UNPLUCKABLE, 20, 50, 40)] * 2 + [_berry(PLUCKABLE, 120, 50, 40)])]
+    ex = dataset2.pick_examples(recs, rows)
+    assert ex.stems == ["2", "1", "3"] and ex.counts == {"2": 2, "1": 1, "3": 3} and ex.has_ripe == ["1", "3"]
+    assert ex.examples == ["3", "1", "2"]  # the most crowded, then the pluckable ones, then the first, no repeats
+    assert ex.closeup == "1" and ex.by_stem["2"] is recs[1]
+    none_ripe = dataset2.pick_examples(recs[1:2], rows[rows.stem == "2"])
+    assert none_ripe.examples == ["2"] and none_ripe.closeup == "2"
+
+
+def test_pictures_closeups_keypoints_and_luma(tmp_path):
+    import cv2
+
+    (tmp_path / "img").mkdir()
+    pic = np.zeros((240, 320, 3), np.uint8)
+    pic[:, :160] = (10, 20, 30)  # RGB
+    pic[:, 160:] = (200, 100, 50)
+    cv2.imwrite(str(tmp_path / "img" / "7_low.png"), pic[..., ::-1])
+    cv2.imwrite(str(tmp_path / "img" / "7_high.png"), np.full((240, 320, 3), 255, np.uint8))
+    assert np.array_equal(dataset2.load_picture(tmp_path, "7", "low"), pic)
+    rec = _record("7")
+    drawn = dataset2.annotated_picture(tmp_path, rec, "low")
+    assert drawn.shape == pic.shape and (drawn != pic).any()
+    # the largest box of each class, 25 px around (clipped at 0 on the top and left)
+    crops = dataset2.closeups(pic, rec)
+    assert crops[0].shape == (30 + 70 + 2 * 25, 70 + 2 * 25, 3)  # bbox [60, 50, 130, 150]
+    assert crops[1].shape == (150 - 60 + 2 * 25, 60 + 2 * 25, 3)
+    corner = dataset2.closeups(pic, _record("7", anns=[_berry(PLUCKABLE, 10, 40, 20)]), pad=25)
+    assert corner[1] is None and corner[0].shape == (60 + 25, 30 + 25, 3)  # bbox [10, 10, 30, 60]: clipped at 0
+    occ = _berry(UNPLUCKABLE, 190, 90, 60)
+    occ["keypoints"][5] = 1  # the top key-point marked occluded
+    assert dataset2.occluded_keypoints(_record("7", anns=[_berry(PLUCKABLE, 60, 80, 70), occ])).tolist() == [[220.0, 90.0]]
+    assert dataset2.occluded_keypoints(rec).shape == (0, 2)
+    h = dataset2.luma_histograms(tmp_path, ["7"], ["low", "high"])
+    assert h["high"][255] == 1.0 and h["high"].sum() == 1.0
+    luma = cv2.cvtColor(pic, cv2.COLOR_RGB2GRAY)
+    assert h["low"][luma[0, 0]] == 0.5 and h["low"][luma[0, -1]] == 0.5
+
+
+def test_check_dataset2(tmp_path):
+    from pathlib import Path
+
+    recs = {f"test/json/{s}.json": json.dumps(_record(s)) for s in ("3", "2")}
+    z = _zip(tmp_path, recs)
+    out = tmp_path / "ds2"
+    cfg = _cfg(z, out, seed=5, illuminations=["normal", "high"])
+    index = dataset2.synthesize_dataset2(cfg, progress=False)
+    by_stem = {Path(r["file_name"]).stem: r for r in (_record("3"), _record("2"))}
+    _, brightness, _ = dataset2.dataset2_summary(index, out_dir=out, machine="m")
+    good = {"occluded_keypoints_drawn_visible": 0, "min_occluder_cover": 1.0}
+    on_target = {lv: cfg.light[lv].target_luma for lv in ("normal", "high")}
+    dataset2.check_dataset2(cfg, index, by_stem, occlusion=good, mean_brightness=on_target)  # passes
+
+    def fails(match, cfg=cfg, index=index, by_stem=by_stem, occlusion=good, mean_brightness=on_target):
+        with pytest.raises(AssertionError, match=match):
+            dataset2.check_dataset2(cfg, index, by_stem, occlusion=occlusion, mean_brightness=mean_brightness)
+
+    fails(r"4 pictures, not 3 x 2 lights", index={**index, "n_source_images": 3})
+    fails("occlusion check", occlusion={**good, "occluded_keypoints_drawn_visible": 1})
+    fails("high: mean luma", mean_brightness={**on_target, "high": on_target["high"] * (1.05 + cfg.light["high"].jitter)})
+    other = {**by_stem, "3": _record("3", anns=[])}
+    fails("annotations differ from the source's", by_stem=other)
+    # the published test zip named, no limit: its counts are checked
+    fails("not the published test split", cfg=replace(cfg, annotations=str(tmp_path / "test.zip")))
+    (out / "json" / "2_high.json").unlink()
+    fails("4 PNGs and 3 JSON files for 4 pictures")

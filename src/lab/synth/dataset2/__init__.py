@@ -44,6 +44,8 @@ from .picture import Scene, render_scene
 from .realism import (GAP_TARGETS, REAL_STRAWDI_PHOTOS, domain_gap_table, picture_statistics, pool_statistics,
                       realism_summary)
 from .synthesize import ATTRIBUTION, dataset2_summary, read_sdi_annotations, render_source, synthesize_dataset2
+from .report import (Examples, annotated_picture, check_dataset2, closeups, load_picture, luma_histograms,
+                     occluded_keypoints, per_light_table, pick_examples, source_table, source_visibility)
 
 __all__ = [
     "ILLUMINATIONS",
@@ -76,4 +78,16 @@ __all__ = [
     "render_source",
     "synthesize_dataset2",
     "dataset2_summary",
+    # the notebook's tables, pictures and checks
+    "source_table",
+    "source_visibility",
+    "per_light_table",
+    "Examples",
+    "pick_examples",
+    "load_picture",
+    "annotated_picture",
+    "closeups",
+    "occluded_keypoints",
+    "luma_histograms",
+    "check_dataset2",
 ]
