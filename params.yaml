@@ -384,14 +384,19 @@ robot:
   log: data/robot/pick_log.jsonl # pick log (JSON Lines, append-only): replayed on restart, same frames only
   model: annotations             # a trained model folder (lab.detection) or "annotations" (dry run)
   frames: *dataset1  # a Dataset-1 folder, a folder of pictures, or camera:N (OpenCV device N)
-  # intrinsics: a camera.json path or fx fy cx cy width height (+ k1..k3); here: synth.camera's
+  # intrinsics, exactly one of camera / camera_json (the other null): camera is fx fy cx cy
+  # width height of a rectified stream (here: the D435i's, as synth.camera), camera_json a
+  # camera.json with K and distortion (the one the calibration stage writes)
   camera: *d435i
-  # camera pose in the robot base frame, p_base = R p_cam + T: R 3x3 (or rotation vector, rad),
-  # T metres (or a YAML/JSON file holding R and T). Example rig: camera 0.45 m above the base,
-  # looking along base +x.
+  camera_json: null
+  # camera pose in the robot base frame, p_base = R p_cam + T, exactly one of extrinsics /
+  # extrinsics_file (the other null): extrinsics is R 3x3 (or a rotation vector, rad) and
+  # T metres; extrinsics_file a YAML/JSON file holding R and T. Example rig: camera 0.45 m
+  # above the base, looking along base +x.
   extrinsics:
     R: [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
     T: [0.05, 0.0, 0.45]
+  extrinsics_file: null
   classes: [pluckable]           # only these classes become targets
   min_score: 0.5
   require_visible: true          # skip berries whose picking point is occluded

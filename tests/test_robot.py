@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from lab import robot
-from lab.camera import CameraModel, RigidTransform
+from lab.camera import CameraModel, PinholeParams, RigidTransform
 from lab.params import ConfigError, load_config
 
 CAM = {"fx": 612.41, "fy": 610.65, "cx": 314.25, "cy": 237.78, "width": 640, "height": 480}
@@ -30,7 +30,8 @@ T_RIG = [0.05, 0.0, 0.45]                                        # 0.45 m above 
 PARAMS = {
     "host": "127.0.0.1", "port": 0, "max_request_bytes": 16384, "connection_timeout_s": 5.0,
     "request_timeout_s": 2.0, "max_connections": 100, "lease_s": 60.0, "log": "unused.jsonl", "min_valid_px": 8,
-    "model": "annotations", "frames": "unused", "camera": CAM, "extrinsics": {"R": R_RIG, "T": T_RIG},
+    "model": "annotations", "frames": "unused", "camera": CAM, "camera_json": None,
+    "extrinsics": {"R": R_RIG, "T": T_RIG}, "extrinsics_file": None,
     "classes": ["pluckable"], "min_score": 0.5, "require_visible": True, "depth_window_px": 2,
     "depth_range_m": [0.10, 2.0], "approach": "berry", "approach_offset_m": 0.08, "duplicate_distance_m": 0.02,
     "envelope": {"box_min": [0.15, -0.45, 0.05], "box_max": [0.80, 0.45, 0.85],
@@ -64,7 +65,7 @@ def _envelope():
 
 
 def _rig():
-    return robot.camera_pose(CFG.extrinsics)
+    return robot.camera_pose(CFG.extrinsics_spec())
 
 
 @pytest.fixture
@@ -231,11 +232,39 @@ def test_config_refuses_missing_unknown_and_bad_keys():
         _cfg(port="fifty")
 
 
+def test_config_camera_and_extrinsics_are_typed_and_exactly_one_is_set(tmp_path):
+    assert isinstance(CFG.camera, PinholeParams) and CFG.camera_spec() is CFG.camera
+    assert isinstance(CFG.extrinsics, robot.ExtrinsicsParams) and CFG.extrinsics.T == T_RIG
+    assert np.allclose(robot.camera_pose(CFG.extrinsics).R, R_DEFAULT)
+    cfg = _cfg(camera=None, camera_json="cam.json", extrinsics=None, extrinsics_file="x.yaml")
+    assert (cfg.camera_spec(), cfg.extrinsics_spec()) == ("cam.json", "x.yaml")
+    for changes, keys in (({"camera_json": "cam.json"}, "'camera' and 'camera_json' \\(both are set\\)"),
+                          ({"camera": None}, "'camera' and 'camera_json' \\(both are null\\)"),
+                          ({"extrinsics_file": "x.yaml"}, "'extrinsics' and 'extrinsics_file' \\(both are set\\)"),
+                          ({"extrinsics": None}, "'extrinsics' and 'extrinsics_file' \\(both are null\\)")):
+        with pytest.raises(ConfigError, match=f"section 'robot': .*{keys}"):
+            _cfg(**changes)
+    with pytest.raises(ConfigError, match="unknown key 'camera.k1'"):   # a lens comes as a camera.json
+        _cfg(camera={**CAM, "k1": 0.1})
+    with pytest.raises(ConfigError, match="missing key 'camera.fy'"):
+        _cfg(camera={k: v for k, v in CAM.items() if k != "fy"})
+    with pytest.raises(ConfigError, match="R must be 3x3 or a rotation vector"):
+        _cfg(extrinsics={"R": [[1.0, 0.0], [0.0, 1.0]], "T": T_RIG})
+    with pytest.raises(ConfigError, match="T must be 3 numbers"):
+        _cfg(extrinsics={"R": [0.0, 0.0, 0.1], "T": [0.0, 0.4]})
+    with pytest.raises(ConfigError, match="unknown key 'extrinsics.t'"):
+        _cfg(extrinsics={"R": R_RIG, "t": T_RIG})
+    rotvec = _cfg(extrinsics={"R": [0.0, 0.0, 1.5707963267948966], "T": [0.1, 0.2, 0.3]})
+    assert np.allclose(robot.camera_pose(rotvec.extrinsics).apply([1, 0, 0]), [0.1, 1.2, 0.3])
+
+
 def test_params_yaml_robot_section_is_valid():
     cfg = load_config(robot.RobotConfig, None, section="robot")
     assert 1024 <= cfg.port <= 65535 and cfg.port not in robot.RESERVED_PORTS
     robot.Envelope.from_config(cfg.envelope)
-    robot.camera_pose(cfg.extrinsics)
+    robot.camera_pose(cfg.extrinsics_spec())
+    assert cfg.camera_json is None and cfg.extrinsics_file is None   # the default: inline D435i and rig
+    assert cfg.camera == PinholeParams(**CAM)
 
 
 def test_fill_queue_depth_window_and_range_come_from_the_config(tmp_path):
@@ -565,7 +594,10 @@ def test_cli_flags_override_keys_of_the_typed_config(tmp_path):
                                                     "--host", "0.0.0.0", "--frames", "camera:1"]))
     assert isinstance(cfg, robot.RobotConfig)
     assert (cfg.port, cfg.host, cfg.frames) == (50001, "0.0.0.0", "camera:1")
-    assert cfg.min_score == PARAMS["min_score"] and cfg.camera == CAM   # the rest from the file
+    assert cfg.min_score == PARAMS["min_score"] and cfg.camera == PinholeParams(**CAM)   # the rest from the file
+    cfg = robot.config_from_args(parser.parse_args(["--params", str(params), "--camera", "cam.json",
+                                                    "--extrinsics", "x.yaml"]))
+    assert (cfg.camera, cfg.camera_json, cfg.extrinsics, cfg.extrinsics_file) == (None, "cam.json", None, "x.yaml")
     cfg = robot.config_from_args(parser.parse_args(["--params", str(params)]))
     assert cfg.frames == str(tmp_path / "frames") and cfg.port == 0
     params.write_text(params.read_text() + "  prot: 1\n")
@@ -577,7 +609,7 @@ def test_serve_end_to_end_with_extrinsics_file(tmp_path):
     frames = _write_frames(tmp_path / "frames")
     extr = tmp_path / "extr.yaml"
     extr.write_text("R: [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]\nT: [0.05, 0.0, 0.45]\n")
-    cfg = _cfg(frames=str(frames), extrinsics=str(extr), log=str(tmp_path / "pick_log.jsonl"))
+    cfg = _cfg(frames=str(frames), extrinsics=None, extrinsics_file=str(extr), log=str(tmp_path / "pick_log.jsonl"))
     ready = threading.Event()
     box = {}
 

@@ -15,9 +15,13 @@ X101       COCO-InstanceSegmentation/mask_rcnn_R_101_C4_3x.yaml (ResNeXt)    key
 X101-FPN   COCO-Keypoints/keypoint_rcnn_X_101_32x8d_FPN_3x.yaml              keypoint_rcnn_X_101_32x8d_FPN_strawberry.yaml
 ========== ================================================================ ==========================================
 
->>> cfg = load_config(DetectionConfig, None, section="detection")
->>> cfg.profile in cfg.profiles
-True
+>>> picking = {"keypoint_visible_thresh": 0.5, "offset_ratio": 0.25, "depth_half_window_px": 2}
+>>> load_config(PickingConfig, picking, section="detection.picking").depth_half_window_px
+2
+>>> load_config(PickingConfig, {**picking, "offset": 0.1}, section="detection.picking")
+Traceback (most recent call last):
+...
+lab.params.ConfigError: params.yaml section 'detection.picking': unknown key 'offset'
 """
 
 from __future__ import annotations

@@ -74,7 +74,7 @@ faults, doubles), ``server``, ``loop`` (:func:`frame_targets`, :func:`fill_queue
 """
 
 from .cli import add_arguments, config_from_args, main
-from .config import Approach, EnvelopeConfig, RobotConfig
+from .config import Approach, EnvelopeConfig, ExtrinsicsParams, RobotConfig
 from .detectors import AnnotationDetector, Instance, ModelDetector, make_detector
 from .frames import Frame, frame_source, iter_camera_frames, iter_frames
 from .poses import (
@@ -104,6 +104,7 @@ from .server import LISTEN_BACKLOG, METHODS, RESERVED_PORTS, TargetServer, check
 __all__ = [
     "RobotConfig",
     "EnvelopeConfig",
+    "ExtrinsicsParams",
     "Approach",
     "EMPTY_POSE",
     "P2_EMPTY_POSE",

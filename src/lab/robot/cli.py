@@ -16,8 +16,10 @@ __all__ = ["add_arguments", "main", "config_from_args"]
 
 log = logging.getLogger(__name__)
 
-#: flag (argparse dest) -> the robot key it overrides
-_OVERRIDES = ("model", "frames", "camera", "extrinsics", "host", "port")
+#: flags (argparse dest) that replace the robot key of the same name
+_OVERRIDES = ("model", "frames", "host", "port")
+#: flags naming a file: flag -> (the key it sets, the inline key it clears; exactly one of them may be set)
+_FILE_OVERRIDES = {"camera": ("camera_json", "camera"), "extrinsics": ("extrinsics_file", "extrinsics")}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,10 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", default=None,
                         help="Dataset-1 folder, folder of pictures, or camera:N for OpenCV camera N "
                              "(overrides robot.frames)")
-    parser.add_argument("--camera", default=None, help="camera.json (overrides robot.camera)")
+    parser.add_argument("--camera", default=None,
+                        help="camera.json (sets robot.camera_json, replacing robot.camera)")
     parser.add_argument("--extrinsics", default=None,
                         help="YAML with R (3x3 or rotation vector) and T (m): camera pose in the base frame "
-                             "(overrides robot.extrinsics)")
+                             "(sets robot.extrinsics_file, replacing robot.extrinsics)")
     parser.add_argument("--host", default=None, help="listen address (overrides robot.host)")
     parser.add_argument("--port", type=int, default=None, help="listen port (overrides robot.port)")
     parser.add_argument("--params", default=None, help="params.yaml to read section 'robot' from")
@@ -43,11 +46,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> RobotConfig:
     """The ``robot`` section of ``args.params`` (None: params.yaml) with every flag given
-    replacing its key, validated as a whole by :func:`lab.params.load_config`."""
+    replacing its key (``--camera`` / ``--extrinsics`` set ``camera_json`` / ``extrinsics_file``
+    and clear ``camera`` / ``extrinsics``), validated as a whole by :func:`lab.params.load_config`."""
     from ..config import load_params
 
     params = dict(load_params("robot", path=args.params))
     params.update({k: getattr(args, k) for k in _OVERRIDES if getattr(args, k) is not None})
+    for flag, (key, inline) in _FILE_OVERRIDES.items():
+        if getattr(args, flag) is not None:
+            params.update({key: getattr(args, flag), inline: None})
     cfg = load_config(RobotConfig, params, section="robot", path=args.params)
     check_port(cfg.port)
     return cfg

@@ -11,6 +11,15 @@ True
 Traceback (most recent call last):
 ...
 lab.params.ConfigError: params.yaml section 'robot.envelope': unknown key 'max_distance'
+
+The camera pose is ``R`` (3x3, or a rotation vector of 3, rad) and ``T`` (3 numbers, metres):
+
+>>> load_config(ExtrinsicsParams, {"R": [0.0, 0.0, 1.5708], "T": [0.05, 0.0, 0.45]}, section="robot.extrinsics").T
+[0.05, 0.0, 0.45]
+>>> load_config(ExtrinsicsParams, {"R": [[1.0, 0.0], [0.0, 1.0]], "T": [0.0, 0.0, 0.4]}, section="robot.extrinsics")
+Traceback (most recent call last):
+...
+lab.params.ConfigError: params.yaml section 'robot.extrinsics': R must be 3x3 or a rotation vector of 3 numbers, got shape (2, 2)
 """
 
 from __future__ import annotations
@@ -19,9 +28,12 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any, Optional
 
+import numpy as np
+
+from ..camera import PinholeParams
 from ..params import MISSING
 
-__all__ = ["Approach", "EnvelopeConfig", "RobotConfig"]
+__all__ = ["Approach", "EnvelopeConfig", "ExtrinsicsParams", "RobotConfig"]
 
 
 class Approach(str, Enum):
@@ -42,6 +54,31 @@ class EnvelopeConfig:
 
 
 @dataclass
+class ExtrinsicsParams:
+    """``robot.extrinsics``: the camera pose in the robot base frame, ``p_base = R p_cam + T``."""
+
+    R: list[Any] = MISSING                  # 3x3 (camera axes as columns, base coordinates) or a rotation vector (3,), rad
+    T: list[float] = MISSING                # (3,) metres
+
+    def __post_init__(self):
+        try:
+            R = np.asarray(self.R, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"R must be 3x3 or a rotation vector of 3 numbers, got {self.R!r}") from None
+        if R.shape not in ((3, 3), (3,)):
+            raise ValueError(f"R must be 3x3 or a rotation vector of 3 numbers, got shape {R.shape}")
+        if len(self.T) != 3:
+            raise ValueError(f"T must be 3 numbers (metres), got {len(self.T)}")
+
+
+def _exactly_one(cfg: Any, inline: str, path: str, what: str) -> None:
+    given = [k for k in (inline, path) if getattr(cfg, k) is not None]
+    if len(given) != 1:
+        state = "both are set" if given else "both are null"
+        raise ValueError(f"{what}: set exactly one of '{inline}' and '{path}' ({state})")
+
+
+@dataclass
 class RobotConfig:
     """``robot``: the XML-RPC target server and its picking loop."""
 
@@ -55,8 +92,10 @@ class RobotConfig:
     log: str = MISSING                      # the pick log (JSON Lines, append-only), replayed on restart
     model: str = MISSING                    # a trained model folder (lab.detection) or "annotations"
     frames: str = MISSING                   # a frames folder, or "camera:N" (OpenCV device N)
-    camera: Any = MISSING                   # camera.json path or {fx fy cx cy width height [k1..k3]}
-    extrinsics: Any = MISSING               # {R, T} (camera pose in the base frame) or a YAML/JSON file
+    camera: Optional[PinholeParams] = MISSING   # fx fy cx cy width height (a rectified stream), or null
+    camera_json: Optional[str] = MISSING    # a camera.json (lab.calibration: K, distortion), or null
+    extrinsics: Optional[ExtrinsicsParams] = MISSING  # {R, T}: the camera pose in the base frame, or null
+    extrinsics_file: Optional[str] = MISSING  # a YAML / JSON file holding R and T, or null
     classes: list[str] = MISSING            # only these classes become targets
     min_score: float = MISSING
     require_visible: bool = MISSING         # skip berries whose picking point is occluded
@@ -67,3 +106,15 @@ class RobotConfig:
     approach_offset_m: float = MISSING      # approach pose = picking point - offset * axis
     duplicate_distance_m: float = MISSING   # a target this close to an accepted one is skipped
     envelope: EnvelopeConfig = MISSING
+
+    def __post_init__(self):
+        _exactly_one(self, "camera", "camera_json", "intrinsics")
+        _exactly_one(self, "extrinsics", "extrinsics_file", "camera pose")
+
+    def camera_spec(self) -> PinholeParams | str:
+        """What :func:`lab.camera.as_camera` reads: ``camera_json`` when set, else ``camera``."""
+        return self.camera_json if self.camera_json is not None else self.camera
+
+    def extrinsics_spec(self) -> ExtrinsicsParams | str:
+        """What :func:`lab.robot.poses.camera_pose` reads: ``extrinsics_file`` when set, else ``extrinsics``."""
+        return self.extrinsics_file if self.extrinsics_file is not None else self.extrinsics

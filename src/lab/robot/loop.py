@@ -193,13 +193,14 @@ def build_loop(cfg: RobotConfig, *, detector: Optional[Detector] = None, log: Op
     """A queue for ``cfg`` (restored from ``log`` when given, or later through
     :meth:`TargetQueue.attach_log`) and ``fill(progress)``, which runs the picking loop into it.
 
-    The camera (:func:`lab.camera.as_camera` of ``cfg.camera``), its pose in the base frame
-    (:func:`~lab.robot.poses.camera_pose` of ``cfg.extrinsics``) and the detector
+    The camera (:func:`lab.camera.as_camera` of ``cfg.camera`` or ``cfg.camera_json``), its
+    pose in the base frame (:func:`~lab.robot.poses.camera_pose` of ``cfg.extrinsics`` or
+    ``cfg.extrinsics_file``) and the detector
     (``cfg.model``, unless ``detector`` is given) are read here, before any frame.
     """
     _check_depth_params(cfg)
-    camera = as_camera(cfg.camera)
-    T_base_cam = camera_pose(cfg.extrinsics)
+    camera = as_camera(cfg.camera_spec(), source="robot.camera")
+    T_base_cam = camera_pose(cfg.extrinsics_spec())
     detector = detector or make_detector(cfg.model, camera=camera)
     queue = TargetQueue.from_config(cfg, log=log)
 

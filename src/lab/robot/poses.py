@@ -7,6 +7,7 @@ module only adds the robot's own checks on them (keys ``R`` / ``T``, ``|T|`` in 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Mapping
@@ -116,9 +117,11 @@ class Envelope:
 def camera_pose(spec: Any) -> RigidTransform:
     """The camera pose in the robot base frame, ``p_base = R @ p_cam + T``, as ``T_base_cam``.
 
-    spec : a :class:`~lab.camera.RigidTransform`; a mapping with ``R`` (3x3, camera axes as
-    columns in base coordinates, or a rotation vector, rad) and ``T`` (3, metres); or the
-    path of a YAML / JSON file holding that mapping (:func:`load_extrinsics`). A ``T`` more
+    spec : a :class:`~lab.camera.RigidTransform`; a :class:`~lab.robot.config.ExtrinsicsParams`
+    (``robot.extrinsics``) or a mapping with ``R`` (3x3, camera axes as columns in base
+    coordinates, or a rotation vector, rad) and ``T`` (3, metres); or the path of a YAML /
+    JSON file holding that mapping (``robot.extrinsics_file``, :func:`load_extrinsics`);
+    :meth:`RobotConfig.extrinsics_spec` picks the one a config sets. A ``T`` more
     than 10 m from the base is refused (millimetres typed for metres).
 
     >>> T = camera_pose({"R": [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], "T": [0.05, 0.0, 0.45]})
@@ -129,6 +132,8 @@ def camera_pose(spec: Any) -> RigidTransform:
         transform = spec
     elif isinstance(spec, (str, os.PathLike)):
         return load_extrinsics(spec)
+    elif dataclasses.is_dataclass(spec) and not isinstance(spec, type):
+        return camera_pose(dataclasses.asdict(spec))
     elif isinstance(spec, Mapping):
         if "R" not in spec or "T" not in spec:
             raise ValueError(f"extrinsics need keys R and T, got {sorted(spec)}")
@@ -137,7 +142,7 @@ def camera_pose(spec: Any) -> RigidTransform:
         except ValueError as exc:
             raise ValueError(f"extrinsics: {exc}") from None
     else:
-        raise TypeError(f"extrinsics: expected a mapping with R and T or a file path, got {type(spec).__name__}")
+        raise TypeError(f"extrinsics: expected R and T (a mapping or ExtrinsicsParams) or a file path, got {type(spec).__name__}")
     if np.linalg.norm(transform.t) > _MAX_CAMERA_DISTANCE_M:
         raise ValueError(f"extrinsics T = {transform.t.tolist()} is more than {_MAX_CAMERA_DISTANCE_M:g} m "
                          "from the base: millimetres? T is in metres")

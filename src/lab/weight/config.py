@@ -1,9 +1,13 @@
 """Schema of the ``weight`` section of ``params.yaml`` (types only: the values live there).
 
 >>> from lab.params import load_config
->>> cfg = load_config(WeightConfig, None, section="weight")
->>> cfg.features.rim in ("axis", "edge", "all")
-True
+>>> sweep = load_config(SweepConfig, {"keypoint_px": [0, 2.5], "axis_refit": 3, "mask_px": [-2, 2]}, section="weight.sweep")
+>>> sweep.keypoint_px, sweep.mask_px
+([0.0, 2.5], [-2, 2])
+>>> load_config(SweepConfig, {"keypoint_px": [0], "axis_refit": 3, "mask_px": [1.5]}, section="weight.sweep")
+Traceback (most recent call last):
+...
+lab.params.ConfigError: params.yaml section 'weight.sweep': key 'mask_px[0]': Value '1.5' of type 'float' could not be converted to Integer
 """
 
 from __future__ import annotations

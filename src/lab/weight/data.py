@@ -126,9 +126,12 @@ def _keypoints(inst: dict) -> Optional[np.ndarray]:
 def sweep_columns(cfg: WeightConfig) -> list[str]:
     """The noise-sweep volume columns: ``rev_kp<px>_volume_cm3`` and ``rev_mask<px>_volume_cm3``.
 
+    >>> from types import SimpleNamespace
     >>> from lab.params import load_config
-    >>> sweep_columns(load_config(WeightConfig, None, section="weight"))[0]
-    'rev_kp0_volume_cm3'
+    >>> from lab.weight.config import SweepConfig
+    >>> sweep = load_config(SweepConfig, {"keypoint_px": [0, 2], "axis_refit": 3, "mask_px": [-1, 1]}, section="weight.sweep")
+    >>> sweep_columns(SimpleNamespace(sweep=sweep))
+    ['rev_kp0_volume_cm3', 'rev_kp2_volume_cm3', 'rev_mask-1_volume_cm3', 'rev_mask+1_volume_cm3']
     """
     return ([f"rev_kp{p:g}_volume_cm3" for p in cfg.sweep.keypoint_px]
             + [f"rev_mask{p:+d}_volume_cm3" for p in cfg.sweep.mask_px])
