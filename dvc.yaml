@@ -169,67 +169,67 @@ stages:
           cache: false
 
   detection:
-    matrix:
-      backbone: [R50-FPN, X101, X101-FPN]
-      dataset: [dataset1, dataset2]
-    cmd: >-
-      python -m lab run-notebook notebooks/03_detectron2_backbones.ipynb
-      reports/03_detectron2_${item.backbone}_${item.dataset}.html --section detection
-      -p part train -p backbone ${item.backbone} -p dataset ${item.dataset}
-    deps:
-      - notebooks/03_detectron2_backbones.ipynb
-      - configs
-      - ${detection.coco_root}
-      - data/synthetic/${item.dataset}
-      - src/lab/__init__.py
-      - src/lab/__main__.py
-      - src/lab/camera.py
-      - src/lab/config.py
-      - src/lab/datasets
-      - src/lab/detection
-      - src/lab/draw.py
-      - src/lab/geometry.py
-      - src/lab/io.py
-      - src/lab/masks.py
-      - src/lab/papers.py
-      - src/lab/params.py
-      - src/lab/picking.py
-      - src/lab/pipeline.py
-      - src/lab/report.py
-      - src/lab/robot
-      - src/lab/schema.py
-      - src/lab/templates
-    params:
-      - detection.seed
-      - detection.num_threads
-      - detection.backbone
-      - detection.dataset
-      - detection.part
-      - detection.profile
-      - detection.num_gpus
-      - detection.coco_root
-      - detection.models_dir
-      - detection.metrics_dir
-      - detection.train_split
-      - detection.val_split
-      - detection.eval_split
-      - detection.eval_max_images
-      - detection.bench_images
-      - detection.benchmark
-      - detection.score_thresh
-      - detection.match_iou
-      - detection.iou_thrs
-      - detection.kpt_sigmas_avg
-      - detection.augment
-      - detection.picking
-      - detection.targets
-      - detection.profiles.${detection.profile}
-    outs:
-      - ${detection.models_dir}/${item.backbone}_${item.dataset}
-      - reports/03_detectron2_${item.backbone}_${item.dataset}.html
-    metrics:
-      - ${detection.metrics_dir}/03_detectron2_${item.backbone}_${item.dataset}.json:
-          cache: false
+    # one stage per trained model: detection.models in params.yaml says which backbone trains on which data set
+    foreach: ${detection.models}
+    do:
+      cmd: >-
+        python -m lab run-notebook notebooks/03_train_detector.ipynb
+        reports/03_detectron2_${item.backbone}_${item.dataset}.html --section detection
+        -p part train -p backbone ${item.backbone} -p dataset ${item.dataset}
+      deps:
+        - notebooks/03_train_detector.ipynb
+        - configs
+        - ${detection.coco_root}/${item.dataset}
+        - data/synthetic/${item.dataset}
+        - src/lab/__init__.py
+        - src/lab/__main__.py
+        - src/lab/camera.py
+        - src/lab/config.py
+        - src/lab/datasets
+        - src/lab/detection
+        - src/lab/draw.py
+        - src/lab/geometry.py
+        - src/lab/io.py
+        - src/lab/masks.py
+        - src/lab/papers.py
+        - src/lab/params.py
+        - src/lab/picking.py
+        - src/lab/pipeline.py
+        - src/lab/report.py
+        - src/lab/schema.py
+        - src/lab/templates
+      params:
+        - detection.seed
+        - detection.num_threads
+        - detection.backbone
+        - detection.dataset
+        - detection.part
+        - detection.profile
+        - detection.num_gpus
+        - detection.coco_root
+        - detection.models_dir
+        - detection.metrics_dir
+        - detection.train_split
+        - detection.val_split
+        - detection.eval_split
+        - detection.eval_max_images
+        - detection.bench_images
+        - detection.export_precision
+        - detection.benchmark
+        - detection.score_thresh
+        - detection.match_iou
+        - detection.iou_thrs
+        - detection.kpt_sigmas_avg
+        - detection.augment
+        - detection.picking
+        - detection.targets
+        - detection.profiles.${detection.profile}
+      outs:
+        - ${detection.models_dir}/${item.backbone}_${item.dataset}
+        - reports/03_detectron2_${item.backbone}_${item.dataset}.html
+      metrics:
+        - ${detection.metrics_dir}/03_detectron2_${item.backbone}_${item.dataset}.json:
+            cache: false
 
   detection_summary:
     cmd: >-
@@ -259,9 +259,9 @@ stages:
       - ${detection.metrics_dir}/03_detectron2_X101_dataset1.json
       - ${detection.metrics_dir}/03_detectron2_X101-FPN_dataset1.json
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_dataset2.json
-      - ${detection.metrics_dir}/03_detectron2_X101_dataset2.json
-      - ${detection.metrics_dir}/03_detectron2_X101-FPN_dataset2.json
-      - ${detection.models_dir}/R50-FPN_dataset1      # the serve benchmark's model
+      - ${detection.metrics_dir}/03_detectron2_RegNetY-400MF-FPN_dataset1.json
+      - ${detection.metrics_dir}/03_detectron2_RegNetY-400MF-FPN_dataset2.json
+      - ${robot.model}      # the serve benchmark's model: the robot's
       - ${detection.coco_root}/dataset1
       - ${synth.out_dir}
     params:

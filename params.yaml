@@ -163,9 +163,19 @@ convert:
 detection:
   seed: 2022
   num_threads: 2             # torch intra-op threads (0: torch's default); fixed, so two runs match
-  backbone: R50-FPN          # one of R50-FPN, X101, X101-FPN (dvc matrix sets it per stage)
+  backbone: R50-FPN          # a key of lab.detection.BACKBONES (dvc's foreach sets it per stage)
   dataset: dataset1          # dataset1 (synthetic RGB-D) or dataset2 (semi-synthetic, 3 lights)
   part: train                # train: one model; summary: Table III etc. across all models
+  # the models the pipeline trains (one dvc stage each: detection@<name>): P1's three backbones on
+  # Dataset-1 (Table III) and the robot's RegNetY-400MF-FPN on both data sets; on Dataset-2 R50-FPN and the
+  # robot backbone only -- the X101s reached box mAP@0.5 0.0 / 0.1 there in the time the cpu budget allows
+  models:
+    R50-FPN_dataset1: {backbone: R50-FPN, dataset: dataset1}
+    X101_dataset1: {backbone: X101, dataset: dataset1}
+    X101-FPN_dataset1: {backbone: X101-FPN, dataset: dataset1}
+    RegNetY-400MF-FPN_dataset1: {backbone: RegNetY-400MF-FPN, dataset: dataset1}
+    R50-FPN_dataset2: {backbone: R50-FPN, dataset: dataset2}
+    RegNetY-400MF-FPN_dataset2: {backbone: RegNetY-400MF-FPN, dataset: dataset2}
   profile: cpu               # a key of `profiles`
   num_gpus: 1                # > 1: Detectron-2's launch (torch.distributed)
   coco_root: *coco
@@ -176,6 +186,7 @@ detection:
   eval_split: test
   eval_max_images: 0         # 0 = the whole eval split
   bench_images: 3            # inference ms/image measured on this many images
+  export_precision: f32      # OpenVINO precision of the exported backbone (bf16: faster, outputs move ~5 %)
   benchmark:                 # training step timed three ways side by side (lab.detection.benchmark)
     steps: 2                 # timed steps per variant (after warmup), interleaved
     warmup: 1
@@ -203,17 +214,25 @@ detection:
       - {metric: picking.pluckable.pick_err_px_median, op: "<=", target: 6.0}
       - {metric: p2.all.pluckable_precision, op: ">=", target: 0.8}
       - {metric: p2.all.pluckable_recall, op: ">=", target: 0.8}
-      - {metric: benchmark.speedup_vs_fp32, op: ">=", target: 3.0}
+      - {metric: benchmark.speedup_vs_fp32, op: ">=", target: 3.0}   # 3x on AMX, 2x on AVX2 (issue 21)
+    robot_model: RegNetY-400MF-FPN_dataset1   # issue 21: the robot's CPU-sized backbone
+    robot_metrics:
+      - {metric: benchmark.exported_speedup, op: ">=", target: 1.5}   # OpenVINO vs PyTorch forward, same run
+    relative:                    # the robot backbone within 3 points of R50-FPN on Dataset-1
+      - {model: RegNetY-400MF-FPN_dataset1, reference: R50-FPN_dataset1, metric: box_map50, points: 3.0}
+      - {model: RegNetY-400MF-FPN_dataset1, reference: R50-FPN_dataset1, metric: table3.segm.pluckable.AP50, points: 3.0}
+    serve_total_ms: 150.0        # frame -> robot targets per 640x480 frame (<= 100 on the AMX Xeon, <= 150 on the EPYC)
     all_models_box_map50: 50.0   # every model: box mAP@0.5 at least this
     train_total_s: 1800.0        # all the trainings + evaluations within this many seconds
   profiles:
-    cpu:                     # all six models + evaluations <= 30 min on the 2-core lab machine
-      # iterations: R50-FPN gets the most (it is the robot's model); the X101s what their measured
-      # step cost allows (idle, 320 px: R50-FPN 0.95 s, X101-FPN 1.9 s, X101 3.0 s per iteration)
-      max_iter: {dataset1: 600, dataset2: 220}
-      iter_factor: {R50-FPN: 1.0, X101: 0.12, X101-FPN: 0.25}
+    cpu:                     # every model + evaluations on the 2-core lab machines (issue 21: budgets per CPU)
+      # iterations by measured step cost (this profile, Dataset-1, 320 px; AMD EPYC Zen 4 AVX-512-BF16: R50-FPN
+      # 1.39 s, RegNetY-400MF-FPN 0.91 s; Intel Xeon AMX: R50-FPN 0.96 s, X101-FPN 1.9 s, X101 2.6 s): the robot's
+      # backbone gets the most, R50-FPN the Table III reference, the X101s what their step cost allows
+      max_iter: {dataset1: 500, dataset2: 200}
+      iter_factor: {R50-FPN: 0.8, X101: 0.12, X101-FPN: 0.25, RegNetY-400MF-FPN: 1.2}
       steps: [0.8]
-      base_lr: {R50-FPN: 0.0025, X101: 0.0005, X101-FPN: 0.0025}   # X101 (C4) diverged at 1e-3
+      base_lr: {R50-FPN: 0.0025, X101: 0.0005, X101-FPN: 0.0025, RegNetY-400MF-FPN: 0.0025}   # X101 (C4) diverged at 1e-3
       opts:
         INPUT.MIN_SIZE_TRAIN: [320]
         INPUT.MAX_SIZE_TRAIN: 448
@@ -243,13 +262,13 @@ detection:
       dataset_opts:            # Dataset-2's berries are small in 1008 x 756 pictures: a larger input
         dataset2: {INPUT.MIN_SIZE_TRAIN: [400], INPUT.MAX_SIZE_TRAIN: 544, INPUT.MIN_SIZE_TEST: 400, INPUT.MAX_SIZE_TEST: 544}
       precision: auto          # bf16 autocast where the CPU has AVX-512-BF16 / AMX, else fp32
-      channels_last: true
-      eval_period: 150         # val-split AP every 150 iterations (and after the last)
+      memory_format: auto      # channels_last where it measured faster (with bf16), else NCHW (issue 21)
+      eval_period: 200         # val-split AP every 200 iterations (and after the last)
     paper:                   # P1's schedule, full heads, for a GPU
       max_iter: {dataset1: 2200, dataset2: 20000}
-      iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0}
+      iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0, RegNetY-400MF-FPN: 1.0}
       steps: [0.75, 0.9]
-      base_lr: {R50-FPN: 0.0025, X101: 0.0025, X101-FPN: 0.0025}
+      base_lr: {R50-FPN: 0.0025, X101: 0.0025, X101-FPN: 0.0025, RegNetY-400MF-FPN: 0.0025}
       opts:
         SOLVER.IMS_PER_BATCH: 4
         SOLVER.WARMUP_ITERS: 200
@@ -257,7 +276,7 @@ detection:
       backbone_opts: {}        # no per-backbone changes
       dataset_opts: {}
       precision: auto          # CUDA AMP on a GPU (bf16 autocast on a CPU that has it)
-      channels_last: false
+      memory_format: auto
       eval_period: 500
 
 sim2real:
@@ -266,7 +285,7 @@ sim2real:
   coco_root: *coco
   real_dataset: sdi                # the conversion's real data set (every split of convert.sdi_root)
   renders_dataset: dataset2        # the models' training data: <detection.models_dir>/<backbone>_dataset2
-  backbones: [R50-FPN, X101, X101-FPN]
+  backbones: [R50-FPN, RegNetY-400MF-FPN]   # the models trained on Dataset-2 (detection.models)
   splits: [val, test]              # first with pictures wins: the renders are laid out from test
   max_images: 0                    # 0 = the whole real split
   n_examples: 2                    # real pictures drawn with the predictions of each model
@@ -382,7 +401,9 @@ robot:
   max_connections: 100           # concurrent connections; more are answered HTTP 503 (backlog 1024)
   lease_s: 120.0                 # a claimed target returns to the queue after this without a report
   log: data/robot/pick_log.jsonl # pick log (JSON Lines, append-only): replayed on restart, same frames only
-  model: annotations             # a trained model folder (lab.detection) or "annotations" (dry run)
+  # a trained model folder (lab.detection) or "annotations" (dry run). Default: the robot's CPU-sized
+  # backbone trained on Dataset-1 (its OpenVINO export runs when present: lab.detection.export)
+  model: data/models/RegNetY-400MF-FPN_dataset1
   frames: *dataset1  # a Dataset-1 folder, a folder of pictures, or camera:N (OpenCV device N)
   # intrinsics, exactly one of camera / camera_json (the other null): camera is fx fy cx cy
   # width height of a rectified stream (here: the D435i's, as synth.camera), camera_json a

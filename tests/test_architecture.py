@@ -182,3 +182,60 @@ def test_params_yaml_writes_each_path_and_camera_once():
         n = len(re.findall(rf"(?<![\w/.-]){re.escape(p)}(?![\w/.-])", text))
         assert n == 1, f"params.yaml writes {p!r} {n} times; write it once (&name) and alias it (*name)"
     assert text.count("fx: 612.41") == 1
+
+
+def _package_of(module: str) -> str:
+    """``lab.detection.runner`` -> ``lab.detection``; ``lab.camera`` -> ``lab.camera``."""
+    parts = module.split(".")
+    return ".".join(parts[:2])
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """{lab top-level package or module: the other ones it imports}, lazy imports inside functions included."""
+    from lab import deps
+
+    graph: dict[str, set[str]] = {}
+    for path in SRC.rglob("*.py"):
+        rel = path.relative_to(SRC.parent).with_suffix("")
+        is_pkg = rel.name == "__init__"
+        module = ".".join(rel.parts[:-1] if is_pkg else rel.parts)
+        src = _package_of(module)
+        for target in deps._imports(ast.parse(path.read_text()), module=module, is_package=is_pkg):
+            dst = _package_of(target)
+            if dst != src and dst != "lab":
+                graph.setdefault(src, set()).add(dst)
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every elementary cycle found by a depth-first search (each reported once, from its smallest node)."""
+    found = set()
+    out = []
+
+    def walk(start, node, path):
+        for nxt in sorted(graph.get(node, ())):
+            if nxt == start:
+                cyc = path[:]
+                key = tuple(sorted(cyc))
+                if key not in found:
+                    found.add(key)
+                    out.append(cyc + [start])
+            elif nxt not in path and nxt > start:
+                walk(start, nxt, path + [nxt])
+
+    for start in sorted(graph):
+        walk(start, start, [start])
+    return out
+
+
+def test_cycle_finder():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c", "a"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_circle_between_packages():
+    """Issue 22: no lab package imports another that imports it back (lazy imports counted): the frame ->
+    robot benchmark lives in lab.robot.benchmark, above lab.detection, so detection never imports robot."""
+    graph = _import_graph()
+    assert "lab.robot" not in graph.get("lab.detection", set())
+    assert not _cycles(graph), f"import circles between lab packages: {_cycles(graph)}"

@@ -21,14 +21,14 @@ from lab.params import ConfigError, load_config  # noqa: E402
 #: the test profile: 128 px, a handful of ROIs, a two-key-point-conv head, 2 iterations
 TINY = {
     "max_iter": {"tiny": 2},
-    "iter_factor": {"R50-FPN": 1.0, "X101": 1.0, "X101-FPN": 1.0},
+    "iter_factor": {"R50-FPN": 1.0, "X101": 1.0, "X101-FPN": 1.0, "RegNetY-400MF-FPN": 1.0},
     "steps": [],
     "backbone_opts": {},
     "dataset_opts": {},
     "precision": "auto",
-    "channels_last": True,
+    "memory_format": "auto",
     "eval_period": 2,
-    "base_lr": {"R50-FPN": 1e-3, "X101": 2.5e-4, "X101-FPN": 2.5e-4},
+    "base_lr": {"R50-FPN": 1e-3, "X101": 2.5e-4, "X101-FPN": 2.5e-4, "RegNetY-400MF-FPN": 1e-3},
     "opts": {
         "INPUT.MIN_SIZE_TRAIN": [128], "INPUT.MAX_SIZE_TRAIN": 160,
         "INPUT.MIN_SIZE_TEST": 128, "INPUT.MAX_SIZE_TEST": 160,
@@ -239,8 +239,15 @@ def test_stage_runner_trains_evaluates_and_writes(trained, tiny):
     assert set(saved["table3"]) == {"segm", "keypoints"}
     assert saved["benchmark"]["train_s_per_iter"] > 0 and saved["benchmark"]["infer_ms_per_image"] > 0
     b = saved["benchmark"]
-    assert set(b["step_s"]) == {"baseline", "fp32", "this profile"} and b["speedup_vs_fp32"] > 0
-    assert {"trunk", "FPN", "RPN", "backward", "data loading", "step"} <= set(b["components"]["this profile"])
+    # every compute path forced side by side, and the one this machine resolved to
+    assert set(b["step_s"]) == {"baseline", "this profile", *D.FORCED_PATHS} and b["speedup_vs_fp32"] > 0
+    assert b["path"] in D.FORCED_PATHS and b["step_s"]["this profile"] == b["step_s"][b["path"]]
+    assert b["faster_path"] == min(D.FORCED_PATHS, key=lambda k: b["step_s"][k]) and b["isa"] == D.cpu_isa()
+    assert {"trunk", "FPN", "RPN", "backward (+ bookkeeping)", "data loading", "optimizer step", "step"} <= set(
+        b["components"]["this profile"])
+    comp = b["components"]["this profile"]  # the parts of the trainer's own step add up to the step
+    assert comp["data loading"] + comp["optimizer step"] + comp["backward (+ bookkeeping)"] + comp[
+        "whole model (forward + losses)"] == pytest.approx(comp["step"])
     # the learning curve: the val split evaluated at iteration 2 (eval_period 2)
     assert [r["iteration"] for r in saved["learning_curve"]] == [2] and "bbox/AP50" in saved["learning_curve"][0]
     assert "pluckable" in saved["coco_sigmas"]["keypoints"] and saved["camera"]["width"] == 128
@@ -417,7 +424,7 @@ def test_write_loss_csv(tmp_path):
 
 def _profile(**kw) -> D.Profile:
     base = {"max_iter": {"dataset1": 2}, "iter_factor": {"R50-FPN": 1.0, "X101": 1.0}, "steps": [0.8], "base_lr": {},
-            "opts": {}, "backbone_opts": {}, "dataset_opts": {}, "precision": "auto", "channels_last": True,
+            "opts": {}, "backbone_opts": {}, "dataset_opts": {}, "precision": "auto", "memory_format": "auto",
             "eval_period": 0}
     return D.Profile(**{**base, **kw})
 
@@ -452,16 +459,17 @@ def test_package_exports_are_real_and_import_light():
 
 
 # --------------------------------------------------------------------------- CPU step: bf16, channels_last, fp32
-def _tiny_d2cfg(tiny, tmp_path, name, *, precision=None, channels_last=None):
+def _tiny_d2cfg(tiny, tmp_path, name, *, precision=None, channels_last=None, backbone="R50-FPN"):
     from lab.datasets import register_coco_split
 
     js = tiny / "coco" / "tiny" / "train.json"
     ds = register_coco_split("tiny_step_train", js, "/")
     p = copy.deepcopy(PARAMS)
     p.update(profile="test", profiles={"test": {**TINY, **({"precision": precision} if precision else {}),
-                                                **({} if channels_last is None else {"channels_last": channels_last})}},
+                                                **({} if channels_last is None else
+                                                   {"memory_format": "channels_last" if channels_last else "contiguous"})}},
              seed=1)
-    return D.build_config("R50-FPN", _load(p), dataset=None, overrides={"DATASETS.TRAIN": (ds,)},
+    return D.build_config(backbone, _load(p), dataset=None, overrides={"DATASETS.TRAIN": (ds,)},
                           output_dir=tmp_path / name), [(ds, str(js), "/")]
 
 
@@ -545,7 +553,8 @@ def test_cpu_schedule_builds_for_every_backbone(dataset):
     for bb in D.BACKBONES:
         cfg = D.build_config(bb, CFG, dataset=dataset)
         assert cfg.SOLVER.BASE_LR == prof["base_lr"][bb] and cfg.SOLVER.MAX_ITER > 0
-        assert cfg.STRAWBERRY.CHANNELS_LAST == prof["channels_last"] and cfg.STRAWBERRY.PRECISION in ("bf16", "fp32")
+        assert cfg.STRAWBERRY.PRECISION in ("bf16", "fp32")
+        assert cfg.STRAWBERRY.CHANNELS_LAST == D.resolve_memory_format(prof["memory_format"], precision=cfg.STRAWBERRY.PRECISION)
         assert cfg.MODEL.ROI_KEYPOINT_HEAD.NAME == "StrawberryKRCNNHead"
         assert cfg.TEST.EVAL_PERIOD == prof["eval_period"]
         assert cfg.DATASETS.TEST == ((f"strawberry_{dataset}_{PARAMS['val_split']}",) if prof["eval_period"] else ())
@@ -554,6 +563,81 @@ def test_cpu_schedule_builds_for_every_backbone(dataset):
             for part in k.split("."):
                 node = node[part]
             assert node == (tuple(v) if isinstance(v, list) else v), k
+
+
+# --------------------------------------------------------------------------- issue 21: paths, robot backbone, export
+def test_forced_fp32_profile_resolves_to_the_measured_faster_layout(monkeypatch):
+    """On a CPU without bf16 (forced here) ``auto`` trains fp32 in NCHW: channels_last made the fp32 step
+    35 % slower on the AVX2 EPYC; with bf16 it takes channels_last (oneDNN's bf16 kernels are NHWC)."""
+    import importlib
+
+    T = importlib.import_module("lab.detection.train")
+    monkeypatch.setattr(T, "cpu_bf16_supported", lambda: False)
+    cfg = D.build_config("R50-FPN", CFG, dataset="dataset1")
+    assert (cfg.STRAWBERRY.PRECISION, cfg.STRAWBERRY.CHANNELS_LAST) == ("fp32", False)
+    monkeypatch.setattr(T, "cpu_bf16_supported", lambda: True)
+    cfg = D.build_config("R50-FPN", CFG, dataset="dataset1")
+    assert (cfg.STRAWBERRY.PRECISION, cfg.STRAWBERRY.CHANNELS_LAST) == ("bf16", True)
+    assert D.compute_path("bf16", True) == "bf16+channels_last"
+    assert D.cpu_isa() in ("AMX-BF16", "AVX-512-BF16", "AVX-512", "AVX2", "default")
+    with pytest.raises(ConfigError, match="memory_format must be one of"):
+        _load({**PARAMS, "profiles": {**PARAMS["profiles"], "cpu": {**PARAMS["profiles"]["cpu"], "memory_format": "nhwc"}}})
+
+
+def test_robot_backbone_config_builds_and_trains_two_iterations(tiny, tmp_path):
+    """The robot's RegNetY-400MF-FPN: Detectron-2's RegNet under its FPN, built from the lab's yacs file,
+    GN with gcd(width, 32) groups, trains two real steps with finite losses."""
+    import torch
+    from detectron2.modeling import build_model
+
+    from lab.detection.backbones import register_backbones
+
+    cfg = D.build_config("RegNetY-400MF-FPN", CFG, dataset="dataset1")
+    assert cfg.MODEL.BACKBONE.NAME == "build_regnet_fpn_backbone" and cfg.MODEL.REGNETS.SE_RATIO == 0.25
+    register_backbones()
+    D.register_heads()
+    trunk = build_model(cfg).backbone.bottom_up
+    n_r50 = 23.5e6  # ResNet-50 trunk parameters
+    assert sum(p.numel() for p in trunk.parameters()) < 0.2 * n_r50
+    assert any(isinstance(m, torch.nn.GroupNorm) for m in trunk.modules())
+    c, regs = _tiny_d2cfg(tiny, tmp_path, "regnet", precision="fp32", backbone="RegNetY-400MF-FPN")
+    D.train(c, registrations=regs, num_gpus=1)
+    hist = json.loads((tmp_path / "regnet" / "loss_history.json").read_text())
+    assert len(hist["total_loss"]) == 2 and all(np.isfinite(v) for _, v in hist["total_loss"])
+    assert "MODEL.REGNETS" in (tmp_path / "regnet" / "config.yaml").read_text().replace("\n  REGNETS:", "MODEL.REGNETS")
+
+
+def test_export_matches_the_pytorch_outputs(trained, tiny):
+    """The OpenVINO backbone (f32) gives the PyTorch model's boxes, masks and key-points within
+    ``MATCH_TOLERANCE``; a missing export is an error naming the file."""
+    pytest.importorskip("openvino")
+    from lab.detection.export import MATCH_TOLERANCE, export_for_inference
+
+    import shutil
+
+    model_dir, metrics = trained
+    assert metrics["benchmark"]["exported_ms"] > 0 and metrics["benchmark"]["isa"] == D.cpu_isa()  # the stage exported it
+    shutil.rmtree(model_dir / "exported")
+    rgb = D.read_rgb(sorted((tiny / "imgs").glob("*.png"))[0])
+    assert D.load_predictor(model_dir).exported is False  # auto: no export, the PyTorch model
+    with pytest.raises(FileNotFoundError, match="backbone.xml"):
+        D.load_predictor(model_dir, exported="always")
+    ir = export_for_inference(model_dir, rgb)
+    assert ir.is_file() and ir.with_suffix(".bin").is_file()
+    torch_p, ov_p = D.load_predictor(model_dir, exported="never"), D.load_predictor(model_dir)
+    assert (torch_p.exported, ov_p.exported) == (False, True)
+    a = torch_p(rgb[:, :, ::-1].copy())["instances"]
+    b = ov_p(rgb[:, :, ::-1].copy())["instances"]
+    assert len(a) == len(b) > 0
+    tol = MATCH_TOLERANCE
+    assert np.abs(a.pred_boxes.tensor.numpy() - b.pred_boxes.tensor.numpy()).max() <= tol["box_px"]
+    assert np.abs(a.scores.numpy() - b.scores.numpy()).max() <= tol["score"]
+    assert np.abs(a.pred_keypoints[..., :2].numpy() - b.pred_keypoints[..., :2].numpy()).max() <= tol["keypoint_px"]
+    for ma, mb in zip(a.pred_masks.numpy(), b.pred_masks.numpy()):
+        if ma.any() or mb.any():
+            assert (ma & mb).sum() / (ma | mb).sum() >= tol["mask_iou"]
+    bench = D.inference_benchmark(model_dir, [rgb], warmup=0)
+    assert bench["forward_ms"] > 0 and bench["exported_ms"] > 0 and bench["n_images"] == 1
 
 
 def test_targets_are_params_and_a_bad_comparison_is_named():

@@ -15,7 +15,8 @@ from lab.__main__ import COMMANDS
 ROOT = Path(__file__).resolve().parents[1]
 DVC = yaml.safe_load((ROOT / "dvc.yaml").read_text())
 PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
-STAGES = DVC["stages"]
+#: a foreach stage (detection: one per trained model) is checked through its template (``do``)
+STAGES = {name: stage.get("do", stage) for name, stage in DVC["stages"].items()}
 
 
 def _paths(entries) -> list[str]:
@@ -136,6 +137,8 @@ def test_every_key_a_notebook_receives_is_tracked(name):
         full = f"{section}.{key}"
         if full in listed:
             continue
+        if full == "detection.models" and "foreach" in DVC["stages"][name]:
+            continue  # the list the stages are made from: each stage gets its own model through -p
         if isinstance(value, dict):  # listed key by key below it, e.g. detection.profiles.cpu
             chosen = PARAMS[section].get("profile") if key == "profiles" else None
             assert f"{full}.{chosen}" in listed, f"stage {name}: {full} (or the part it reads) is not in its params"

@@ -485,8 +485,8 @@ def test_model_detector_adapts_lab_detection_output(monkeypatch, tmp_path):
     fake = types.ModuleType("lab.detection")
     seen = {}
 
-    def predict_instances(predictor, rgb, *, depth=None, K=None):
-        seen["depth"], seen["K"] = depth, K
+    def predict_instances(predictor, rgb, *, depth=None, K=None, polygons=True):
+        seen["depth"], seen["K"], seen["polygons"] = depth, K, polygons
         return [
             # lab.detection's dict: picking geometry of lab.picking
             {"class": "pluckable", "class_id": 0, "score": 0.9, "picking_px": [10.0, 20.0],
@@ -496,7 +496,7 @@ def test_model_detector_adapts_lab_detection_output(monkeypatch, tmp_path):
             {"keypoints": np.array([[7, 8, 2]] + [[0, 0, 0]] * 4, float), "class_id": 0},
         ]
 
-    fake.load_predictor = lambda model_dir: ("predictor", str(model_dir))
+    fake.load_predictor = lambda model_dir, exported="auto": ("predictor", str(model_dir), exported)
     fake.predict_instances = predict_instances
     monkeypatch.setitem(sys.modules, "lab.detection", fake)
     cam = CameraModel.from_params(CAM)
@@ -504,6 +504,7 @@ def test_model_detector_adapts_lab_detection_output(monkeypatch, tmp_path):
     frame = robot.Frame("f", np.zeros((32, 32, 3), np.uint8), np.full((32, 32), 300, np.uint16), tmp_path / "f_rgb.png")
     a, b, c = det(frame)
     assert seen["depth"] is frame.depth and np.array_equal(seen["K"], cam.K)
+    assert seen["polygons"] is False and det.predictor[2] == "auto"  # no outlines in the robot's loop; export if any
     assert a.picking_point == (10.0, 20.0) and a.class_name == "pluckable" and a.score == 0.9
     assert a.point_cam == (0.01, -0.02, 0.3) and a.approach_axis == (-0.0, -1.0, -0.0)  # up the berry
     assert b.class_name == "unpluckable" and b.approach_axis == (0.0, 0.0, 1.0) and b.point_cam is None

@@ -5,13 +5,16 @@ One file per job:
 - :mod:`.config` -- the ``detection`` params schema (:class:`DetectionConfig`), the lab's
   Detectron-2 keys (:func:`add_strawberry_config`), profiles (:func:`profile_opts`) and the
   frozen config of one model (:func:`build_config`);
-- :mod:`.heads` -- the X101-C4 key-point heads; :mod:`.data` -- train augmentations;
+- :mod:`.heads` -- the X101-C4 key-point heads; :mod:`.backbones` -- the robot's RegNet-FPN backbone;
+  :mod:`.augmentation` -- train augmentations;
 - :mod:`.train` -- ``StrawberryTrainer`` (:func:`trainer_class`, Detectron-2's ``DefaultTrainer``
   overriding ``build_evaluator`` / ``build_train_loader``) and :func:`train`;
 - :mod:`.evaluate` -- Table III, COCO AP, P2's detector view, picking errors;
-- :mod:`.stage` -- the stage runner (:func:`train_and_evaluate`) and the summary across models;
+- :mod:`.runner` -- the stage runner (:func:`train_and_evaluate`) and the summary across models;
 - :mod:`.inference` -- :func:`load_predictor`, :func:`predict_instances`, overlays;
-- :mod:`.benchmark` -- the training step side by side, per component, and frame -> robot target;
+- :mod:`.benchmark` -- the training step on every compute path side by side, per component, and the
+  PyTorch vs exported forward pass (frame -> robot targets: :mod:`lab.robot.benchmark`);
+- :mod:`.export` -- the backbone exported to OpenVINO for CPU inference;
 - :mod:`.targets` -- the ``cpu`` profile's targets and the table that checks them;
 - :mod:`.offline` -- ``python -m lab evaluate``; :mod:`.cli` -- ``python -m lab detect``.
 
@@ -27,9 +30,11 @@ from .config import (
     BASE_CONFIG,
     CONFIG_DIR,
     DATASETS,
+    P1_BACKBONES,
     AugmentConfig,
     BenchmarkConfig,
     DetectionConfig,
+    ModelSpec,
     PickingConfig,
     Profile,
     add_strawberry_config,
@@ -38,7 +43,7 @@ from .config import (
     dataset_name,
     profile_opts,
 )
-from .data import build_train_augmentations
+from .augmentation import build_train_augmentations
 from .evaluate import (
     detector_metrics,
     illumination_of,
@@ -50,11 +55,22 @@ from .evaluate import (
     standard_coco,
     table3_metrics,
 )
-from .benchmark import component_table, serve_benchmark, training_benchmark
+from .backbones import register_backbones
+from .checks import check_model, check_models, check_summary, example_images
+from .benchmark import FORCED_PATHS, component_table, inference_benchmark, training_benchmark
+from .export import export_backbone, export_for_inference, exported_backbone_path, use_exported
 from .heads import register_heads
 from .targets import Target, TargetsConfig, target_table
-from .inference import draw_predictions, drawable_instances, load_predictor, predict_instances, read_rgb
-from .stage import (
+from .inference import (
+    draw_predictions,
+    drawable_instances,
+    load_predictor,
+    predict_instances,
+    read_model_config,
+    read_rgb,
+    read_strawberry_config,
+)
+from .runner import (
     benchmark_table,
     coco_table,
     collect_models,
@@ -65,14 +81,13 @@ from .stage import (
     p2_table,
     paper_table3,
     picking_table,
-    serve_summary,
     summary_metrics,
     summary_path,
     summary_table,
     table3_pivot,
     train_and_evaluate,
 )
-from .train import train, trainer_class, write_loss_csv
+from .train import MEMORY_FORMATS, compute_path, cpu_isa, resolve_memory_format, train, trainer_class, write_loss_csv
 
 __all__ = [
     "BACKBONES",
@@ -84,6 +99,7 @@ __all__ = [
     "PickingConfig",
     "BenchmarkConfig",
     "DetectionConfig",
+    "ModelSpec",
     "add_strawberry_config",
     "check_strawberry_config",
     "profile_opts",
@@ -109,7 +125,6 @@ __all__ = [
     "eval_camera",
     "evaluation_metrics",
     "train_and_evaluate",
-    "serve_summary",
     "collect_models",
     "summary_metrics",
     "summary_table",
@@ -125,7 +140,24 @@ __all__ = [
     "drawable_instances",
     "draw_predictions",
     "component_table",
-    "serve_benchmark",
+    "FORCED_PATHS",
+    "check_model",
+    "check_models",
+    "check_summary",
+    "example_images",
+    "inference_benchmark",
+    "register_backbones",
+    "export_backbone",
+    "export_for_inference",
+    "exported_backbone_path",
+    "use_exported",
+    "read_model_config",
+    "read_strawberry_config",
+    "P1_BACKBONES",
+    "MEMORY_FORMATS",
+    "cpu_isa",
+    "compute_path",
+    "resolve_memory_format",
     "training_benchmark",
     "target_table",
     "Target",

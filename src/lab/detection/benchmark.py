@@ -1,11 +1,15 @@
-"""Training-step benchmarks: step time of several configs side by side, and a per-component table.
+"""Training-step and inference benchmarks: step time of every compute path side by side, a
+per-component table, and the PyTorch vs exported forward pass. (The frame -> robot benchmark sits
+above both detection and robot: :func:`lab.robot.benchmark.serve_benchmark`.)
 
 - :func:`build_trainers` -- one ``StrawberryTrainer`` per Detectron-2 config on the same data;
 - :func:`step_times` -- their steps interleaved (A, B, A, B, ...), so that other load on the
   machine hits every config alike; the ratio of medians is the speed-up;
 - :func:`component_times` -- forward time of trunk, FPN, RPN, ROI pooling, box / mask / key-point
   heads (each head's loss included: Detectron-2 computes it inside the head), the loss sum,
-  backward, optimizer step and data loading, per step.
+  backward, optimizer step and data loading, per step, around the trainer's own ``run_step``;
+- :func:`training_benchmark` -- the baseline and each of :data:`FORCED_PATHS` on the same data;
+- :func:`inference_benchmark` -- the PyTorch predictor and the exported one, image by image.
 """
 
 from __future__ import annotations
@@ -18,16 +22,19 @@ import numpy as np
 
 from .train import setup_torch, trainer_class
 
-__all__ = ["build_trainers", "close_trainers", "step_times", "component_times", "speedup", "training_benchmark", "component_table", "serve_benchmark"]
+__all__ = ["FORCED_PATHS", "build_trainers", "close_trainers", "step_times", "component_times", "speedup",
+           "training_benchmark", "inference_benchmark", "component_table"]
 
 
 def build_trainers(cfgs: dict, *, registrations: list | None = None, coco_root: str | None = None) -> dict:
     """{name: StrawberryTrainer} of the frozen Detectron-2 ``cfgs`` ({name: cfg}); the data sets
     are registered as :func:`lab.detection.train.train` does."""
     from ..datasets import register_coco_split, register_datasets
+    from .backbones import register_backbones
     from .heads import register_heads
 
     register_heads()
+    register_backbones()
     if coco_root:
         register_datasets(coco_root)
     for name, js, root in registrations or []:
@@ -117,37 +124,66 @@ def _timed(modules: dict, acc: dict):
             h.remove()
 
 
+class _TimedIterator:
+    """Wraps a data-loader iterator; ``seconds`` accumulates the time spent in ``next``."""
+
+    def __init__(self, it):
+        self.it, self.seconds = it, 0.0
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        t = time.perf_counter()
+        try:
+            return next(self.it)
+        finally:
+            self.seconds += time.perf_counter() - t
+
+
 def component_times(trainer, *, n_steps: int, warmup: int = 1, progress: bool = True) -> dict[str, float]:
-    """Seconds per step of each component of one trainer's step (forward times by module hooks;
-    ``FPN`` = backbone - trunk; ``backward``, ``optimizer step``, ``data loading`` and ``step``
-    (the whole) timed around the calls). Runs the trainer's own step logic (its precision)."""
-    import torch
+    """Seconds per step of each component of one trainer's step, timed around the trainer's own
+    ``run_step`` (Detectron-2's ``SimpleTrainer`` or the lab's ``Bf16Step``, whichever it trains with):
+    forward times by module hooks (``FPN`` = backbone - trunk), ``data loading`` by a timed wrapper of the
+    loader's iterator, ``optimizer step`` by a timed wrapper of ``optimizer.step``, ``step`` the whole,
+    and ``backward (+ bookkeeping)`` the rest of the step (loss sum, backward, zero_grad, metric writes)."""
     from detectron2.utils.events import EventStorage
     from tqdm.auto import tqdm
 
     st = trainer._trainer
-    bf16 = trainer.cfg.STRAWBERRY.PRECISION == "bf16"
     acc: dict[str, float] = {}
     parts = _components(st.model)
-    with EventStorage(0):
-        for i in tqdm(range(warmup + n_steps), desc="profiled steps", disable=not progress):
-            step: dict[str, float] = {}
-            t0 = time.perf_counter()
-            data = next(st._data_loader_iter)
-            t1 = time.perf_counter()
-            with _timed(parts, step), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                loss_dict = st.model(data)
-            losses = sum(v.float() for v in loss_dict.values())
-            st.optimizer.zero_grad()
-            t2 = time.perf_counter()
-            losses.backward()
-            t3 = time.perf_counter()
-            st.optimizer.step()
-            t4 = time.perf_counter()
-            step.update({"data loading": t1 - t0, "backward": t3 - t2, "optimizer step": t4 - t3, "step": t4 - t0})
-            if i >= warmup:
-                for k, v in step.items():
-                    acc[k] = acc.get(k, 0.0) + v
+    loader = _TimedIterator(st._data_loader_iter)
+    opt_step = st.optimizer.step
+    opt_s = [0.0]
+
+    def timed_step(*a, **k):
+        t = time.perf_counter()
+        try:
+            return opt_step(*a, **k)
+        finally:
+            opt_s[0] += time.perf_counter() - t
+
+    st._data_loader_iter = loader
+    st.optimizer.step = timed_step
+    try:
+        with EventStorage(0):
+            for i in tqdm(range(warmup + n_steps), desc="profiled steps", disable=not progress):
+                step: dict[str, float] = {}
+                loader.seconds, opt_s[0] = 0.0, 0.0
+                t0 = time.perf_counter()
+                with _timed(parts, step):
+                    st.run_step()
+                total = time.perf_counter() - t0
+                fwd = step["whole model (forward + losses)"]
+                step.update({"data loading": loader.seconds, "optimizer step": opt_s[0], "step": total,
+                             "backward (+ bookkeeping)": total - loader.seconds - opt_s[0] - fwd})
+                if i >= warmup:
+                    for k, v in step.items():
+                        acc[k] = acc.get(k, 0.0) + v
+    finally:
+        st.optimizer.step = opt_step
+        st._data_loader_iter = loader.it
     out = {k: v / n_steps for k, v in acc.items()}
     if "backbone (trunk + FPN)" in out:
         out["FPN"] = out.pop("backbone (trunk + FPN)") - out["trunk"]
@@ -170,39 +206,86 @@ def _variant(cfg, *, precision: str | None = None, channels_last: bool | None = 
     return c
 
 
+#: the compute paths the side-by-side benchmark forces on every machine: (precision, channels_last)
+FORCED_PATHS: dict[str, tuple[str, bool]] = {
+    "fp32+nchw": ("fp32", False),
+    "fp32+channels_last": ("fp32", True),
+    "bf16+nchw": ("bf16", False),
+    "bf16+channels_last": ("bf16", True),
+}
+
+
 def training_benchmark(d2cfg, *, baseline_opts: dict, n_steps: int, warmup: int, registrations: list | None = None,
                        coco_root: str | None = None, progress: bool = True) -> dict:
-    """The training step of one model three ways, side by side in one run (:func:`step_times`):
+    """The training step of one model on every compute path, side by side in one run (:func:`step_times`):
 
     - ``baseline``: the settings the ``cpu`` profile had before it was profiled (``baseline_opts``
       merged over ``d2cfg``), fp32, NCHW;
-    - ``fp32``: this profile with bf16 and channels_last switched off;
-    - ``this profile``: ``d2cfg`` as trained (its precision and layout).
+    - each of :data:`FORCED_PATHS` (fp32 / bf16 x NCHW / channels_last), forced whatever the CPU (bf16
+      without native bf16 units runs emulated: that is the figure an AVX2 machine would get from it);
+    - ``this profile`` is the path ``d2cfg`` resolved to (``path``) on this machine.
 
-    Returns {"step_s": {name: median s}, "speedup_vs_fp32": baseline / this profile,
-    "speedup_bf16": fp32 / this profile, "precision", "channels_last", "components":
+    Returns {"step_s": {name: median s} (``this profile`` included), "speedup_vs_fp32": baseline / this
+    profile, "speedup_bf16": fp32+nchw / this profile, "path", "faster_path" (the fastest forced path),
+    "isa" (:func:`lab.detection.train.cpu_isa`), "precision", "channels_last", "components":
     {"fp32": {...}, "this profile": {...}} (:func:`component_times`)}.
     """
     import tempfile
 
+    from .train import compute_path, cpu_isa
+
+    this = compute_path(d2cfg.STRAWBERRY.PRECISION, bool(d2cfg.STRAWBERRY.CHANNELS_LAST))
     with tempfile.TemporaryDirectory() as tmp:
-        cfgs = {
-            "baseline": _variant(d2cfg, precision="fp32", channels_last=False, opts=baseline_opts, output_dir=f"{tmp}/a"),
-            "fp32": _variant(d2cfg, precision="fp32", channels_last=False, output_dir=f"{tmp}/b"),
-            "this profile": _variant(d2cfg, output_dir=f"{tmp}/c"),
-        }
+        cfgs = {"baseline": _variant(d2cfg, precision="fp32", channels_last=False, opts=baseline_opts,
+                                     output_dir=f"{tmp}/baseline")}
+        for i, (name, (prec, cl)) in enumerate(FORCED_PATHS.items()):
+            cfgs[name] = _variant(d2cfg, precision=prec, channels_last=cl, output_dir=f"{tmp}/p{i}")
+        if this not in cfgs:  # e.g. CUDA AMP
+            cfgs[this] = _variant(d2cfg, output_dir=f"{tmp}/this")
         trainers = build_trainers(cfgs, registrations=registrations, coco_root=coco_root)
         try:
             times = step_times(trainers, n_steps=n_steps, warmup=warmup, progress=progress)
-            comps = {k: component_times(trainers[k], n_steps=max(n_steps - 1, 1), warmup=0, progress=progress)
-                     for k in ("fp32", "this profile")}
+            comps = {label: component_times(trainers[k], n_steps=max(n_steps - 1, 1), warmup=0, progress=progress)
+                     for label, k in (("fp32", "fp32+nchw"), ("this profile", this))}
         finally:
             close_trainers(trainers)
-    sp = speedup(times, baseline="baseline")
-    return {"step_s": {k: float(np.median(v)) for k, v in times.items()},
-            "speedup_vs_fp32": sp["this profile"], "speedup_bf16": sp["this profile"] / sp["fp32"],
+    step_s = {k: float(np.median(v)) for k, v in times.items()}
+    step_s["this profile"] = step_s[this]
+    return {"step_s": step_s,
+            "speedup_vs_fp32": step_s["baseline"] / step_s[this], "speedup_bf16": step_s["fp32+nchw"] / step_s[this],
+            "path": this, "faster_path": min(FORCED_PATHS, key=lambda k: step_s[k]), "isa": cpu_isa(),
             "precision": d2cfg.STRAWBERRY.PRECISION, "channels_last": bool(d2cfg.STRAWBERRY.CHANNELS_LAST),
             "n_steps": n_steps, "components": comps}
+
+
+def inference_benchmark(model_dir, images: list, *, warmup: int = 1) -> dict:
+    """Forward time per image of a trained model, the PyTorch predictor and the exported one
+    (:mod:`lab.detection.export`) side by side, interleaved image by image (same machine, same run).
+
+    images : [(H, W, 3) uint8 RGB]. Returns {"forward_ms", "exported_ms" (medians; None without an
+    export), "exported_speedup", "n_images"}.
+    """
+    from .export import exported_backbone_path, openvino_available
+    from .inference import load_predictor
+
+    if not images:
+        raise ValueError("inference_benchmark: no images")
+    preds = {"forward_ms": load_predictor(model_dir, exported="never")}
+    if exported_backbone_path(model_dir).is_file() and openvino_available():
+        preds["exported_ms"] = load_predictor(model_dir, exported="always")
+    ms: dict[str, list[float]] = {k: [] for k in preds}
+    for i, rgb in enumerate([images[0]] * warmup + list(images)):
+        bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+        for k, p in preds.items():
+            t = time.perf_counter()
+            p(bgr)
+            if i >= warmup:
+                ms[k].append((time.perf_counter() - t) * 1000)
+    out = {k: float(np.median(v)) for k, v in ms.items()}
+    out.setdefault("exported_ms", None)
+    out["exported_speedup"] = out["forward_ms"] / out["exported_ms"] if out["exported_ms"] else None
+    out["n_images"] = len(images)
+    return out
 
 
 def component_table(metrics: list[dict]):
@@ -224,45 +307,3 @@ def component_table(metrics: list[dict]):
             rows.append({"dataset": x["dataset"], "backbone": x["backbone"], "component": k, "fp32 s": a[k],
                          "this profile s": b.get(k), "speed-up": a[k] / b[k] if b.get(k) else None})
     return pd.DataFrame(rows).set_index(["dataset", "backbone", "component"]) if rows else pd.DataFrame()
-
-
-def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1) -> dict:
-    """Frame -> robot targets with a trained model, as ``python -m lab serve`` runs it
-    (:func:`lab.robot.frame_targets` with :class:`lab.robot.detectors.ModelDetector`), per frame:
-    the whole (detector + picking geometry + depth + base frame + envelope) and the model's
-    forward pass alone (a hook on the Detectron-2 model).
-
-    frames : [(rgb, depth uint16 mm, CameraModel)]; robot_cfg : the typed ``robot`` section.
-    Returns {"n_frames", "total_ms", "forward_ms" (medians), "outside_forward_fraction"
-    (1 - sum forward / sum total), "n_targets"}.
-    """
-    from ..robot import camera_pose, frame_targets
-    from ..robot.detectors import ModelDetector
-
-    if not frames:
-        raise ValueError("serve_benchmark: no frames")
-    det = ModelDetector(model_dir, camera=frames[0][2])
-    model = det.predictor.model
-    fwd: list[float] = []
-    start: list[float] = []
-    h1 = model.register_forward_pre_hook(lambda *_: start.append(time.perf_counter()))
-    h2 = model.register_forward_hook(lambda *_: fwd.append(time.perf_counter() - start.pop()))
-    T = camera_pose(robot_cfg.extrinsics)
-    total, forward, n_targets = [], [], 0
-    try:
-        for i, (rgb, depth, cam) in enumerate([frames[0]] * warmup + list(frames)):
-            det.camera = cam
-            fwd.clear()
-            t = time.perf_counter()
-            cands = frame_targets(rgb, depth, cam, detector=det, T_base_cam=T, cfg=robot_cfg, stem=f"frame{i}")
-            dt = time.perf_counter() - t
-            if i >= warmup:
-                total.append(dt)
-                forward.append(sum(fwd))
-                n_targets += sum(c.skip is None for c in cands)
-    finally:
-        h1.remove()
-        h2.remove()
-    return {"n_frames": len(total), "total_ms": float(np.median(total)) * 1000,
-            "forward_ms": float(np.median(forward)) * 1000,
-            "outside_forward_fraction": float(1 - sum(forward) / sum(total)), "n_targets": int(n_targets)}

@@ -15,6 +15,10 @@ X101       COCO-InstanceSegmentation/mask_rcnn_R_101_C4_3x.yaml (ResNeXt)    key
 X101-FPN   COCO-Keypoints/keypoint_rcnn_X_101_32x8d_FPN_3x.yaml              keypoint_rcnn_X_101_32x8d_FPN_strawberry.yaml
 ========== ================================================================ ==========================================
 
+and the robot's CPU-sized backbone (issue 21), chosen by measured forward cost among what Detectron-2 builds
+without downloads: ``RegNetY-400MF-FPN`` (zoo base R50-FPN key-points, trunk swapped for Detectron-2's RegNet
+through :mod:`lab.detection.backbones`; lab file keypoint_rcnn_RegNetY_400MF_FPN_strawberry.yaml).
+
 >>> picking = {"keypoint_visible_thresh": 0.5, "offset_ratio": 0.25, "depth_half_window_px": 2}
 >>> load_config(PickingConfig, picking, section="detection.picking").depth_half_window_px
 2
@@ -34,10 +38,11 @@ from typing import Any, Iterable
 from ..params import MISSING, load_config
 from ..schema import CLASSES, KEYPOINT_NAMES, OKS_SIGMAS
 from .targets import TargetsConfig
-from .train import resolve_precision
+from .train import MEMORY_FORMATS, resolve_memory_format, resolve_precision
 
 __all__ = [
     "BACKBONES",
+    "P1_BACKBONES",
     "DATASETS",
     "CONFIG_DIR",
     "BASE_CONFIG",
@@ -45,6 +50,7 @@ __all__ = [
     "AugmentConfig",
     "PickingConfig",
     "BenchmarkConfig",
+    "ModelSpec",
     "DetectionConfig",
     "add_strawberry_config",
     "check_strawberry_config",
@@ -58,7 +64,11 @@ BACKBONES: dict[str, tuple[str, str]] = {
     "R50-FPN": ("COCO-Keypoints/keypoint_rcnn_R_50_FPN_3x.yaml", "keypoint_rcnn_R_50_FPN_strawberry.yaml"),
     "X101": ("COCO-InstanceSegmentation/mask_rcnn_R_101_C4_3x.yaml", "keypoint_rcnn_X_101_32x8d_C4_strawberry.yaml"),
     "X101-FPN": ("COCO-Keypoints/keypoint_rcnn_X_101_32x8d_FPN_3x.yaml", "keypoint_rcnn_X_101_32x8d_FPN_strawberry.yaml"),
+    # the robot's CPU-sized backbone (issue 21): not in P1; Detectron-2's RegNet under its FPN
+    "RegNetY-400MF-FPN": ("COCO-Keypoints/keypoint_rcnn_R_50_FPN_3x.yaml", "keypoint_rcnn_RegNetY_400MF_FPN_strawberry.yaml"),
 }
+#: P1's three backbones (Table III); the others are the lab's own
+P1_BACKBONES: tuple[str, ...] = ("R50-FPN", "X101", "X101-FPN")
 #: the data-set keys of the conversion stage the detector trains on
 DATASETS: tuple[str, ...] = ("dataset1", "dataset2")
 CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs"
@@ -78,7 +88,7 @@ class Profile:
     backbone_opts: dict[str, dict[str, Any]] = MISSING   # {backbone: {KEY: value}}
     dataset_opts: dict[str, dict[str, Any]] = MISSING    # {dataset: {KEY: value}} (e.g. input size)
     precision: str = MISSING                      # auto | bf16 | fp32 | amp (lab.detection.train.resolve_precision)
-    channels_last: bool = MISSING                 # NHWC weights (oneDNN's fast layout on the CPU)
+    memory_format: str = MISSING                  # auto | channels_last | contiguous (lab.detection.train.resolve_memory_format)
     eval_period: int = MISSING                    # val-split evaluation every this many iterations (0: none)
 
 
@@ -109,6 +119,20 @@ class BenchmarkConfig:
 
 
 @dataclass
+class ModelSpec:
+    """One trained model of the pipeline (``detection.models.<name>``): a backbone on a data set."""
+
+    backbone: str = MISSING   # a key of BACKBONES
+    dataset: str = MISSING    # a key of DATASETS
+
+    def __post_init__(self):
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {', '.join(BACKBONES)}, got '{self.backbone}'")
+        if self.dataset not in DATASETS:
+            raise ValueError(f"dataset must be one of {', '.join(DATASETS)}, got '{self.dataset}'")
+
+
+@dataclass
 class DetectionConfig:
     """The ``detection`` section of ``params.yaml``."""
 
@@ -117,6 +141,7 @@ class DetectionConfig:
     backbone: str = MISSING          # a key of BACKBONES
     dataset: str = MISSING           # a key of DATASETS
     part: str = MISSING              # train | summary
+    models: dict[str, ModelSpec] = MISSING  # the models the pipeline trains ({name: backbone + data set}; dvc foreach)
     profile: str = MISSING           # a key of profiles
     num_gpus: int = MISSING
     coco_root: str = MISSING
@@ -127,6 +152,7 @@ class DetectionConfig:
     eval_split: str = MISSING
     eval_max_images: int = MISSING   # 0: the whole eval split
     bench_images: int = MISSING
+    export_precision: str = MISSING  # f32 | bf16: OpenVINO's precision for the exported backbone (lab.detection.export)
     benchmark: BenchmarkConfig = MISSING
     score_thresh: float = MISSING
     match_iou: float = MISSING       # mask IoU for a prediction to match a berry (P2 view, picking errors)
@@ -142,11 +168,19 @@ class DetectionConfig:
             raise ValueError(f"profile '{self.profile}' is not a key of profiles ({', '.join(self.profiles)})")
         if self.part not in ("train", "summary"):
             raise ValueError(f"part must be train or summary, got '{self.part}'")
+        for name, m in self.models.items():
+            if name != f"{m.backbone}_{m.dataset}":
+                raise ValueError(f"models.{name}: the name must be <backbone>_<dataset> ({m.backbone}_{m.dataset})")
+        if self.export_precision not in ("f32", "bf16"):
+            raise ValueError(f"export_precision must be f32 or bf16, got '{self.export_precision}'")
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone must be one of {', '.join(BACKBONES)}, got '{self.backbone}'")
         for name, prof in self.profiles.items():
             if prof.precision not in ("auto", "bf16", "fp32", "amp"):
                 raise ValueError(f"profiles.{name}.precision must be auto, bf16, fp32 or amp, got '{prof.precision}'")
+            if prof.memory_format not in MEMORY_FORMATS:
+                raise ValueError(f"profiles.{name}.memory_format must be one of {', '.join(MEMORY_FORMATS)}, "
+                                 f"got '{prof.memory_format}'")
 
 
 # --------------------------------------------------------------------------- Detectron-2 config
@@ -158,6 +192,9 @@ def add_strawberry_config(cfg) -> None:
     """
     from detectron2.config import CfgNode as CN
 
+    from .backbones import add_regnet_config
+
+    add_regnet_config(cfg)  # MODEL.REGNETS: the robot backbone's RegNet parameters (lab.detection.backbones)
     cfg.STRAWBERRY = CN()
     # lab backbone name the config was built for (a key of lab.detection.BACKBONES)
     cfg.STRAWBERRY.BACKBONE = ""
@@ -179,10 +216,12 @@ def add_strawberry_config(cfg) -> None:
     cfg.STRAWBERRY.DEPTH_HALF_WINDOW = None
     # training precision as resolved for the device (bf16 / fp32 / amp; profiles.<p>.precision)
     cfg.STRAWBERRY.PRECISION = None
-    # NHWC weights (profiles.<p>.channels_last)
+    # NHWC weights, resolved from profiles.<p>.memory_format and the precision (resolve_memory_format)
     cfg.STRAWBERRY.CHANNELS_LAST = None
     # torch intra-op threads, 0 = torch's default (detection.num_threads)
     cfg.STRAWBERRY.NUM_THREADS = None
+    # OpenVINO inference precision of the exported backbone, f32 | bf16 (detection.export_precision)
+    cfg.STRAWBERRY.EXPORT_PRECISION = None
 
 
 def check_strawberry_config(cfg, *, source: str) -> None:
@@ -213,7 +252,7 @@ def profile_opts(profile: Profile, *, backbone: str, dataset: str | None) -> lis
 
     >>> p = Profile(max_iter={"dataset1": 10}, iter_factor={"R50-FPN": 1.0}, steps=[0.5],
     ...             base_lr={"R50-FPN": 0.01}, opts={}, backbone_opts={}, dataset_opts={},
-    ...             precision="auto", channels_last=True, eval_period=0)
+    ...             precision="auto", memory_format="auto", eval_period=0)
     >>> profile_opts(p, backbone="R50-FPN", dataset="dataset1")
     ['SOLVER.MAX_ITER', 10, 'SOLVER.STEPS', (5,), 'SOLVER.BASE_LR', 0.01]
     """
@@ -305,7 +344,8 @@ def build_config(
     cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
     st.PRECISION = resolve_precision(prof.precision, device=cfg.MODEL.DEVICE)
     cfg.SOLVER.AMP.ENABLED = st.PRECISION == "amp"
-    st.CHANNELS_LAST = bool(prof.channels_last)
+    st.CHANNELS_LAST = resolve_memory_format(prof.memory_format, precision=st.PRECISION)
     st.NUM_THREADS = int(params.num_threads)
+    st.EXPORT_PRECISION = params.export_precision
     cfg.freeze()
     return cfg

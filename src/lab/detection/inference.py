@@ -13,15 +13,47 @@ from ..io import read_rgb  # re-exported: lab.detection.read_rgb
 from ..masks import mask_to_polygons
 from ..schema import CLASSES, KEYPOINT_NAMES
 from .config import add_strawberry_config, check_strawberry_config
+from .backbones import register_backbones
 from .heads import register_heads
 
-__all__ = ["read_rgb", "load_predictor", "predict_instances", "drawable_instances", "draw_predictions"]
+__all__ = ["read_rgb", "read_model_config", "read_strawberry_config", "load_predictor", "predict_instances", "drawable_instances", "draw_predictions"]
 
 
-def load_predictor(model_dir: str | os.PathLike):
+def read_model_config(model_dir: str | os.PathLike):
+    """The Detectron-2 config of a trained lab model folder (its ``config.yaml``, lab keys checked),
+    not frozen. FileNotFoundError / ValueError naming the file."""
+    from detectron2.config import get_cfg
+
+    cfg_file = Path(model_dir) / "config.yaml"
+    if not cfg_file.is_file():
+        raise FileNotFoundError(f"{cfg_file}: missing from the model directory")
+    register_heads()
+    register_backbones()
+    cfg = get_cfg()
+    add_strawberry_config(cfg)
+    try:
+        cfg.merge_from_file(str(cfg_file))
+    except Exception as exc:
+        raise ValueError(f"{cfg_file}: not a valid lab model config ({exc})") from exc
+    check_strawberry_config(cfg, source=str(cfg_file))
+    return cfg
+
+
+def read_strawberry_config(model_dir: str | os.PathLike):
+    """``cfg.STRAWBERRY`` of a trained lab model folder: its backbone, data set, precision, ..."""
+    return read_model_config(model_dir).STRAWBERRY
+
+
+def load_predictor(model_dir: str | os.PathLike, *, exported: str = "auto"):
     """A Detectron-2 ``DefaultPredictor`` for a trained lab model directory
     (config.yaml + model_final.pth). Raises FileNotFoundError / ValueError naming the
-    file when the directory is missing or corrupt."""
+    file when the directory is missing or corrupt.
+
+    exported : ``auto`` runs the OpenVINO export of the backbone (:mod:`lab.detection.export`,
+    ``<model_dir>/exported/backbone.xml``) when it exists and openvino imports; ``always`` requires
+    it; ``never`` is the PyTorch model. ``predictor.exported`` says which ran."""
+    if exported not in ("auto", "always", "never"):
+        raise ValueError(f"exported must be auto, always or never, got '{exported}'")
     import torch
     from detectron2.config import get_cfg
     from detectron2.engine import DefaultPredictor
@@ -33,14 +65,7 @@ def load_predictor(model_dir: str | os.PathLike):
     for p in (cfg_file, weights):
         if not p.is_file():
             raise FileNotFoundError(f"{p}: missing from the model directory")
-    register_heads()
-    cfg = get_cfg()
-    add_strawberry_config(cfg)
-    try:
-        cfg.merge_from_file(str(cfg_file))
-    except Exception as exc:
-        raise ValueError(f"{cfg_file}: not a valid lab model config ({exc})") from exc
-    check_strawberry_config(cfg, source=str(cfg_file))
+    cfg = read_model_config(model_dir)
     cfg.MODEL.WEIGHTS = str(weights)
     cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
     cfg.DATASETS.TEST = ()
@@ -54,6 +79,14 @@ def load_predictor(model_dir: str | os.PathLike):
         predictor = DefaultPredictor(cfg)
     except Exception as exc:
         raise ValueError(f"{model_dir}: cannot build the model from config.yaml + model_final.pth ({exc})") from exc
+    from .export import exported_backbone_path, openvino_available, use_exported
+
+    ir = exported_backbone_path(model_dir)
+    predictor.exported = False
+    if exported == "always" or (exported == "auto" and ir.is_file() and openvino_available()):
+        use_exported(predictor, model_dir, precision=str(cfg.STRAWBERRY.EXPORT_PRECISION),
+                     num_threads=int(cfg.STRAWBERRY.NUM_THREADS))
+        predictor.exported = True
     return predictor
 
 
@@ -66,7 +99,7 @@ def _camera_of(camera, K, size: tuple[int, int]) -> CameraModel | None:
 
 
 def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = None, camera=None,
-                      K: np.ndarray | None = None) -> list[dict]:
+                      K: np.ndarray | None = None, polygons: bool = True) -> list[dict]:
     """Run ``predictor`` on one image; one dict per detected berry.
 
     rgb : (H, W, 3) uint8 RGB; depth : (H, W) aligned depth, uint16 mm (optional, same
@@ -74,7 +107,8 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
     a (3, 3) pinhole matrix; needed with depth. Each dict: class, class_id, score,
     bbox [x0, y0, x1, y1], mask_polygon [[x, y, ...], ...], keypoints {name: [x, y, score]},
     and the picking geometry of :func:`lab.picking.picking_geometry` (thresholds, offset and
-    depth window from the model's ``cfg.STRAWBERRY``).
+    depth window from the model's ``cfg.STRAWBERRY``). polygons : False leaves ``mask_polygon``
+    empty (the robot's loop needs no outline: tracing it at full resolution costs more than the heads).
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -96,7 +130,7 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
         res.append({
             "class": CLASSES[cid], "class_id": cid, "score": float(out.scores[i]),
             "bbox": out.pred_boxes.tensor[i].tolist(),
-            "mask_polygon": mask_to_polygons(mask) if mask is not None else [],
+            "mask_polygon": mask_to_polygons(mask) if mask is not None and polygons else [],
             "keypoints": {n: kp[j].tolist() for j, n in enumerate(KEYPOINT_NAMES)},
             **geo,
         })

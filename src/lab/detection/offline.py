@@ -6,7 +6,7 @@ and the sim-to-real stage (``06_sim_to_real``).
 settings) over the pictures of one COCO split written by :mod:`lab.conversion` (resolved
 through its ``info.image_root``), turns the predictions into COCO results the way
 Detectron-2's ``COCOEvaluator`` does, and scores them with
-:func:`lab.detection.stage.evaluation_metrics`, the code the detection stage uses: Table III,
+:func:`lab.detection.runner.evaluation_metrics`, the code the detection stage uses: Table III,
 COCO AP, P2's view and picking errors.
 
 The sim-to-real stage (:class:`SimToRealConfig`, :func:`sim_to_real`) evaluates every
@@ -144,7 +144,7 @@ def evaluate_model(model_dir: str | os.PathLike, coco_json: str | os.PathLike, *
     cfg : the ``detection`` section (:class:`~lab.detection.DetectionConfig`: thresholds, IoUs,
     picking); image_root : where ``file_name`` is relative to (default: the split's
     ``info.image_root``); max_images : the first N images by id (0 = all). ``metrics`` holds
-    :func:`~lab.detection.stage.evaluation_metrics` (``table3``, ``coco``, ``p2``, ``picking``, ...;
+    :func:`~lab.detection.runner.evaluation_metrics` (``table3``, ``coco``, ``p2``, ``picking``, ...;
     ``picking_rows`` left out) plus the model's metadata (backbone, training data set, profile),
     the split and the inference time; ``results`` the COCO results. Raises FileNotFoundError /
     ValueError naming the file: model folder or split missing, model/metadata mismatch
@@ -152,7 +152,7 @@ def evaluate_model(model_dir: str | os.PathLike, coco_json: str | os.PathLike, *
     """
     from ..datasets import coco_image_root, resolve_image
     from .inference import load_predictor, read_rgb
-    from .stage import evaluation_metrics
+    from .runner import evaluation_metrics
 
     coco_json = Path(coco_json)
     if not coco_json.is_file():
@@ -209,7 +209,7 @@ def evaluate_model(model_dir: str | os.PathLike, coco_json: str | os.PathLike, *
 
 def headline(scores: dict) -> dict:
     """The headline numbers of one evaluation (``coco`` / ``p2`` / ``picking`` as
-    :func:`~lab.detection.stage.evaluation_metrics` returns them): box, mask, key-point AP,
+    :func:`~lab.detection.runner.evaluation_metrics` returns them): box, mask, key-point AP,
     box mAP@0.5, pluckable precision / recall (%, None where undefined), median picking error px.
 
     >>> headline({"coco": {"bbox": {"AP": 50.0}}})["box AP"], headline({})["mask AP"]

@@ -7,7 +7,10 @@ Precision (``cfg.STRAWBERRY.PRECISION``, resolved by :func:`resolve_precision` w
 built): ``bf16`` runs each CPU step under ``torch.autocast("cpu", torch.bfloat16)``
 (:class:`Bf16Step` -- Detectron-2's ``AMPTrainer`` is CUDA-only; bf16 needs no grad scaler);
 ``amp`` is Detectron-2's ``AMPTrainer`` on CUDA; ``fp32`` is Detectron-2's ``SimpleTrainer``.
-``cfg.STRAWBERRY.CHANNELS_LAST`` stores the model's weights NHWC (oneDNN's fast layout).
+``cfg.STRAWBERRY.CHANNELS_LAST`` stores the model's weights NHWC: resolved from the profile's
+``memory_format`` by :func:`resolve_memory_format` -- ``auto`` takes channels_last only with bf16, the
+one path where it measured faster (on an AVX2 CPU in fp32 it made the step 35 % slower: issue 21).
+:func:`cpu_isa` names the instruction set the kernels run on; :func:`compute_path` the path taken.
 """
 
 from __future__ import annotations
@@ -18,14 +21,30 @@ import time
 from pathlib import Path
 
 from ..io import atomic_path, write_json
-from .data import build_train_augmentations
+from .augmentation import build_train_augmentations
+from .backbones import register_backbones
 from .heads import register_heads
 
-__all__ = ["PRECISIONS", "cpu_bf16_supported", "resolve_precision", "bf16_step_class", "trainer_class",
+__all__ = ["PRECISIONS", "MEMORY_FORMATS", "cpu_isa", "cpu_bf16_supported", "resolve_precision",
+           "resolve_memory_format", "compute_path", "bf16_step_class", "trainer_class",
            "setup_torch", "train", "write_loss_csv", "learning_curve"]
 
 #: precision settings of a profile: auto picks bf16 on a CPU with AVX-512-BF16 / AMX, CUDA AMP on a GPU
 PRECISIONS = ("auto", "bf16", "fp32", "amp")
+#: memory layouts of a profile: auto picks channels_last where it measured faster (with bf16)
+MEMORY_FORMATS = ("auto", "channels_last", "contiguous")
+
+
+def cpu_isa() -> str:
+    """The widest CPU instruction set torch's kernels use here: ``AMX-BF16``, ``AVX-512-BF16``,
+    ``AVX-512``, ``AVX2`` or ``default`` (torch's ATen dispatch level plus oneDNN's bf16 units)."""
+    import torch
+
+    if torch.cpu._is_amx_tile_supported():
+        return "AMX-BF16"
+    if torch.cpu._is_avx512_bf16_supported():
+        return "AVX-512-BF16"
+    return {"AVX512": "AVX-512", "AVX2": "AVX2"}.get(torch.backends.cpu.get_cpu_capability(), "default")
 
 
 def cpu_bf16_supported() -> bool:
@@ -56,6 +75,33 @@ def resolve_precision(requested: str, *, device: str) -> str:
         logging.getLogger(__name__).warning("bf16 requested but this CPU has no native bf16: training in fp32")
         return "fp32"
     return "fp32" if requested == "amp" else requested
+
+
+def resolve_memory_format(requested: str, *, precision: str) -> bool:
+    """Whether a model runs channels_last (NHWC): ``requested`` (one of :data:`MEMORY_FORMATS`) given the
+    resolved ``precision``. ``auto`` follows the measurements of issue 21: channels_last with bf16
+    (oneDNN's bf16 kernels are NHWC-native: 0.52 -> 0.25 s per trunk step on the AMX Xeon), plain
+    NCHW in fp32 (NHWC made the fp32 step 35 % slower on an AVX2 EPYC) and with CUDA AMP.
+
+    >>> resolve_memory_format("auto", precision="fp32"), resolve_memory_format("auto", precision="bf16")
+    (False, True)
+    >>> resolve_memory_format("channels_last", precision="fp32")
+    True
+    """
+    if requested not in MEMORY_FORMATS:
+        raise ValueError(f"memory_format must be one of {', '.join(MEMORY_FORMATS)}, got '{requested}'")
+    if requested == "auto":
+        return precision == "bf16"
+    return requested == "channels_last"
+
+
+def compute_path(precision: str, channels_last: bool) -> str:
+    """The name of a compute path, e.g. ``bf16+channels_last`` or ``fp32+nchw``.
+
+    >>> compute_path("fp32", False)
+    'fp32+nchw'
+    """
+    return f"{precision}+{'channels_last' if channels_last else 'nchw'}"
 
 
 def bf16_step_class():
@@ -105,6 +151,7 @@ def trainer_class():
 
         @classmethod
         def build_model(cls, cfg):
+            register_backbones()
             model = super().build_model(cfg)
             if cfg.STRAWBERRY.CHANNELS_LAST:
                 model = model.to(memory_format=torch.channels_last)
@@ -181,6 +228,7 @@ def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: s
 
     setup_torch(cfg)
     register_heads()
+    register_backbones()
     if coco_root:
         register_datasets(coco_root)
     for name, js, root in registrations:

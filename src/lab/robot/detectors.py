@@ -83,7 +83,7 @@ class ModelDetector:
     the peduncle) becomes the approach axis.
     """
 
-    def __init__(self, model_dir: str | os.PathLike, *, camera: Optional[CameraModel] = None):
+    def __init__(self, model_dir: str | os.PathLike, *, camera: Optional[CameraModel] = None, exported: str = "auto"):
         try:
             detection = importlib.import_module("lab.detection")
         except ImportError as exc:
@@ -95,13 +95,15 @@ class ModelDetector:
                                    "use --model annotations for a dry run")
         self._detection = detection
         self.camera = camera
-        self.predictor = detection.load_predictor(model_dir)
+        # exported: the OpenVINO export of the backbone when the model folder has one (lab.detection.export)
+        self.predictor = detection.load_predictor(model_dir, exported=exported)
 
     def __call__(self, frame: Frame) -> list[Instance]:
         if frame.depth is not None and self.camera is not None:
-            found = self._detection.predict_instances(self.predictor, frame.rgb, depth=frame.depth, K=self.camera.K)
+            found = self._detection.predict_instances(self.predictor, frame.rgb, depth=frame.depth, K=self.camera.K,
+                                                      polygons=False)
         else:
-            found = self._detection.predict_instances(self.predictor, frame.rgb)
+            found = self._detection.predict_instances(self.predictor, frame.rgb, polygons=False)
         return [_as_instance(obj) for obj in found]
 
 

@@ -27,7 +27,8 @@ from .evaluate import (
     table3_metrics,
 )
 from .inference import load_predictor, read_rgb
-from .benchmark import training_benchmark
+from .benchmark import inference_benchmark, training_benchmark
+from .export import export_for_inference, openvino_available
 from .train import train
 
 __all__ = [
@@ -159,15 +160,16 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     bench = training_benchmark(d2cfg, baseline_opts=dict(cfg.benchmark.baseline_opts), n_steps=int(cfg.benchmark.steps),
                                warmup=int(cfg.benchmark.warmup), registrations=regs, coco_root=lab_sets)
 
-    # inference benchmark with the predictor the robot uses
-    predictor = load_predictor(out_dir)
-    imgs = sorted(coco_gt.imgs.values(), key=lambda im: im["id"])[: max(int(cfg.bench_images), 0)]
-    ms = []
-    for im in imgs:
-        rgb = read_rgb(image_root / im["file_name"])
+    # the backbone exported for CPU inference (lab serve / lab evaluate use it), then the forward
+    # pass of the PyTorch predictor and of the exported one, image by image, side by side
+    imgs = sorted(coco_gt.imgs.values(), key=lambda im: im["id"])[: max(int(cfg.bench_images), 1)]
+    frames = [read_rgb(image_root / im["file_name"]) for im in imgs]
+    export_s = None
+    if openvino_available():
         t = time.perf_counter()
-        predictor(rgb[:, :, ::-1])
-        ms.append((time.perf_counter() - t) * 1000)
+        export_for_inference(out_dir, frames[0])
+        export_s = time.perf_counter() - t
+    infer = inference_benchmark(out_dir, frames)
 
     metrics = {
         "backbone": backbone,
@@ -179,13 +181,18 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
         **evaluation_metrics(coco_gt, results, cfg, image_root=image_root, oks_sigmas=d2cfg.TEST.KEYPOINT_OKS_SIGMAS),
         "learning_curve": read_json(out_dir / "learning_curve.json"),
         "benchmark": {
-            **{k: bench[k] for k in ("speedup_vs_fp32", "speedup_bf16", "step_s", "precision", "channels_last")},
+            **{k: bench[k] for k in ("speedup_vs_fp32", "speedup_bf16", "step_s", "precision", "channels_last",
+                                     "isa", "path", "faster_path")},
             "components": bench["components"],
             # Detectron-2's IterationTimer skips the first 3 iterations; shorter runs: wall / iterations
             "train_s_per_iter": float(np.median(times)) if times else wall / max(d2cfg.SOLVER.MAX_ITER, 1),
             "train_s_per_iter_source": "median iteration time" if times else "training wall time / iterations",
             "train_wall_s": wall,
-            "infer_ms_per_image": float(np.median(ms)) if ms else float("nan"),
+            "forward_ms": infer["forward_ms"],          # PyTorch predictor, per image (resize + model + post-processing)
+            "exported_ms": infer["exported_ms"],        # the same with the OpenVINO backbone (None: no export)
+            "exported_speedup": infer["exported_speedup"],
+            "export_s": export_s,
+            "infer_ms_per_image": infer["exported_ms"] or infer["forward_ms"],  # what lab serve / evaluate run
             "device": machine_line(),
         },
         "final_total_loss": hist["total_loss"][-1][1] if hist.get("total_loss") else float("nan"),
@@ -194,28 +201,6 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     write_json(out_dir / "picking_errors.json", metrics.pop("picking_rows"))
     write_json(metrics_path(cfg), metrics)
     return metrics
-
-
-def serve_summary(cfg: DetectionConfig, *, backbone: str = "R50-FPN", dataset: str = "dataset1",
-                  image_root: str | os.PathLike | None = None) -> dict:
-    """:func:`lab.detection.benchmark.serve_benchmark` of the robot's model (``backbone`` on
-    ``dataset``) on the first ``cfg.bench_images`` eval-split frames that have depth, with the
-    ``robot`` section of params.yaml (the loop ``python -m lab serve`` runs)."""
-    from ..config import project_root
-    from ..params import load_config
-    from ..robot import RobotConfig
-    from .benchmark import serve_benchmark
-
-    image_root = Path(image_root) if image_root else project_root()
-    coco = load_coco(Path(cfg.coco_root) / dataset / f"{cfg.eval_split}.json")
-    frames = []
-    for im in sorted(coco.imgs.values(), key=lambda im: im["id"]):
-        dk = image_depth(im, root=image_root) if len(frames) < max(int(cfg.bench_images), 1) else None
-        if dk is not None:
-            frames.append((read_rgb(image_root / im["file_name"]), dk[0], dk[1]))
-    robot_cfg = load_config(RobotConfig, None, section="robot")
-    return {"model": f"{backbone}_{dataset}",
-            **serve_benchmark(Path(cfg.models_dir) / f"{backbone}_{dataset}", frames, robot_cfg=robot_cfg)}
 
 
 # --------------------------------------------------------------------------- summary across models
@@ -329,8 +314,9 @@ def benchmark_table(metrics: list[dict]):
         b = x["benchmark"]
         rows.append({"dataset": x["dataset"], "backbone": x["backbone"], "profile": x["profile"],
                      "iterations": x["max_iter"], "input px": x["input_min_size_train"][0],
-                     "precision": b.get("precision"), "channels_last": b.get("channels_last"),
+                     "isa": b.get("isa"), "path": b.get("path"), "faster path": b.get("faster_path"),
                      **{f"step s ({k})": v for k, v in b.get("step_s", {}).items()},
                      "speed-up vs baseline": b.get("speedup_vs_fp32"), "bf16 speed-up": b.get("speedup_bf16"),
-                     **{k: b[k] for k in ("train_s_per_iter", "train_wall_s", "infer_ms_per_image", "device") if k in b}})
+                     **{k: b[k] for k in ("train_s_per_iter", "train_wall_s", "forward_ms", "exported_ms",
+                                          "exported_speedup", "device") if k in b}})
     return pd.DataFrame(rows).set_index(["dataset", "backbone"])

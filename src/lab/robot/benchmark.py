@@ -1,0 +1,96 @@
+"""The frame -> robot benchmark: ``lab serve``'s loop timed with a trained model.
+
+It sits above both :mod:`lab.detection` (the model, the eval split's frames) and :mod:`lab.robot`
+(the loop it times), so neither imports the other through it: the detection stages that train
+models do not depend on the robot package; the summary stage does.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .detectors import ModelDetector
+from .loop import frame_targets
+from .poses import camera_pose
+
+__all__ = ["serve_benchmark", "eval_frames", "serve_summary"]
+
+
+def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1, exported: str = "auto") -> dict:
+    """Frame -> robot targets with a trained model, as ``python -m lab serve`` runs it
+    (:func:`lab.robot.frame_targets` with :class:`lab.robot.detectors.ModelDetector`), per frame:
+    the whole (detector + picking geometry + depth + base frame + envelope) and the model's
+    forward pass alone (a hook on the Detectron-2 model).
+
+    frames : [(rgb, depth uint16 mm, CameraModel)]; robot_cfg : the typed ``robot`` section;
+    exported : :func:`lab.detection.load_predictor`'s switch (``auto``: the OpenVINO export when present).
+    Returns {"n_frames", "total_ms", "forward_ms" (medians), "outside_forward_fraction"
+    (1 - sum forward / sum total), "n_targets", "exported"}.
+    """
+    if not frames:
+        raise ValueError("serve_benchmark: no frames")
+    det = ModelDetector(model_dir, camera=frames[0][2], exported=exported)
+    model = det.predictor.model
+    fwd: list[float] = []
+    start: list[float] = []
+    h1 = model.register_forward_pre_hook(lambda *_: start.append(time.perf_counter()))
+    h2 = model.register_forward_hook(lambda *_: fwd.append(time.perf_counter() - start.pop()))
+    T = camera_pose(robot_cfg.extrinsics_spec())
+    total, forward, n_targets = [], [], 0
+    try:
+        for i, (rgb, depth, cam) in enumerate([frames[0]] * warmup + list(frames)):
+            det.camera = cam
+            fwd.clear()
+            t = time.perf_counter()
+            cands = frame_targets(rgb, depth, cam, detector=det, T_base_cam=T, cfg=robot_cfg, stem=f"frame{i}")
+            dt = time.perf_counter() - t
+            if i >= warmup:
+                total.append(dt)
+                forward.append(sum(fwd))
+                n_targets += sum(c.skip is None for c in cands)
+    finally:
+        h1.remove()
+        h2.remove()
+    return {"n_frames": len(total), "total_ms": float(np.median(total)) * 1000,
+            "forward_ms": float(np.median(forward)) * 1000,
+            "outside_forward_fraction": float(1 - sum(forward) / sum(total)), "n_targets": int(n_targets),
+            "exported": bool(det.predictor.exported)}
+
+
+def eval_frames(coco_file, *, image_root, n: int) -> list:
+    """The first ``n`` images of a COCO split that have aligned depth, as (rgb, depth, CameraModel)."""
+    from ..detection import image_depth, load_coco, read_rgb
+
+    coco = load_coco(coco_file)
+    frames = []
+    for im in sorted(coco.imgs.values(), key=lambda im: im["id"]):
+        if len(frames) >= n:
+            break
+        dk = image_depth(im, root=image_root)
+        if dk is not None:
+            frames.append((read_rgb(Path(image_root) / im["file_name"]), dk[0], dk[1]))
+    return frames
+
+
+def serve_summary(det_cfg, robot_cfg, *, image_root: str | os.PathLike | None = None) -> dict:
+    """:func:`serve_benchmark` of the robot's model (``robot.model``, a model folder of the detection
+    stage) on the first ``detection.bench_images`` eval-split frames of its data set that have depth,
+    with the exported backbone (as served) and with the PyTorch one, same frames, same run."""
+    from ..config import project_root
+    from ..detection import read_strawberry_config
+
+    model_dir = Path(robot_cfg.model)
+    if not model_dir.is_dir():
+        raise FileNotFoundError(f"robot.model {model_dir}: not a trained model folder (the detection stage writes it)")
+    image_root = Path(image_root) if image_root else project_root()
+    st = read_strawberry_config(model_dir)
+    frames = eval_frames(Path(det_cfg.coco_root) / st.DATASET / f"{det_cfg.eval_split}.json", image_root=image_root,
+                         n=max(int(det_cfg.bench_images), 1))
+    served = serve_benchmark(model_dir, frames, robot_cfg=robot_cfg)
+    pytorch = serve_benchmark(model_dir, frames, robot_cfg=robot_cfg, exported="never")
+    return {"model": model_dir.name, "backbone": st.BACKBONE, "dataset": st.DATASET, **served,
+            "pytorch": {k: pytorch[k] for k in ("total_ms", "forward_ms", "outside_forward_fraction")}}
