@@ -401,11 +401,9 @@ stages:
       - notebooks/06_sim_to_real.ipynb
       - ${sim2real.coco_root}/${sim2real.real_dataset}
       - ${detection.models_dir}/R50-FPN_${sim2real.renders_dataset}
-      - ${detection.models_dir}/X101_${sim2real.renders_dataset}
-      - ${detection.models_dir}/X101-FPN_${sim2real.renders_dataset}
+      - ${detection.models_dir}/RegNetY-400MF-FPN_${sim2real.renders_dataset}
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_${sim2real.renders_dataset}.json
-      - ${detection.metrics_dir}/03_detectron2_X101_${sim2real.renders_dataset}.json
-      - ${detection.metrics_dir}/03_detectron2_X101-FPN_${sim2real.renders_dataset}.json
+      - ${detection.metrics_dir}/03_detectron2_RegNetY-400MF-FPN_${sim2real.renders_dataset}.json
       - src/lab/__init__.py
       - src/lab/__main__.py
       - src/lab/camera.py
@@ -485,9 +483,9 @@ plots:
         data/models/R50-FPN_dataset1/losses.csv: total_loss
         data/models/X101_dataset1/losses.csv: total_loss
         data/models/X101-FPN_dataset1/losses.csv: total_loss
+        data/models/RegNetY-400MF-FPN_dataset1/losses.csv: total_loss
         data/models/R50-FPN_dataset2/losses.csv: total_loss
-        data/models/X101_dataset2/losses.csv: total_loss
-        data/models/X101-FPN_dataset2/losses.csv: total_loss
+        data/models/RegNetY-400MF-FPN_dataset2/losses.csv: total_loss
   - weight_pcw_curves:
       title: "PCW against tolerance for every weight estimator (P1 Fig. 3)"
       template: linear

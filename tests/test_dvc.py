@@ -144,3 +144,28 @@ def test_every_key_a_notebook_receives_is_tracked(name):
             assert f"{full}.{chosen}" in listed, f"stage {name}: {full} (or the part it reads) is not in its params"
         else:
             pytest.fail(f"stage {name}: receives {full} but dvc.yaml does not list it")
+
+
+def test_model_folders_a_stage_reads_are_trained_by_the_pipeline():
+    """A stage that depends on a model folder (sim-to-real, the summary's serve benchmark) names one
+    that ``detection.models`` trains: a folder no stage writes would stop ``dvc repro``."""
+    trained = {f"{PARAMS['detection']['models_dir']}/{name}" for name in PARAMS["detection"]["models"]}
+    for name, stage in STAGES.items():
+        if "foreach" in DVC["stages"][name]:
+            continue
+        for dep in _paths(stage.get("deps")):
+            path = _resolve(dep)
+            if path.startswith(PARAMS["detection"]["models_dir"] + "/"):
+                assert path.split("/inference")[0] in trained, f"stage {name}: depends on {path}, which no stage trains"
+            stem = Path(path).stem
+            if Path(path).parent.as_posix() == PARAMS["detection"]["metrics_dir"] and stem.startswith("03_detectron2_"):
+                model = stem.removeprefix("03_detectron2_")
+                assert model == "backbones" or model in PARAMS["detection"]["models"], (
+                    f"stage {name}: depends on {path}, which no stage writes")
+    for entry in DVC.get("plots", []):
+        for spec in (entry.values() if isinstance(entry, dict) else []):
+            for path in (spec or {}).get("y", {}) if isinstance(spec, dict) else []:
+                if path.startswith(PARAMS["detection"]["models_dir"] + "/"):
+                    assert "/".join(path.split("/")[:3]) in trained, f"plot reads {path}, which no stage trains"
+    for bb in PARAMS["sim2real"]["backbones"]:
+        assert f"{bb}_{PARAMS['sim2real']['renders_dataset']}" in PARAMS["detection"]["models"]
