@@ -346,7 +346,7 @@ def test_the_stage_reruns_when_the_detection_metrics_change():
     path = load_params("localization")["detector_metrics"]
     assert path in {d.def_path for d in loc.deps}
     writers = [name for name, s in stages.items() if path in {o.def_path for o in s.outs}]
-    assert writers == ["detection@R50-FPN-dataset1"]
+    assert writers == ["detection@R50-FPN_dataset1"]  # one stage per detection.models entry (foreach)
     assert index.graph.has_edge(loc, stages[writers[0]])
     assert "localization.detector_metrics" in yaml.safe_load((root / "dvc.yaml").read_text())["stages"]["localization"]["params"]
 
