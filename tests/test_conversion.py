@@ -261,6 +261,9 @@ def test_config_validation_and_sources():
         load_config(cv.ConvertConfig, section="convert", params={**params, "box_margin": 2})
     with pytest.raises(ConfigError, match="convert.*missing key 'box_margin_px'"):
         load_config(cv.ConvertConfig, section="convert", params={k: v for k, v in params.items() if k != "box_margin_px"})
+    assert cfg.label_disagreement == "polygon"  # the published data's 4 disagreeing labels do not stop the stage
+    with pytest.raises((ConfigError, ValueError), match="label_disagreement must be one of polygon, drop, error"):
+        load_config(cv.ConvertConfig, section="convert", params={**params, "label_disagreement": "keep"})
 
 
 @pytest.mark.slow

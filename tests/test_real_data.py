@@ -184,3 +184,65 @@ def test_conversion_notebook_with_a_real_root(tmp_path):
     assert "Label masks against the JSON polygons" in html.read_text() and "mean_iou_small" in html.read_text()
     val = json.loads((tmp_path / "coco" / "sdi" / "val.json").read_text())
     assert all(isinstance(a["segmentation"], dict) for a in val["annotations"])
+
+
+def _disagreeing_root(tmp_path: Path) -> Path:
+    """A real-layout root whose ``val/label/2.png`` has level 2 moved 8 px down: it overlaps
+    annotation 1's polygon with IoU ~0.14 (< 0.3), as 4 of the published val/test pictures do."""
+    root = make_strawdi_root(tmp_path / "S", per_split={"val": 2}, zipped=())
+    lab = _label(root, "val", 2)
+    x, y, s = REAL_BERRIES[1]
+    lab[lab == 2] = 0
+    lab[y + 8:y + 8 + s, x:x + s] = 2
+    cv2.imwrite(str(root / "val" / "label" / "2.png"), lab.astype(np.uint8))
+    return root
+
+
+def test_disagreeing_label_falls_back_to_the_polygon_or_is_dropped(tmp_path):
+    root = _disagreeing_root(tmp_path)
+    with pytest.raises(ds.AnnotationError, match=r"val/label/2\.png: level 2 overlaps annotation 1's polygon .*"
+                                                 r"label_disagreement"):
+        ds.load_sdi_root(root, label_min_iou=0.3)  # the library's default: an error, as before
+    res = ds.load_sdi_root(root, label_min_iou=0.3, label_disagreement="polygon")
+    good, bad = res.records
+    assert not res.skipped and len(bad["annotations"]) == 3
+    (d,) = res.label_disagreements
+    assert d["file"].endswith("val/label/2.png") and (d["level"], d["annotation"], d["action"]) == (2, 1, "polygon")
+    assert 0.05 < d["iou"] < 0.3
+    fallback = bad["annotations"][1]
+    assert "mask_rle" not in fallback and fallback["label_fallback"] == "polygon"
+    assert all("mask_rle" in a for i, a in enumerate(bad["annotations"]) if i != 1)
+    assert all("mask_rle" in a for a in good["annotations"])
+    coco = cv.records_to_coco([bad], margin=1.0, root=root)
+    a1 = coco["annotations"][1]
+    assert isinstance(a1["segmentation"], list) and a1["label_fallback"] == "polygon"
+    assert a1["area"] == cv.polygon_area(a1["segmentation"], height=60, width=80) and cv.coco_summary(coco)["label_masks"] == 2
+    dropped = ds.load_sdi_root(root, label_min_iou=0.3, label_disagreement="drop")
+    assert [len(r["annotations"]) for r in dropped.records] == [3, 2]
+    assert dropped.label_disagreements[0]["action"] == "drop" and dropped.records[1]["annotations"][1]["bbox"][0] == 49
+    with pytest.raises(ValueError, match="on_disagreement must be one of polygon, drop, error"):
+        ds.load_sdi_root(root, label_min_iou=0.3, label_disagreement="keep")
+
+
+def test_stage_counts_and_lists_the_disagreeing_labels(tmp_path, capsys):
+    root = _disagreeing_root(tmp_path)
+    with pytest.warns(cv.LabelDisagreementWarning, match=r"sdi: 1 berries .*kept as the polygon.*val/label/2\.png:2"):
+        res = cv.convert_sources({"sdi": {"format": "sdi-root", "root": str(root)}}, out_dir=tmp_path / "coco",
+                                 fractions={"train": 1}, seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3,
+                                 label_disagreement="polygon", root=root)
+    meta = res["sdi"]["meta"]
+    assert meta["label_disagreements"]["count"] == 1 and meta["label_disagreements"]["action"] == "polygon"
+    assert meta["label_disagreements"]["berries"][0]["berry"] == "val/label/2.png:2" and meta["label_masks"]["val"] == 5
+    m = cv.stage_metrics(res, margin=1.0, machine="m")["sdi"]
+    assert (m["label_disagreements"], m["label_disagreement_berries"], m["berries_val"]) == (1, ["val/label/2.png:2"], 6)
+    table = cv.label_disagreement_table({"sdi": meta})
+    assert table.to_dict("records") == [{"dataset": "sdi", "berry": "val/label/2.png:2",
+                                         "iou": meta["label_disagreements"]["berries"][0]["iou"], "action": "polygon"}]
+    assert not cv.output_problems(tmp_path / "coco", "sdi")
+    val = json.loads((tmp_path / "coco" / "sdi" / "val.json").read_text())
+    assert sum(isinstance(a["segmentation"], list) for a in val["annotations"]) == 1
+    assert lab_main(["convert", "--format", "sdi", "--root", str(root), "--out", str(tmp_path / "c.json"),
+                     "--label-disagreement", "drop"]) == 0
+    out = capsys.readouterr().out
+    assert "warning: 1 berries whose label level disagrees with its JSON polygon (IoU < 0.3): dropped" in out
+    assert "berries: 5" in out and "val/label/2.png:2: IoU 0.1" in out

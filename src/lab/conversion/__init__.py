@@ -4,7 +4,8 @@ Records from :mod:`lab.datasets` become COCO key-point JSON: categories from
 :func:`lab.schema.coco_categories` (1 = pluckable, 2 = unpluckable), boxes grown to
 enclose every annotated key-point (P1 section IV-A: a key-point outside its box cannot
 be learnt) and clipped to the image, masks from the StrawDI label PNGs where they exist
-(RLE, holes kept; the JSON polygons otherwise), ``area`` from the mask, image ``file_name``
+(RLE, holes kept; the JSON polygons otherwise, and for a berry whose label level disagrees with
+its polygon under ``convert.label_disagreement: polygon``), ``area`` from the mask, image ``file_name``
 relative to ``info.image_root`` (itself relative to the JSON file: resolves from anywhere). :func:`convert_dataset` writes
 ``<out>/<dataset>/{train,val,test}.json`` and ``meta.json`` (key-point names, skeleton,
 flip map, OKS sigmas, counts) in one atomic step.
@@ -25,8 +26,9 @@ Command line::
 from __future__ import annotations
 
 from .config import ConvertConfig, sources_from_config
-from .coco import grow_box, clip_box, berry_box, box_holds_keypoints, polygon_area, assign_splits, records_to_coco, coco_summary, convert_dataset, output_problems, convert_sources
-from .tables import (count_table, visibility_table, containment, label_iou_summary, label_iou_table, stage_metrics,
+from .coco import LabelDisagreementWarning, label_disagreements, grow_box, clip_box, berry_box, box_holds_keypoints, polygon_area, assign_splits, records_to_coco, coco_summary, convert_dataset, output_problems, convert_sources
+from .tables import (count_table, visibility_table, containment, label_iou_summary, label_iou_table,
+                     label_disagreement_table, stage_metrics,
                      draw_example)
 from .report import (source_table, read_outputs, visibility_by_dataset, containment_table, example_images,
                      metrics_table, check_conversion)
@@ -34,6 +36,9 @@ from .cli import add_arguments, main
 
 __all__ = [
     "ConvertConfig",
+    "LabelDisagreementWarning",
+    "label_disagreements",
+    "label_disagreement_table",
     "sources_from_config",
     "grow_box",
     "clip_box",

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..datasets import AnnotationError, load_dataset, load_sdi, load_sdi_root
+from ..datasets import LABEL_DISAGREEMENT_ACTIONS, AnnotationError, load_dataset, load_sdi, load_sdi_root
 from ..io import write_json
 from ..params import load_config
 from .coco import coco_summary, records_to_coco
@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--label-min-iou", type=float, default=None,
                         help="least IoU of a label-mask level with its JSON polygon (default: params.yaml "
                              "convert.label_min_iou)")
+    parser.add_argument("--label-disagreement", choices=LABEL_DISAGREEMENT_ACTIONS, default=None,
+                        help="a berry whose label level disagrees with its JSON polygon (IoU below the least): keep "
+                             "the polygon, drop the berry or stop (default: params.yaml convert.label_disagreement)")
 
 
 def _image_root(args) -> Path:
@@ -59,17 +62,19 @@ def main(args: argparse.Namespace) -> int:
         print(f"convert: error: {args.images}: --images folder not found", file=sys.stderr)
         return 1
     cfg = None
-    if args.box_margin is None or args.label_min_iou is None:
+    if args.box_margin is None or args.label_min_iou is None or args.label_disagreement is None:
         cfg = load_config(ConvertConfig, None, section="convert")
     margin = cfg.box_margin_px if args.box_margin is None else args.box_margin
     min_iou = cfg.label_min_iou if args.label_min_iou is None else args.label_min_iou
+    on_dis = cfg.label_disagreement if args.label_disagreement is None else args.label_disagreement
     t0 = time.perf_counter()
     src = args.annotations or args.root
     try:
         if args.format == "sdi" and not args.annotations:
-            loaded = load_sdi_root(args.root, skip_bad=args.skip_bad, label_min_iou=min_iou)
+            loaded = load_sdi_root(args.root, skip_bad=args.skip_bad, label_min_iou=min_iou, label_disagreement=on_dis)
         elif args.format == "sdi":
-            loaded = load_sdi(args.annotations, images=args.images, skip_bad=args.skip_bad, label_min_iou=min_iou)
+            loaded = load_sdi(args.annotations, images=args.images, skip_bad=args.skip_bad, label_min_iou=min_iou,
+                              label_disagreement=on_dis)
         else:
             loaded = load_dataset(args.format, args.root, skip_bad=args.skip_bad)
     except (AnnotationError, FileNotFoundError) as exc:
@@ -90,6 +95,11 @@ def main(args: argparse.Namespace) -> int:
     print(f"bad files skipped: {len(loaded.skipped)}")
     for f, problem in loaded.skipped:
         print(f"  {f}: {problem}")
+    if loaded.label_disagreements:
+        print(f"warning: {len(loaded.label_disagreements)} berries whose label level disagrees with its JSON polygon "
+              f"(IoU < {min_iou}): {'kept as the polygon' if on_dis == 'polygon' else 'dropped'}")
+        for d in loaded.label_disagreements:
+            print(f"  {d['file']}:{d['level']}: IoU {d['iou']:.2f}")
     if loaded.missing_images:
         print(f"warning: {len(loaded.missing_images)} of {s['images']} images not found (no --images given: "
               f"annotations only), e.g. {coco['images'][0]['file_name'] if coco['images'] else '-'}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections import Counter
 from pathlib import Path
 
@@ -17,11 +18,17 @@ from ..io import atomic_dir, write_json
 #: keys of a record / annotation copied into the COCO entries when present
 _IMAGE_PATH_KEYS = ("source", "depth_file", "label_file", "truth_file", "bgremoved_file", "pc_file")
 _IMAGE_KEYS = ("original_file_name", "group", "illumination", "image_available")
-_ANN_KEYS = ("berry_id", "weight_g", "label_iou")
+_ANN_KEYS = ("berry_id", "weight_g", "label_iou", "label_fallback")
 
 
-__all__ = ["grow_box", "clip_box", "berry_box", "box_holds_keypoints", "polygon_area", "assign_splits", "records_to_coco",
-           "coco_summary", "convert_dataset", "output_problems", "convert_sources"]
+__all__ = ["LabelDisagreementWarning", "grow_box", "clip_box", "berry_box", "box_holds_keypoints", "polygon_area",
+           "assign_splits", "records_to_coco", "coco_summary", "label_disagreements", "convert_dataset", "output_problems",
+           "convert_sources"]
+
+
+class LabelDisagreementWarning(UserWarning):
+    """Berries whose StrawDI label level disagrees with their JSON polygon were kept as the polygon
+    or dropped (``convert.label_disagreement``); the conversion's meta, metrics and report list them."""
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -279,6 +286,25 @@ def coco_summary(coco: dict) -> dict:
     }
 
 
+def label_disagreements(loaded: LoadResult, *, root: str | os.PathLike | None = None) -> dict:
+    """``meta.json``'s ``label_disagreements`` of one data set: ``count``, the ``action`` taken
+    (None when there were none) and ``berries``, one ``"<label file>:<level>"`` each (the file
+    relative to ``root``, default the project root, as the COCO files write paths), with its IoU.
+
+    >>> r = LoadResult(label_disagreements=[{"file": "/d/val/label/7.png", "level": 2, "annotation": 1,
+    ...                                      "iou": 0.25, "action": "polygon"}])
+    >>> label_disagreements(r, root="/d")
+    {'count': 1, 'action': 'polygon', 'berries': [{'berry': 'val/label/7.png:2', 'iou': 0.25}]}
+    """
+    from ..config import project_root
+
+    base = Path(root) if root else project_root()
+    rows = loaded.label_disagreements
+    return {"count": len(rows), "action": rows[0]["action"] if rows else None,
+            "berries": [{"berry": f"{_rel(d['file'], base)}:{d['level']}", "iou": round(float(d["iou"]), 4)}
+                        for d in rows]}
+
+
 def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike, fractions: dict, seed: int,
                     margin: float, root: str | os.PathLike | None = None,
                     source: str | None = None) -> dict:
@@ -319,6 +345,7 @@ def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike
         "split_from_folders": bool(loaded.records) and all(r.get("split") for r in loaded.records),
         "junk_skipped": len(loaded.junk),
         "bad_skipped": [{"file": f, "problem": p} for f, p in loaded.skipped],
+        "label_disagreements": label_disagreements(loaded, root=root),
         "splits": {s: coco_summary(c) for s, c in cocos.items()},
         "total": coco_summary({"images": [i for c in cocos.values() for i in c["images"]],
                                "annotations": [a for c in cocos.values() for a in c["annotations"]],
@@ -366,14 +393,17 @@ def output_problems(out_dir: str | os.PathLike, name: str) -> list[str]:
 
 
 def convert_sources(sources: dict, *, out_dir: str | os.PathLike, fractions: dict, seed: int, margin: float,
-                    skip_bad: bool, label_min_iou: float, root: str | os.PathLike | None = None) -> dict:
+                    skip_bad: bool, label_min_iou: float, label_disagreement: str = "error",
+                    root: str | os.PathLike | None = None) -> dict:
     """Load and convert several data sets; return ``{name: {"meta", "loaded", "seconds"}}``.
 
     sources : ``{name: {"format": "sdi" | "sdi-root" | "dyson", "root": path, "images": path or None}}``.
     ``sdi-root``: a real StrawDI_Db1 root, every split found from it
     (:func:`lab.datasets.load_sdi_root`: pictures checked where a split has ``img/``, label
     masks as truth where it has ``label/``, IoU-checked against the JSON polygons with
-    ``label_min_iou``). ``sdi`` with ``images`` set: that folder must exist and every
+    ``label_min_iou``; a berry below it follows ``label_disagreement``, ``polygon`` / ``drop``
+    with a :class:`LabelDisagreementWarning` giving the count, listed in ``meta.json``'s
+    ``label_disagreements``). ``sdi`` with ``images`` set: that folder must exist and every
     referenced image in it. A configured root or folder that does not exist is a
     FileNotFoundError naming it. ``seconds`` times loading + conversion + writing.
     """
@@ -388,12 +418,21 @@ def convert_sources(sources: dict, *, out_dir: str | os.PathLike, fractions: dic
         t0 = time.perf_counter()
         images = src.get("images")
         if src["format"] == "sdi-root":
-            loaded = load_sdi_root(src["root"], skip_bad=skip_bad, label_min_iou=label_min_iou)
+            loaded = load_sdi_root(src["root"], skip_bad=skip_bad, label_min_iou=label_min_iou,
+                                   label_disagreement=label_disagreement)
         elif src["format"] == "sdi":
-            loaded = load_sdi(src["root"], images=images, skip_bad=skip_bad, label_min_iou=label_min_iou)
+            loaded = load_sdi(src["root"], images=images, skip_bad=skip_bad, label_min_iou=label_min_iou,
+                              label_disagreement=label_disagreement)
         else:
             loaded = load_dataset(src["format"], src["root"], images=images, skip_bad=skip_bad)
         meta = convert_dataset(name, loaded, out_dir=out_dir, fractions=fractions, seed=seed, margin=margin,
                                root=root, source=str(src["root"]))
+        dis = meta["label_disagreements"]
+        if dis["count"]:
+            shown = ", ".join(f"{b['berry']} (IoU {b['iou']:.2f})" for b in dis["berries"][:5])
+            warnings.warn(f"{name}: {dis['count']} berries whose label level disagrees with its JSON polygon "
+                          f"(IoU < {label_min_iou}): {'kept as the polygon' if dis['action'] == 'polygon' else 'dropped'}"
+                          f" (convert.label_disagreement = {dis['action']}): {shown}"
+                          f"{', ...' if dis['count'] > 5 else ''}", LabelDisagreementWarning, stacklevel=2)
         out[name] = {"meta": meta, "loaded": loaded, "seconds": time.perf_counter() - t0}
     return out

@@ -22,12 +22,20 @@ class ConvertConfig:
     dataset2_images: Optional[str] = MISSING  # None: the images lie under dataset2_root
     sdi_root: str = MISSING  # real StrawDI_Db1 root: <split>/{img,label,json} or <split>.zip per split
     label_min_iou: float = MISSING  # a label-mask level must overlap its JSON polygon at least this much
+    label_disagreement: str = MISSING  # below it: polygon (keep the JSON polygon) | drop (the berry) | error
     out_dir: str = MISSING
     metrics: str = MISSING
     splits: dict[str, float] = MISSING  # {train, val, test} fractions, by picture
     box_margin_px: float = MISSING  # boxes hold [k - m, k + m] of every annotated key-point
     skip_bad: bool = MISSING  # skip and list bad annotation files instead of failing
     n_examples: int = MISSING  # drawn examples per data set
+
+    def __post_init__(self):
+        from ..datasets import LABEL_DISAGREEMENT_ACTIONS
+
+        if self.label_disagreement not in LABEL_DISAGREEMENT_ACTIONS:
+            raise ValueError(f"label_disagreement must be one of {', '.join(LABEL_DISAGREEMENT_ACTIONS)}, "
+                             f"got {self.label_disagreement!r}")
 
 
 def sources_from_config(cfg: ConvertConfig) -> dict:

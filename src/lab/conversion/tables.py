@@ -12,8 +12,8 @@ from ..datasets import SPLITS
 from ..io import read_rgb
 from .coco import berry_box, box_holds_keypoints
 
-__all__ = ["count_table", "visibility_table", "containment", "label_iou_summary", "label_iou_table", "stage_metrics",
-           "draw_example"]
+__all__ = ["count_table", "visibility_table", "containment", "label_iou_summary", "label_iou_table",
+           "label_disagreement_table", "stage_metrics", "draw_example"]
 
 #: a berry under this many label-mask pixels counts as small in the polygon-vs-label IoU table
 SMALL_BERRY_PX = 500
@@ -110,11 +110,29 @@ def label_iou_table(results: dict):
     return pd.DataFrame(rows, columns=cols).set_index(["dataset", "split"])
 
 
+def label_disagreement_table(metas: dict):
+    """pandas DataFrame, one row per berry whose label level disagreed with its JSON polygon
+    (``meta["label_disagreements"]`` of :func:`lab.conversion.convert_dataset`): data set,
+    ``<label file>:<level>``, IoU and what was done (polygon kept / dropped).
+
+    >>> m = {"sdi": {"label_disagreements": {"count": 1, "action": "drop", "berries": [{"berry": "v/label/1.png:2", "iou": 0.2}]}}}
+    >>> label_disagreement_table(m).to_dict("records")
+    [{'dataset': 'sdi', 'berry': 'v/label/1.png:2', 'iou': 0.2, 'action': 'drop'}]
+    """
+    import pandas as pd
+
+    rows = [{"dataset": name, **b, "action": meta["label_disagreements"]["action"]}
+            for name, meta in metas.items() for b in meta.get("label_disagreements", {}).get("berries", [])]
+    return pd.DataFrame(rows, columns=["dataset", "berry", "iou", "action"])
+
+
 def stage_metrics(results: dict, *, margin: float, machine) -> dict:
     """The stage's ``reports/metrics/02_dataset_conversion.json``: per data set its counts per
     class and split, junk and bad files skipped, key-point containment (:func:`containment`),
     boxes clipped, images missing, label masks and the polygon-vs-label IoU per split
-    (:func:`label_iou_summary`) and the conversion time; ``machine`` recorded as given.
+    (:func:`label_iou_summary`), the berries whose label disagreed with their polygon
+    (``label_disagreements``: count; ``label_disagreement_action``; ``label_disagreement_berries``:
+    ``"<file>:<level>"`` each) and the conversion time; ``machine`` recorded as given.
 
     results : :func:`convert_sources`' return value.
     """
@@ -127,6 +145,9 @@ def stage_metrics(results: dict, *, margin: float, machine) -> dict:
             **{f"images_{s}": meta["splits"][s]["images"] for s in SPLITS},
             **{f"berries_{s}": meta["splits"][s]["berries"] for s in SPLITS},
             "junk_skipped": meta["junk_skipped"], "bad_skipped": len(meta["bad_skipped"]),
+            "label_disagreements": meta["label_disagreements"]["count"],
+            "label_disagreement_action": meta["label_disagreements"]["action"],
+            "label_disagreement_berries": [b["berry"] for b in meta["label_disagreements"]["berries"]],
             "boxes_holding_keypoints_before": float(c["before"]),
             "boxes_holding_keypoints_after": float(c["after"]),
             "boxes_holding_keypoints_d2": float(c["after_d2"]),

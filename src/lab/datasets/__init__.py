@@ -33,7 +33,7 @@ from .dataset1_layout import (STEM_SUFFIXES, Dataset1Sample, dataset1_stems, loa
                               read_label, sample_stem)
 from .detectron import register_coco_split, register_datasets
 from .records import SPLITS, AnnotationError, LoadResult, candidate_paths, parse_record, remap_file_name, validate_record
-from .sdi import (SDI_TEST_COUNTS, SDI_TEST_SHA256, attach_label_masks, is_published_test_zip, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,
+from .sdi import (SDI_TEST_COUNTS, SDI_TEST_SHA256, LABEL_DISAGREEMENT_ACTIONS, attach_label_masks, is_published_test_zip, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,
                   sdi_root_splits)
 from .coco_files import coco_image_root, resolve_image
 
@@ -54,6 +54,7 @@ __all__ = [
     "is_published_test_zip",
     "load_sdi",
     "load_sdi_root",
+    "LABEL_DISAGREEMENT_ACTIONS",
     "sdi_root_splits",
     "attach_label_masks",
     "load_dyson",

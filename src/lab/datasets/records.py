@@ -34,7 +34,8 @@ class LoadResult:
 
     records : list of dataset dicts; junk : archive junk entries skipped;
     skipped : (file, problem) of bad files skipped with ``skip_bad=True``;
-    missing_images : annotation files whose picture is absent (images not given: a warning).
+    missing_images : annotation files whose picture is absent (images not given: a warning);
+    label_disagreements : berries whose label level and JSON polygon disagree (not an error).
     """
 
     records: list[dict] = field(default_factory=list)
@@ -42,6 +43,9 @@ class LoadResult:
     skipped: list[tuple[str, str]] = field(default_factory=list)
     #: annotation files whose image is absent, when no image folder was given (a counted warning)
     missing_images: list[str] = field(default_factory=list)
+    #: berries whose label-mask level disagrees with their JSON polygon and were kept as the polygon or
+    #: dropped (:func:`lab.datasets.attach_label_masks`): {"file", "level", "annotation", "iou", "action"}
+    label_disagreements: list[dict] = field(default_factory=list)
 
     @property
     def n_berries(self) -> int:

@@ -13,7 +13,7 @@ from .archive import iter_annotation_files
 from .records import (LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, parse_json, parse_record, split_from,
                       candidate_paths, locate_record, remap_file_name, validate_record)
 
-__all__ = ["SDI_TEST_COUNTS", "SDI_TEST_SHA256", "is_published_test_zip", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
+__all__ = ["SDI_TEST_COUNTS", "SDI_TEST_SHA256", "LABEL_DISAGREEMENT_ACTIONS", "is_published_test_zip", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
            "read_instance_mask", "instances_from_mask"]
 
 #: what the published StrawDI_Db1 test-split key-point file (imanlab ``test.zip``, see
@@ -21,6 +21,9 @@ __all__ = ["SDI_TEST_COUNTS", "SDI_TEST_SHA256", "is_published_test_zip", "load_
 SDI_TEST_COUNTS = {"images": 200, "berries": 1132, "pluckable": 152, "unpluckable": 980}
 #: SHA-256 of that published ``test.zip`` (:func:`is_published_test_zip`)
 SDI_TEST_SHA256 = "be8ffd5b78317b2a839136f706b02b12ab3534d2df6a3327a9acf14588765e96"
+#: what :func:`attach_label_masks` does with a berry whose label level disagrees with its JSON polygon
+#: (``convert.label_disagreement``): keep the polygon as its mask, drop the berry, or stop (an error)
+LABEL_DISAGREEMENT_ACTIONS = ("polygon", "drop", "error")
 
 
 def is_published_test_zip(path: str | os.PathLike) -> bool:
@@ -39,6 +42,7 @@ def load_sdi(
     skip_bad: bool = False,
     check_images: bool | None = None,
     label_min_iou: float | None = None,
+    label_disagreement: str = "error",
     as_stored: bool = False,
 ) -> LoadResult:
     """Read StrawDI-layout annotations (a ``.zip``, a folder of JSONs, or a data-set root).
@@ -56,8 +60,11 @@ def load_sdi(
     Label-mask truth: where a StrawDI instance mask ``<split>/label/N.png`` sits next to the
     image, each annotation k (0-based) takes grey level k + 1 of it as its mask
     (:func:`attach_label_masks`: ``mask_rle``, ``label_iou``, holes kept); a level missing,
-    an extra level or a polygon-vs-label IoU below ``label_min_iou`` is an
-    :class:`AnnotationError` naming the label file (or the file is skipped with ``skip_bad``).
+    an extra level or a wrong size is an :class:`AnnotationError` naming the label file (or the
+    file is skipped with ``skip_bad``); a level whose IoU with its JSON polygon is below
+    ``label_min_iou`` is handled by ``label_disagreement`` (:data:`LABEL_DISAGREEMENT_ACTIONS`:
+    ``polygon`` keeps the berry with its polygon, ``drop`` leaves it out, both listed in
+    :attr:`LoadResult.label_disagreements`; ``error`` is an AnnotationError as for a broken file).
     ``label_min_iou`` None: the label masks are not read (``label_file`` is still recorded).
 
     ``as_stored``: each record is the file's dataset dict exactly as stored, after validation
@@ -91,7 +98,7 @@ def load_sdi(
                 raise AnnotationError(name, f"referenced image {rec['file_name']!r} not found (looked for {tried})")
             label = path.parent.parent / "label" / path.name
             if label.exists() and label_min_iou is not None:
-                attach_label_masks(rec, label, min_iou=label_min_iou)
+                attach_label_masks(rec, label, min_iou=label_min_iou, on_disagreement=label_disagreement)
         except AnnotationError as exc:
             if not skip_bad:
                 raise
@@ -104,11 +111,13 @@ def load_sdi(
                       group=LIGHT_SUFFIX.sub("", stem) if "illumination" in rec or LIGHT_SUFFIX.search(stem) else stem)
         if label.exists():
             rec["label_file"] = str(label)
+        result.label_disagreements += rec.pop("label_disagreements", [])
         result.records.append(rec)
     return result
 
 
-def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: float) -> dict:
+def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: float,
+                       on_disagreement: str = "error") -> dict:
     """Give every annotation of ``rec`` its StrawDI label-mask instance, in place.
 
     Level k + 1 of ``label_file`` (:func:`read_instance_mask`) is annotation k (the imanlab
@@ -116,11 +125,21 @@ def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: flo
     COCO RLE of the level, counts as str, holes kept), ``mask_area`` (pixels),
     ``mask_bbox`` [x0, y0, x1, y1] (x1, y1 exclusive) and ``label_iou`` (IoU of its JSON
     polygons, as pycocotools rasterises them, with the level). Raises
-    :class:`AnnotationError` naming ``label_file`` for a size that differs from the record,
-    a level count that differs from the annotations, or an IoU below ``min_iou``.
+    :class:`AnnotationError` naming ``label_file`` for a size that differs from the record or
+    a level count that differs from the annotations (a broken file).
+
+    A level whose IoU is below ``min_iou`` (label and JSON disagree: 4 of the 300 published val
+    and test pictures, IoU 0.23-0.30) follows ``on_disagreement``: ``polygon`` keeps the
+    annotation with its JSON polygons as the mask (no ``mask_rle``; its ``label_fallback`` says
+    so), ``drop`` removes the annotation, ``error`` raises. Each one kept or dropped is listed in
+    ``rec["label_disagreements"]`` ({"file", "level", "annotation", "iou", "action"}), which
+    :func:`load_sdi` moves to :attr:`LoadResult.label_disagreements`.
     """
     from ..masks import mask_iou, to_rle
 
+    if on_disagreement not in LABEL_DISAGREEMENT_ACTIONS:
+        raise ValueError(f"on_disagreement must be one of {', '.join(LABEL_DISAGREEMENT_ACTIONS)}, "
+                         f"got {on_disagreement!r}")
     mask = read_instance_mask(label_file)
     h, w = int(rec["height"]), int(rec["width"])
     if mask.shape != (h, w):
@@ -131,18 +150,31 @@ def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: flo
     if levels != list(range(1, n + 1)):
         raise AnnotationError(label_file, f"grey levels {levels} do not match the {n} annotations "
                                           f"(expected levels 1..{n}, level k = annotation k - 1)")
+    kept, disagreements = [], []
     for k, ann in enumerate(rec["annotations"]):
         m = mask == k + 1
         rle = to_rle(m, h, w)
         iou = float(mask_iou([ann["segmentation"]], [rle], h, w)[0, 0])
         if iou < min_iou:
-            raise AnnotationError(label_file, f"level {k + 1} overlaps annotation {k}'s polygon with IoU {iou:.2f} "
-                                              f"< {min_iou} (label and JSON disagree)")
+            if on_disagreement == "error":
+                raise AnnotationError(label_file, f"level {k + 1} overlaps annotation {k}'s polygon with IoU "
+                                                  f"{iou:.2f} < {min_iou} (label and JSON disagree; "
+                                                  f"convert.label_disagreement: polygon or drop keeps going)")
+            disagreements.append({"file": str(label_file), "level": k + 1, "annotation": k, "iou": iou,
+                                  "action": on_disagreement})
+            if on_disagreement == "polygon":
+                ann["label_fallback"] = "polygon"
+                kept.append(ann)
+            continue
+        kept.append(ann)
         ys, xs = np.nonzero(m)
         ann["mask_rle"] = {"size": [h, w], "counts": rle["counts"].decode("ascii")}
         ann["mask_area"] = int(m.sum())
         ann["mask_bbox"] = [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1]
         ann["label_iou"] = iou
+    rec["annotations"] = kept
+    if disagreements:
+        rec["label_disagreements"] = disagreements
     return rec
 
 
@@ -173,25 +205,29 @@ def sdi_root_splits(root: str | os.PathLike) -> dict[str, dict]:
     return out
 
 
-def load_sdi_root(root: str | os.PathLike, *, skip_bad: bool = False, label_min_iou: float) -> LoadResult:
+def load_sdi_root(root: str | os.PathLike, *, skip_bad: bool = False, label_min_iou: float,
+                  label_disagreement: str = "error") -> LoadResult:
     """Every split of a real StrawDI root (:func:`sdi_root_splits`) through :func:`load_sdi`.
 
     A split with an ``img/`` folder checks that every picture exists (a missing one is an
     error); a split without pictures is read as annotations only (each record's
     ``image_available`` false, counted in ``missing_images``). Label masks give the truth where
-    they exist (:func:`attach_label_masks`). Records carry their split folder as ``split``.
+    they exist (:func:`attach_label_masks`; a level that disagrees with its polygon follows
+    ``label_disagreement``). Records carry their split folder as ``split``.
     """
     root = Path(root)
     result = LoadResult()
     for split, where in sdi_root_splits(root).items():
         part = load_sdi(where["annotations"], images=root, skip_bad=skip_bad,
-                        check_images=where["images"] is not None, label_min_iou=label_min_iou)
+                        check_images=where["images"] is not None, label_min_iou=label_min_iou,
+                        label_disagreement=label_disagreement)
         for rec in part.records:
             rec["split"] = split
         result.records += part.records
         result.junk += part.junk
         result.skipped += part.skipped
         result.missing_images += part.missing_images
+        result.label_disagreements += part.label_disagreements
     return result
 
 
