@@ -155,6 +155,7 @@ stages:
       - convert.dataset2_images
       - convert.sdi_root
       - convert.label_min_iou
+      - convert.label_disagreement
       - convert.out_dir
       - convert.metrics
       - convert.splits

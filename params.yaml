@@ -153,6 +153,9 @@ convert:
   # The default holds only the published test.zip (no pictures): set your StrawDI_Db1 root here
   sdi_root: data/raw/sdi_keypoints
   label_min_iou: 0.3                            # label level k+1 vs annotation k's JSON polygon (mean 0.90)
+  # below it (4 of the 300 published val/test pictures, IoU 0.23-0.30): polygon = keep the berry with its
+  # JSON polygon as the mask, drop = leave it out, error = stop (or skip the file with skip_bad); counted and listed
+  label_disagreement: polygon
   out_dir: &coco data/coco
   metrics: reports/metrics/02_dataset_conversion.json
   splits: {train: 0.8, val: 0.1, test: 0.1}     # seeded by picture where no split folders exist
