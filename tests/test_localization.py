@@ -16,7 +16,9 @@ from lab.params import ConfigError, load_config
 
 @pytest.fixture(scope="module")
 def params():
-    return load_config(L.LocalizationConfig, None, section="localization")
+    """params.yaml's section, the stem offset resolved as the stage does (Dataset-1's median peduncle radius)."""
+    p = load_config(L.LocalizationConfig, None, section="localization")
+    return dataclasses.replace(p, stem_offset_mm=L.resolve_stem_offset(p)["stem_offset_mm"])
 
 
 @pytest.fixture(scope="module")

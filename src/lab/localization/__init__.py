@@ -16,10 +16,18 @@ in the robot-base frame:
 ``rgbd_mask_median``
     (c) median D435i depth over the berry mask, corrected from the visible surface to
     the centre with the berry radius measured from the mask, at the box centre -> the
-    berry centre.
+    berry centre. The mask is the one a detector gives (:func:`detector_mask`: Mask
+    R-CNN's 28 x 28 mask, moved by the detector's measured box-centre error).
 ``rgbd_picking_point``
-    (d) nearest D435i depth in a small window around the picking point, back-projected
-    at the picking point -> the picking point.
+    (d) nearest D435i depth in a small window around the picking point, checked against
+    the berry's depth from (c) (:func:`consistent_picking_depth`: the backdrop is rejected
+    and the berry's depth used), plus a stem offset measured from the data (Dataset-1's
+    median peduncle radius, :func:`resolve_stem_offset`), back-projected at the picking
+    point -> the picking point.
+
+``rgbd_inputs: annotated`` runs (c), (d) as the stage did before issue 24, on the ray-cast
+mask and the true stem radius where the ray hit the peduncle: truth a camera lacks, kept
+only to show what changed.
 
 Error sources, each switchable in params (``errors``): pixel noise of the detected
 points (by default the detection stage's measured error, ``detector_metrics``, carried to
@@ -45,6 +53,7 @@ from .config import (
     DETECTOR_GROUPS,
     DETECTOR_STATISTICS,
     METHODS,
+    RGBD_INPUTS,
     P2_TABLE2,
     P2_TABLE4,
     BerryConfig,
@@ -67,10 +76,14 @@ from .detector import (
     read_detector_errors,
 )
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table, solve_noise, with_noise
-from .simulation import Cameras, build_cameras, simulated_camera_pose, plane_error_closed_form, simulate
+from .simulation import (Cameras, build_cameras, simulated_camera_pose, plane_error_closed_form, simulate, detector_mask,
+                         mask_median_depth, consistent_picking_depth, median_peduncle_radius, resolve_stem_offset)
 from .stage import (
     TABLE2_COLUMNS,
     TABLE2_METHOD,
+    RGBD_METHODS,
+    RGBD_TABLE_STATS,
+    rgbd_inputs_table,
     resolve_noise,
     run_stage,
     stage_metrics,
@@ -87,11 +100,13 @@ __all__ = [
     "LocalizationConfig", "ErrorSources", "MountConfig", "BerryConfig", "DepthConfig", "SweepConfig", "NoiseSweepConfig",
     "METHODS", "P2_TABLE2", "P2_TABLE4", "DETECTOR_GROUPS", "DETECTOR_STATISTICS",
     "Cameras", "build_cameras", "simulated_camera_pose", "plane_error_closed_form", "simulate",
+    "RGBD_INPUTS", "detector_mask", "mask_median_depth", "consistent_picking_depth", "median_peduncle_radius",
+    "resolve_stem_offset",
     "TABLE_STATS", "SWEEP_VARIABLES", "error_table", "sweep", "sweep_wide", "crossover",
     "DETECTED_POINTS", "CAMERA_KEYS", "read_detector_errors", "focal_length_px", "pixel_error_to_angle",
     "convert_pixel_error", "per_axis_sd", "detector_angles", "detector_noise_px",
     "with_noise", "noise_sweep", "noise_curve", "solve_noise", "implied_noise", "pooled_table",
-    "TABLE2_METHOD", "TABLE2_COLUMNS", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",
+    "TABLE2_METHOD", "TABLE2_COLUMNS", "RGBD_METHODS", "RGBD_TABLE_STATS", "rgbd_inputs_table", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",
     "stage_metrics", "write_plots",
     "camera_truth", "intrinsics_table", "depth_sd_at", "settings_table", "implied_table", "crossover_table", "off_plane_differences", "check_stage",
 ]

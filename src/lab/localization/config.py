@@ -11,7 +11,7 @@ from ..params import MISSING
 
 __all__ = ["LocalizationConfig", "ErrorSources", "MountConfig", "BerryConfig", "DepthConfig", "SweepConfig",
            "OffPlaneConfig", "ExtrinsicNoiseConfig",
-           "NoiseSweepConfig", "METHODS", "P2_TABLE2", "P2_TABLE4", "DETECTOR_GROUPS", "DETECTOR_STATISTICS"]
+           "NoiseSweepConfig", "METHODS", "RGBD_INPUTS", "P2_TABLE2", "P2_TABLE4", "DETECTOR_GROUPS", "DETECTOR_STATISTICS"]
 
 METHODS = ("plane_box_centre", "plane_picking_point", "rgbd_mask_median", "rgbd_picking_point")
 #: P2's Table 2 (vision only) and Table 4 (the arm at the target), :mod:`lab.papers`, in this stage's names
@@ -25,6 +25,9 @@ P2_TABLE4 = {"mean_mm": P2_TABLE4_ROBOT_MM["mean_positioning_error"], "max_mm": 
 DETECTOR_GROUPS = ("all", "pluckable", "unpluckable", "visible", "occluded")
 #: statistics of the Euclidean image error the detection stage reports (``pick_err_px_<stat>``)
 DETECTOR_STATISTICS = ("rms", "mean", "median")
+#: what the RGB-D methods (c), (d) read: ``camera`` (a detector's mask, a measured stem offset)
+#: or ``annotated`` (the ray-cast mask and true stem radius: the stage before issue 24)
+RGBD_INPUTS = ("camera", "annotated")
 
 
 @dataclass
@@ -111,6 +114,14 @@ class LocalizationConfig:
     ``pixel_noise_px`` / ``picking_point_noise_px``: None = the detector's measured error
     (``detector_metrics``, group ``detector_group``, statistic ``detector_statistic``);
     a number overrides it (a what-if study).
+
+    ``rgbd_inputs``: what methods (c), (d) read. ``camera`` (the default): the mask a detector
+    gives (:func:`lab.localization.detector_mask`: the silhouette through Mask R-CNN's
+    ``mask_head_resolution`` mask, moved by the detector's box-centre error), a stem offset
+    measured from the data (``stem_offset_mm``; None = the median peduncle radius of
+    Dataset-1, ``synth.berry.peduncle_radius_mm``) and a picking depth checked against the
+    berry's (``picking_depth_margin_mm``). ``annotated``: the ray-cast mask and, where the ray
+    hit the peduncle, its true radius (the stage before issue 24, kept for comparison).
     """
 
     seed: int = MISSING
@@ -137,6 +148,10 @@ class LocalizationConfig:
     berry: BerryConfig = MISSING
     depth: DepthConfig = MISSING
     picking_depth_window_px: int = MISSING
+    rgbd_inputs: str = MISSING
+    mask_head_resolution: int = MISSING
+    stem_offset_mm: Optional[float] = MISSING
+    picking_depth_margin_mm: float = MISSING
     extrinsic_noise: ExtrinsicNoiseConfig = MISSING
     robot_noise_mm: float = MISSING
     tolerance_mm: float = MISSING
@@ -151,6 +166,14 @@ class LocalizationConfig:
             raise ValueError(f"detector_group must be one of {DETECTOR_GROUPS}, got {self.detector_group!r}")
         if self.detector_statistic not in DETECTOR_STATISTICS:
             raise ValueError(f"detector_statistic must be one of {DETECTOR_STATISTICS}, got {self.detector_statistic!r}")
+        if self.rgbd_inputs not in RGBD_INPUTS:
+            raise ValueError(f"rgbd_inputs must be one of {RGBD_INPUTS}, got {self.rgbd_inputs!r}")
+        if self.mask_head_resolution < 2:
+            raise ValueError(f"mask_head_resolution must be >= 2 (Mask R-CNN: 28), got {self.mask_head_resolution}")
+        if self.stem_offset_mm is not None and self.stem_offset_mm < 0:
+            raise ValueError(f"stem_offset_mm must be >= 0 or null (Dataset-1's median peduncle radius), got {self.stem_offset_mm}")
+        if self.picking_depth_margin_mm < 0:
+            raise ValueError(f"picking_depth_margin_mm must be >= 0, got {self.picking_depth_margin_mm}")
         for key in ("pixel_noise_px", "picking_point_noise_px"):
             v = getattr(self, key)
             if v is not None and v < 0:

@@ -25,7 +25,9 @@ from ..camera import (
 )
 from .config import METHODS, LocalizationConfig
 
-__all__ = ["Cameras", "build_cameras", "simulated_camera_pose", "plane_error_closed_form", "simulate"]
+__all__ = ["Cameras", "build_cameras", "simulated_camera_pose", "plane_error_closed_form", "simulate",
+           "detector_mask", "mask_median_depth", "consistent_picking_depth", "median_peduncle_radius",
+           "resolve_stem_offset"]
 
 #: median of sqrt(1 - rho^2) over a disc: the visible surface of a sphere of radius r
 #: lies, at the median mask pixel, sqrt(1/2) r in front of its centre.
@@ -154,17 +156,6 @@ def _cast(origin, dirs, centre, radius, stem_bottom, stem_top, stem_radius, back
     return best, what
 
 
-def _pixel_grid(centre_uv, half: float, image_size) -> np.ndarray:
-    """Integer pixel centres within ``half`` px of ``centre_uv``, clipped to the image."""
-    w, h = image_size
-    u0, v0 = np.floor(centre_uv - half).astype(int)
-    u1, v1 = np.ceil(centre_uv + half).astype(int)
-    us = np.arange(max(u0, 0), min(u1, w - 1) + 1)
-    vs = np.arange(max(v0, 0), min(v1, h - 1) + 1)
-    uu, vv = np.meshgrid(us, vs)
-    return np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
-
-
 def _depth_reading(rng, z_mm, p: dict, rgbd: CameraModel, on: bool) -> np.ndarray:
     """The D435i reading of true depths z_mm (NaN kept): noise then quantisation."""
     if not on:
@@ -174,6 +165,155 @@ def _depth_reading(rng, z_mm, p: dict, rgbd: CameraModel, on: bool) -> np.ndarra
     z = z_mm + rng.normal(size=np.shape(z_mm)) * sd
     q = d.quant_mm
     return np.round(z / q) * q if q else z
+
+
+#: the renderer's surfaces, by index (-1: nothing)
+_SURFACES = ("berry", "peduncle", "backdrop")
+
+
+@dataclass(frozen=True)
+class _Patch:
+    """Rendered pixels around a point: ``z_mm`` (N,) true depth (NaN: nothing), ``surface`` (N,)
+    the surface hit (0 berry, 1 peduncle, 2 backdrop, -1 nothing), in row-major order of a
+    (rows, cols) block; renderer truth, never read by the methods directly."""
+
+    z_mm: np.ndarray
+    surface: np.ndarray
+
+
+def _render_patch(rgbd: CameraModel, T_true: RigidTransform, centre_uv, half: float, scene) -> _Patch:
+    """Ray-cast the pixels within ``half`` px of ``centre_uv``; arrays shaped (rows, cols)."""
+    w, h = rgbd.image_size
+    u0, v0 = np.floor(np.asarray(centre_uv) - half).astype(int)
+    u1, v1 = np.ceil(np.asarray(centre_uv) + half).astype(int)
+    us = np.arange(max(u0, 0), min(u1, w - 1) + 1)
+    vs = np.arange(max(v0, 0), min(v1, h - 1) + 1)
+    uu, vv = np.meshgrid(us, vs)
+    grid = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    rays = pixel_to_ray(rgbd, grid)
+    s, what = _cast(T_true.t, T_true.apply_vector(rays), *scene)
+    z = np.where(what >= 0, s * rays[:, 2] * 1000.0, np.nan) if len(grid) else np.zeros(0)
+    return _Patch(z.reshape(uu.shape), what.reshape(uu.shape))
+
+
+def detector_mask(silhouette, shift_px, *, resolution: int) -> np.ndarray:
+    """The mask a Mask R-CNN detector gives for a berry whose true silhouette is ``silhouette``.
+
+    silhouette : (H, W) bool; shift_px : (dx, dy) px, the detector's box error (its mask is
+    predicted inside its box, so it moves with it); resolution : the mask head's grid
+    (Detectron-2: 28). The silhouette is area-sampled on ``resolution`` x ``resolution`` cells
+    over its box, pasted back bilinearly (as Detectron-2's ``paste_masks_in_image``), moved by
+    ``shift_px`` and thresholded at 0.5 -> (H, W) bool.
+
+    >>> m = np.zeros((40, 40), bool); m[10:20, 10:20] = True
+    >>> d = detector_mask(m, (3.0, -2.0), resolution=28)
+    >>> int(d.sum()), np.argwhere(d).min(axis=0).tolist()   # the same square, 3 px right, 2 px up
+    (100, [8, 13])
+    """
+    import cv2
+
+    sil = np.asarray(silhouette, bool)
+    out = np.zeros(sil.shape, np.float32)
+    vs, us = np.nonzero(sil)
+    if not len(us):
+        return out.astype(bool)
+    v0, v1, u0, u1 = vs.min(), vs.max() + 1, us.min(), us.max() + 1
+    cells = cv2.resize(sil[v0:v1, u0:u1].astype(np.float32), (int(resolution), int(resolution)),
+                       interpolation=cv2.INTER_AREA)
+    out[v0:v1, u0:u1] = cv2.resize(cells, (int(u1 - u0), int(v1 - v0)), interpolation=cv2.INTER_LINEAR)
+    dx, dy = (float(x) for x in shift_px)
+    moved = cv2.warpAffine(out, np.float32([[1, 0, dx], [0, 1, dy]]), (sil.shape[1], sil.shape[0]),
+                           flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return moved >= 0.5
+
+
+def mask_median_depth(depth_mm, *, n_mask_px: int, fx: float) -> tuple[float, float]:
+    """Method (c): the berry centre's depth from the depth readings over its mask.
+
+    depth_mm : the readings (mm, NaN = no return) of the mask's pixels; n_mask_px : the mask's
+    area (px); fx : focal length (px). The median reading lies on the visible surface,
+    sqrt(1/2) r in front of the centre at the median mask pixel of a sphere, r from the mask's
+    area: ``z_c = median / (1 - sqrt(1/2) a / fx)``, ``a = sqrt(area / pi)``. Returns
+    (z_c, r) mm, NaN without a reading.
+
+    >>> z, r = mask_median_depth([500.0, 500.0, 510.0], n_mask_px=314, fx=500.0)
+    >>> round(z, 2), round(r, 2)
+    (507.17, 10.14)
+    """
+    z = np.asarray(depth_mm, dtype=float)
+    z = z[np.isfinite(z)]
+    if not len(z) or n_mask_px <= 0:
+        return float("nan"), float("nan")
+    a_px = np.sqrt(n_mask_px / np.pi)
+    z_c = float(np.median(z) / (1.0 - _MEDIAN_SURFACE * a_px / fx))
+    return z_c, float(a_px * z_c / fx)
+
+
+def consistent_picking_depth(window_mm, *, stem_offset_mm, berry_depth_mm: float = float("nan"),
+                             berry_radius_mm: float = float("nan"), margin_mm: float | None = None) -> tuple[float, int]:
+    """Method (d): the picking point's depth from the readings of a window around it.
+
+    window_mm : (N,) or (rows, cols) readings (mm, NaN = no return); stem_offset_mm : added to
+    the reading used (the peduncle's front surface -> its axis), a number or one per reading.
+    With ``margin_mm`` given, the issue-24 rule (the same as :mod:`lab.picking`'s robust picking
+    point): readings outside the berry's depth range ``berry_depth_mm +- (berry_radius_mm +
+    margin_mm)`` (from its mask, method (c)) are rejected -- the peduncle hangs within a berry
+    of it, the backdrop behind does not; the nearest remaining reading is used; with none left
+    the depth is the berry's (``berry_depth_mm``: the peduncle lies on the berry's axis).
+    Without ``margin_mm`` (or without a berry depth) the nearest reading is used as it is.
+    Returns (depth mm, index of the reading used; -1: the berry's depth, NaN when nothing).
+
+    >>> consistent_picking_depth([np.nan, 580.0, 501.0], stem_offset_mm=1.5, berry_depth_mm=500.0,
+    ...                          berry_radius_mm=15.0, margin_mm=10.0)
+    (502.5, 2)
+    >>> consistent_picking_depth([580.0, 590.0], stem_offset_mm=1.5, berry_depth_mm=500.0,
+    ...                          berry_radius_mm=15.0, margin_mm=10.0)   # only the backdrop: the berry's depth
+    (500.0, -1)
+    """
+    z = np.asarray(window_mm, dtype=float).ravel()
+    off = np.broadcast_to(np.asarray(stem_offset_mm, dtype=float).ravel() if np.ndim(stem_offset_mm)
+                          else float(stem_offset_mm), z.shape)
+    ok = np.isfinite(z)
+    check = margin_mm is not None and np.isfinite(berry_depth_mm) and np.isfinite(berry_radius_mm)
+    if check:
+        ok &= np.abs(z - berry_depth_mm) <= berry_radius_mm + float(margin_mm)
+    if not ok.any():
+        return (float(berry_depth_mm), -1) if check else (float("nan"), -1)
+    k = int(np.flatnonzero(ok)[np.argmin(z[ok])])
+    return float(z[k] + off[k]), k
+
+
+def median_peduncle_radius(peduncle_radius_mm) -> float:
+    """The median of a uniform ``[low, high]`` peduncle radius range (mm): its midpoint.
+
+    >>> median_peduncle_radius([1.0, 1.6])
+    1.3
+    """
+    lo, hi = (float(x) for x in peduncle_radius_mm)
+    if not 0 < lo <= hi:
+        raise ValueError(f"peduncle_radius_mm: expected [low, high] mm with 0 < low <= high, got {peduncle_radius_mm}")
+    return round(0.5 * (lo + hi), 9)
+
+
+def resolve_stem_offset(params: LocalizationConfig, *, peduncle_radius_mm=None) -> dict:
+    """The stem offset (d) adds, and where it comes from: ``stem_offset_mm`` as set ("params
+    override"), or (None) the median peduncle radius of Dataset-1, the data the lab's detector
+    learned on (:func:`median_peduncle_radius` of params.yaml ``synth.berry.peduncle_radius_mm``,
+    or of ``peduncle_radius_mm`` when given) -- never a target's ray-cast radius.
+    Returns {"stem_offset_mm", "source"}."""
+    if params.stem_offset_mm is not None:
+        return {"stem_offset_mm": float(params.stem_offset_mm), "source": "params override"}
+    source = "peduncle_radius_mm argument"
+    if peduncle_radius_mm is None:
+        from ..config import load_params
+
+        peduncle_radius_mm = load_params("synth")["berry"]["peduncle_radius_mm"]
+        source = "params.yaml synth.berry.peduncle_radius_mm (Dataset-1), median"
+    try:
+        value = median_peduncle_radius(peduncle_radius_mm)
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None
+    return {"stem_offset_mm": value, "source": source}
 
 
 def simulate(
@@ -231,6 +371,11 @@ def simulate(
     cam_y = float(p.camera_mount.translation_mm[1]) / 1000.0
     normal = _TOWARDS_CAMERA
     rgbd = cameras.rgbd
+    camera_inputs = p.rgbd_inputs == "camera"
+    stem_offset = p.stem_offset_mm
+    if camera_inputs and stem_offset is None:
+        raise ValueError("stem_offset_mm is null: resolve it first (lab.localization.resolve_stem_offset: "
+                         "the median peduncle radius of synth.berry.peduncle_radius_mm)")
     rows = []
     it = tqdm(range(n), desc="targets", leave=False) if progress else range(n)
     for i in it:
@@ -262,35 +407,36 @@ def simulate(
         uv[1] += noise["pick_p"][i] * px_pick
         est["plane_box_centre"], est["plane_picking_point"] = plane_hypothesis(cam_e, uv, T_nom, plane_pt, normal)
         info["plane_box_centre"] = info["plane_picking_point"] = "plane"
-        # (c), (d) RGB-D at the same pose
+        # (c), (d) RGB-D at the same pose: the renderer's truth -> what the camera + detector give
         scale = rgbd.fx / f_ref
         uvd = project(rgbd, np.stack([c_cam, p_cam]))
         uv_box = uvd[0] + noise["box_d"][i] * px_box * scale
         uv_pick = uvd[1] + noise["pick_d"][i] * px_pick * scale
         scene = (centre, r, stem_bottom, stem_top, berry.stem_radius_mm / 1000.0, plane_y + berry.background_mm / 1000.0)
-        # (c) the berry mask: pixels whose nearest surface is the berry
-        half = 1.3 * rgbd.fx * r / c_cam[2] + 3.0
-        grid = _pixel_grid(uvd[0], half, rgbd.image_size)
-        rays_c = pixel_to_ray(rgbd, grid)
-        rng_s, what = _cast(T_true.t, T_true.apply_vector(rays_c), *scene)
-        mask = what == 0
-        z = _depth_reading(rng, rng_s[mask] * rays_c[mask, 2] * 1000.0, p, rgbd, err.depth_noise)
-        a_px = np.sqrt(mask.sum() / np.pi)
-        z_c = np.median(z) / (1.0 - _MEDIAN_SURFACE * a_px / rgbd.fx) if mask.any() else np.nan
+        shift = uv_box - uvd[0]   # the detector's box (and its mask) error, px
+        half = 1.3 * rgbd.fx * r / c_cam[2] + 3.0 + (float(np.abs(shift).max()) + 1.0 if camera_inputs else 0.0)
+        patch = _render_patch(rgbd, T_true, uvd[0], half, scene)
+        if camera_inputs:
+            mask = detector_mask(patch.surface == 0, shift, resolution=p.mask_head_resolution)
+        else:   # annotated: the ray-cast silhouette
+            mask = patch.surface == 0
+        z_patch = _depth_reading(rng, patch.z_mm, p, rgbd, err.depth_noise)
+        w = p.picking_depth_window_px
+        win = _render_patch(rgbd, T_true, np.round(uv_pick), w, scene)
+        z_win = _depth_reading(rng, win.z_mm, p, rgbd, err.depth_noise)
+        # (c) median depth over the mask, at the box centre
+        z_c, r_c = mask_median_depth(z_patch[mask], n_mask_px=int(mask.sum()), fx=rgbd.fx)
         est["rgbd_mask_median"] = T_nom.apply(backproject_depth(rgbd, uv_box, z_c / 1000.0)[0])
         info["rgbd_mask_median"] = "berry" if mask.any() else "outside"
-        # (d) nearest depth in a window around the detected picking point
-        w = p.picking_depth_window_px
-        grid = _pixel_grid(np.round(uv_pick), w, rgbd.image_size)
-        rays_d = pixel_to_ray(rgbd, grid)
-        rng_s, what = _cast(T_true.t, T_true.apply_vector(rays_d), *scene)
-        zd = _depth_reading(rng, rng_s * rays_d[:, 2] * 1000.0, p, rgbd, err.depth_noise)
-        zd = np.where(what >= 0, zd, np.inf)
-        if len(zd) and np.isfinite(zd.min()):
-            k = int(np.argmin(zd))
-            z_p = zd[k] + (berry.stem_radius_mm if what[k] == 1 else 0.0)
+        # (d) the depth in a window around the detected picking point
+        if camera_inputs:   # checked against the berry's depth, plus the measured stem offset
+            z_p, k = consistent_picking_depth(z_win, berry_depth_mm=z_c, berry_radius_mm=r_c,
+                                              margin_mm=p.picking_depth_margin_mm, stem_offset_mm=stem_offset)
+        else:   # annotated: the nearest depth, plus the true stem radius where the ray hit the peduncle
+            z_p, k = consistent_picking_depth(z_win, stem_offset_mm=np.where(win.surface == 1, berry.stem_radius_mm, 0.0))
+        if np.isfinite(z_p):
             est["rgbd_picking_point"] = T_nom.apply(backproject_depth(rgbd, uv_pick, z_p / 1000.0)[0])
-            info["rgbd_picking_point"] = ("berry", "peduncle", "backdrop")[what[k]]
+            info["rgbd_picking_point"] = "berry depth (window rejected)" if k < 0 else _SURFACES[int(win.surface.ravel()[k])]
         else:  # the detected picking point fell outside the depth image
             est["rgbd_picking_point"] = np.full(3, np.nan)
             info["rgbd_picking_point"] = "outside"

@@ -10,10 +10,10 @@ import pandas as pd
 from .config import P2_TABLE2, P2_TABLE4, LocalizationConfig
 from .detector import detector_angles, detector_noise_px, focal_length_px
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table
-from .simulation import Cameras, simulate
+from .simulation import Cameras, resolve_stem_offset, simulate
 from .tables import SWEEP_VARIABLES, crossover, error_table, sweep, sweep_wide
 
-__all__ = ["TABLE2_METHOD", "TABLE2_COLUMNS", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",
+__all__ = ["TABLE2_METHOD", "TABLE2_COLUMNS", "RGBD_METHODS", "RGBD_TABLE_STATS", "rgbd_inputs_table", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",
            "stage_metrics", "write_plots"]
 
 #: the method of P2's Table 2: its plane hypothesis at the detected box centre
@@ -52,10 +52,12 @@ def resolve_noise(params: LocalizationConfig, detector_errors: dict, *, focal_px
 def run_stage(params: LocalizationConfig, cameras: Cameras, *, detector_errors: dict, progress: bool = True) -> dict:
     """Everything the stage reports, seeded by ``params.seed``.
 
-    Returns {"noise": :func:`resolve_noise`, "params": the params run (noise resolved),
+    Returns {"noise": :func:`resolve_noise`, "stem_offset": :func:`resolve_stem_offset`,
+    "params": the params run (noise and stem offset resolved),
     "targets": per-target rows of the P2 scenario (``errors`` as in params),
     "targets_off_plane": the same setting with berries off the plane, "table" /
-    "table_off_plane": their error tables, "sweeps": {variable: sweep frame},
+    "table_off_plane": their error tables, "rgbd_inputs_tables": {"camera" / "annotated":
+    {"on_plane", "off_plane": error tables of the same targets}} (:func:`rgbd_inputs_table`), "sweeps": {variable: sweep frame},
     "noise_sweep" / "noise_curve": Table 2 against the pixel noise (per seed set / averaged),
     "implied": the noise P2's mean implies (:func:`implied_noise`), "implied_table" /
     "detector_table": pooled tables at the implied noise and at the detector's measured
@@ -65,12 +67,23 @@ def run_stage(params: LocalizationConfig, cameras: Cameras, *, detector_errors: 
     tol = params.tolerance_mm
     focal = focal_length_px(cameras.plane_truth)
     noise = resolve_noise(params, detector_errors, focal_px=focal)
+    stem = resolve_stem_offset(params)
+    params = dataclasses.replace(params, stem_offset_mm=stem["stem_offset_mm"])
     p = dataclasses.replace(params, **noise["used"])
     p_off = dataclasses.replace(p, errors=dataclasses.replace(p.errors, off_plane=True))
-    out = {"noise": noise, "params": p, "targets": simulate(p, cameras, seed=[seed, 0, 0])}
+    out = {"noise": noise, "stem_offset": stem, "params": p, "targets": simulate(p, cameras, seed=[seed, 0, 0])}
     out["targets_off_plane"] = simulate(p_off, cameras, seed=[seed, 0, 1])
     out["table"] = error_table(out["targets"], tolerance_mm=tol)
     out["table_off_plane"] = error_table(out["targets_off_plane"], tolerance_mm=tol)
+    # the same targets with the other RGB-D inputs (camera <-> annotated): what issue 24 changed
+    other = {"camera": "annotated", "annotated": "camera"}[p.rgbd_inputs]
+    out["rgbd_inputs_tables"] = {
+        p.rgbd_inputs: {"on_plane": out["table"], "off_plane": out["table_off_plane"]},
+        other: {"on_plane": error_table(simulate(dataclasses.replace(p, rgbd_inputs=other), cameras, seed=[seed, 0, 0]),
+                                        tolerance_mm=tol),
+                "off_plane": error_table(simulate(dataclasses.replace(p_off, rgbd_inputs=other), cameras,
+                                                  seed=[seed, 0, 1]), tolerance_mm=tol)},
+    }
     sw = params.sweep
     out["sweeps"] = {
         v: sweep(p, cameras, v, getattr(sw, v), seed=seed, repeats=sw.repeats, progress=progress)
@@ -86,6 +99,25 @@ def run_stage(params: LocalizationConfig, cameras: Cameras, *, detector_errors: 
     out["detector_table"] = pooled_table(params, cameras, n_seeds=ns.n_seeds, **noise["measured"])
     out["detector_angles"] = detector_angles(detector_errors, to_focal_px=focal, statistic=params.detector_statistic)
     return out
+
+
+#: the methods whose inputs ``rgbd_inputs`` switches, and the figures the comparison keeps
+RGBD_METHODS = ("rgbd_mask_median", "rgbd_picking_point")
+RGBD_TABLE_STATS = ("mean_mm", "median_mm", "max_mm", "success_rate")
+
+
+def rgbd_inputs_table(results: dict) -> pd.DataFrame:
+    """What issue 24 changed: methods (c), (d) on the stage's targets (on and off the plane)
+    with ``annotated`` inputs (the ray-cast mask, the true stem radius: the stage before) and
+    with ``camera`` inputs (a detector's mask, the measured stem offset, the depth checked
+    against the berry). One row per (inputs, scenario, method): the :data:`RGBD_TABLE_STATS`."""
+    rows = []
+    for inputs in ("annotated", "camera"):
+        for scenario, table in results["rgbd_inputs_tables"][inputs].items():
+            for m in RGBD_METHODS:
+                rows.append({"inputs": inputs, "scenario": scenario, "method": m,
+                             **{c: float(table.loc[m, c]) for c in RGBD_TABLE_STATS}})
+    return pd.DataFrame(rows)
 
 
 def _row(table: pd.DataFrame | None, noise_px: float | None) -> dict:
@@ -162,6 +194,14 @@ def stage_metrics(results: dict, params: LocalizationConfig) -> dict:
             "table2_row": t2["lab_detector"],
         },
         "table2": t2,
+        "rgbd_inputs": {
+            "used": params.rgbd_inputs,
+            "stem_offset": results["stem_offset"],
+            "mask_head_resolution": params.mask_head_resolution,
+            "picking_depth_margin_mm": params.picking_depth_margin_mm,
+            "comparison": {f"{r.inputs}.{r.scenario}.{r.method}": {c: float(getattr(r, c)) for c in RGBD_TABLE_STATS}
+                           for r in rgbd_inputs_table(results).itertuples()},
+        },
         "crossover_off_plane_mm": {
             "rgbd_mask_median_beats_plane_box_centre": crossover(pos, worse="plane_box_centre", better="rgbd_mask_median"),
             "rgbd_picking_point_beats_plane_picking_point": crossover(
