@@ -460,3 +460,129 @@ def test_off_plane_and_extrinsic_noise_are_typed(params):
     with pytest.raises(ConfigError, match="rgbd_camera.k_1"):
         load_config(L.LocalizationConfig, {**section, "rgbd_camera": {**section["rgbd_camera"], "k_1": 0.05}},
                     section="localization")
+
+
+# ----------------------------------------------------------------------------- issue 24: (c), (d) without truth
+
+def _disc(n=80, c=(40.0, 40.0), r=15.0):
+    vv, uu = np.mgrid[0:n, 0:n]
+    return (uu - c[0]) ** 2 + (vv - c[1]) ** 2 <= r**2
+
+
+def test_detector_mask_moves_with_the_box_and_keeps_the_shape():
+    sil = _disc()
+    same = L.detector_mask(sil, (0.0, 0.0), resolution=28)
+    iou = (same & sil).sum() / (same | sil).sum()
+    assert iou > 0.97                               # the 28 x 28 head on a 31 px berry: (nearly) the silhouette
+    moved = L.detector_mask(sil, (4.0, -3.0), resolution=28)
+    (v0, u0), (v1, u1) = np.argwhere(same).mean(axis=0), np.argwhere(moved).mean(axis=0)
+    assert (u1 - u0, v1 - v0) == (pytest.approx(4.0, abs=0.05), pytest.approx(-3.0, abs=0.05))
+    assert abs(int(moved.sum()) - int(same.sum())) <= 2
+    coarse = L.detector_mask(sil, (0.0, 0.0), resolution=4)   # a coarser head loses more of the outline
+    assert (coarse & sil).sum() / (coarse | sil).sum() < iou
+    assert not L.detector_mask(np.zeros((5, 5), bool), (1.0, 1.0), resolution=28).any()
+
+
+def test_consistent_picking_depth_rejects_the_backdrop():
+    # window: a hole, the backdrop 80 mm behind, the peduncle front 2 mm behind the berry's centre depth
+    z, k = L.consistent_picking_depth([np.nan, 580.0, 502.0], stem_offset_mm=1.3, berry_depth_mm=500.0,
+                                      berry_radius_mm=15.0, margin_mm=10.0)
+    assert (z, k) == (pytest.approx(503.3), 2)
+    # only the backdrop in the window: the depth is the berry's, flagged -1
+    assert L.consistent_picking_depth([580.0, 575.0], stem_offset_mm=1.3, berry_depth_mm=500.0,
+                                      berry_radius_mm=15.0, margin_mm=10.0) == (500.0, -1)
+    # the range is centre +- (radius + margin): 525.9 is outside, 525 inside
+    assert L.consistent_picking_depth([525.9], stem_offset_mm=0.0, berry_depth_mm=500.0, berry_radius_mm=15.0,
+                                      margin_mm=10.0)[1] == -1
+    assert L.consistent_picking_depth([525.0], stem_offset_mm=0.0, berry_depth_mm=500.0, berry_radius_mm=15.0,
+                                      margin_mm=10.0) == (525.0, 0)
+    # no check (the annotated run, or no berry depth): the nearest reading, its own offset
+    assert L.consistent_picking_depth([580.0, 502.0], stem_offset_mm=[0.0, 1.5]) == (503.5, 1)
+    assert L.consistent_picking_depth([580.0], stem_offset_mm=1.3, margin_mm=10.0) == (pytest.approx(581.3), 0)
+    z, k = L.consistent_picking_depth([np.nan, np.nan], stem_offset_mm=1.3)
+    assert np.isnan(z) and k == -1
+
+
+def test_stem_offset_is_dataset1s_median_peduncle_radius(params):
+    raw = load_config(L.LocalizationConfig, None, section="localization")
+    assert raw.stem_offset_mm is None   # params.yaml sets none: it is measured
+    got = L.resolve_stem_offset(raw)
+    lo, hi = load_params("synth")["berry"]["peduncle_radius_mm"]
+    assert got == {"stem_offset_mm": pytest.approx((lo + hi) / 2),
+                   "source": "params.yaml synth.berry.peduncle_radius_mm (Dataset-1), median"}
+    # not the localization scene's own (ray-cast) peduncle radius
+    assert got["stem_offset_mm"] != raw.berry.stem_radius_mm
+    assert L.resolve_stem_offset(raw, peduncle_radius_mm=[2.0, 3.0])["stem_offset_mm"] == 2.5
+    assert L.resolve_stem_offset(dataclasses.replace(raw, stem_offset_mm=0.7)) == {"stem_offset_mm": 0.7,
+                                                                                   "source": "params override"}
+    with pytest.raises(ValueError, match="peduncle_radius_mm argument: .*0 < low <= high"):
+        L.resolve_stem_offset(raw, peduncle_radius_mm=[1.6, 1.0])
+    with pytest.raises(ValueError, match="stem_offset_mm is null: resolve it first"):
+        L.simulate(dataclasses.replace(_quiet(raw), stem_offset_mm=None), L.build_cameras(_quiet(raw), camera_truth={
+            **papers.camera_params(load_params("calibration")["truth"])}), seed=0, n=2)
+    section = load_params("localization")
+    with pytest.raises(ConfigError, match="rgbd_inputs must be one of"):
+        load_config(L.LocalizationConfig, {**section, "rgbd_inputs": "truth"}, section="localization")
+    with pytest.raises(ConfigError, match="stem_offset_mm must be >= 0"):
+        load_config(L.LocalizationConfig, {**section, "stem_offset_mm": -1.0}, section="localization")
+
+
+def _rgbd(df, method="rgbd_picking_point"):
+    return df[df.method == method][["est_x", "est_y", "est_z"]].to_numpy()
+
+
+def test_camera_rgbd_methods_read_no_truth_labels(params, truth, monkeypatch):
+    """Poisoned truth: the renderer's surface labels (peduncle <-> backdrop swapped, the berry kept
+    so the detector's mask model still sees the silhouette) change the annotated (d), which adds
+    the true stem radius where the label says peduncle, and leave the camera-only (c), (d) as they are."""
+    from lab.localization import simulation as S
+
+    p = dataclasses.replace(L.with_noise(_quiet(params, depth_noise=True), 4.0, 4.0), n_targets=12)
+    cams = L.build_cameras(p, camera_truth=truth)
+    ann = dataclasses.replace(p, rgbd_inputs="annotated")
+    clean = {m: L.simulate(q, cams, seed=7) for m, q in (("camera", p), ("annotated", ann))}
+    real = S._render_patch
+
+    def poisoned(*a, **k):
+        patch = real(*a, **k)
+        s = patch.surface.copy()
+        s[patch.surface == 1], s[patch.surface == 2] = 2, 1
+        return S._Patch(patch.z_mm, s)
+
+    monkeypatch.setattr(S, "_render_patch", poisoned)
+    bad = {m: L.simulate(q, cams, seed=7) for m, q in (("camera", p), ("annotated", ann))}
+    for meth in ("rgbd_mask_median", "rgbd_picking_point"):
+        np.testing.assert_array_equal(_rgbd(bad["camera"], meth), _rgbd(clean["camera"], meth))
+    assert not np.allclose(_rgbd(bad["annotated"]), _rgbd(clean["annotated"]), equal_nan=True)
+
+
+def test_camera_rgbd_methods_ignore_the_true_stem_radius_and_mask(params, truth, monkeypatch):
+    """A fatter true peduncle brings its front surface nearer: the annotated (d) adds the true radius
+    back and does not move; the camera-only (d) adds the measured offset, so its depth follows the
+    front surface. The camera-only (c) reads the detector's mask, not the ray-cast one."""
+    from lab.localization import simulation as S
+
+    p = dataclasses.replace(_quiet(params), n_targets=10)   # no noise: the window sits on the peduncle
+    cams = L.build_cameras(p, camera_truth=truth)
+
+    def with_stem(q, r):
+        return dataclasses.replace(q, berry=dataclasses.replace(q.berry, stem_radius_mm=r))
+
+    ann = dataclasses.replace(p, rgbd_inputs="annotated")
+    a1, a3 = (_rgbd(L.simulate(with_stem(ann, r), cams, seed=3)) for r in (1.5, 3.0))
+    c1, c3 = (_rgbd(L.simulate(with_stem(p, r), cams, seed=3)) for r in (1.5, 3.0))
+    np.testing.assert_allclose(a1, a3, atol=0.05)
+    shift = np.linalg.norm(c1 - c3, axis=1)
+    assert np.all((shift > 1.2) & (shift < 1.8))   # ~1.5 mm: the front moved, nothing added it back
+    # (c) reads what detector_mask returns: only the silhouette's top half moves its depth, the annotated run stays
+    base = {m: _rgbd(L.simulate(q, cams, seed=3), "rgbd_mask_median") for m, q in (("camera", p), ("annotated", ann))}
+
+    def top_half(sil, shift_px, *, resolution):
+        out = np.asarray(sil, bool).copy()
+        rows = np.flatnonzero(out.any(axis=1))
+        out[rows[len(rows) // 2]:] = False
+        return out
+
+    monkeypatch.setattr(S, "detector_mask", top_half)
+    assert not np.allclose(_rgbd(L.simulate(p, cams, seed=3), "rgbd_mask_median"), base["camera"])
+    np.testing.assert_array_equal(_rgbd(L.simulate(ann, cams, seed=3), "rgbd_mask_median"), base["annotated"])
