@@ -408,7 +408,7 @@ robot:
   port: 50000                    # never 29999 / 30001-30004 (the controller's own ports; refused)
   max_request_bytes: 65536       # larger request bodies get HTTP 413
   connection_timeout_s: 60.0     # idle keep-alive connections are closed after this
-  request_timeout_s: 5.0         # a whole request (first byte to last) must arrive within this
+  request_timeout_s: 5.0         # a request (first byte to last) must arrive within this; the handler's work is not cut
   max_connections: 100           # concurrent connections; more are answered HTTP 503 (backlog 1024)
   lease_s: 120.0                 # a claimed target returns to the queue after this without a report
   log: data/robot/pick_log.jsonl # pick log (JSON Lines, append-only): replayed on restart, same frames only
@@ -443,3 +443,6 @@ robot:
     box_max: [0.80, 0.45, 0.85]
     min_distance_m: 0.20         # from the base origin (also rules out the all-zero sentinel)
     max_distance_m: 0.85         # UR5e reach; null disables
+  # fsync of the pick log: every (each record is on disk before its call is answered; a power
+  # cut loses nothing answered) | clean (only on a clean stop: faster, a power cut may lose the tail)
+  log_fsync: every

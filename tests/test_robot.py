@@ -29,7 +29,7 @@ T_RIG = [0.05, 0.0, 0.45]                                        # 0.45 m above 
 # a complete robot section, the fixture of every test (params.yaml's own is checked below)
 PARAMS = {
     "host": "127.0.0.1", "port": 0, "max_request_bytes": 16384, "connection_timeout_s": 5.0,
-    "request_timeout_s": 2.0, "max_connections": 100, "lease_s": 60.0, "log": "unused.jsonl", "min_valid_px": 8,
+    "request_timeout_s": 2.0, "max_connections": 100, "lease_s": 60.0, "log": "unused.jsonl", "log_fsync": "every", "min_valid_px": 8,
     "model": "annotations", "frames": "unused", "camera": CAM, "camera_json": None,
     "extrinsics": {"R": R_RIG, "T": T_RIG}, "extrinsics_file": None,
     "classes": ["pluckable"], "min_score": 0.5, "require_visible": True, "depth_window_px": 2,

@@ -140,6 +140,12 @@ def _log_events(path):
     return [json.loads(s) for s in Path(path).read_text().splitlines()]
 
 
+def _target_events(events):
+    """The ``target`` events of a pick log, those inside a requeue's ``release`` record included."""
+    return [e if e["e"] == "target" else e["target"] for e in events
+            if e["e"] == "target" or (e["e"] == "release" and "target" in e)]
+
+
 # --------------------------------------------------------------------------- leases and the pick log
 
 
@@ -270,7 +276,7 @@ def test_kill_client_and_kill9_server_20_cycles_lose_and_duplicate_nothing(tmp_p
     zygote.kill9(pid)
     elapsed = time.perf_counter() - t0
     events = _log_events(log)
-    source = {e["id"]: e["source"] for e in events if e["e"] == "target"}
+    source = {e["id"]: e["source"] for e in _target_events(events)}
     reports = [source[e["id"]] for e in events if e["e"] == "report"]
     picked_at = {}
     for k, e in enumerate(events):

@@ -86,10 +86,11 @@ class RobotConfig:
     port: int = MISSING                     # never one of the controller's own ports
     max_request_bytes: int = MISSING        # larger request bodies get HTTP 413
     connection_timeout_s: float = MISSING   # idle keep-alive connections are closed after this
-    request_timeout_s: float = MISSING      # a whole request (first byte to last) must arrive within this
+    request_timeout_s: float = MISSING      # a request must arrive (first byte to last) within this; the work is not bounded
     max_connections: int = MISSING          # concurrent connections; more are answered HTTP 503
     lease_s: float = MISSING                # a claimed target returns to the queue after this without a report
     log: str = MISSING                      # the pick log (JSON Lines, append-only), replayed on restart
+    log_fsync: str = MISSING                # "every": each record fsynced before its call is answered; "clean": on close
     model: str = MISSING                    # a trained model folder (lab.detection) or "annotations"
     frames: str = MISSING                   # a frames folder, or "camera:N" (OpenCV device N)
     camera: Optional[PinholeParams] = MISSING   # fx fy cx cy width height (a rectified stream), or null
@@ -110,6 +111,8 @@ class RobotConfig:
     def __post_init__(self):
         _exactly_one(self, "camera", "camera_json", "intrinsics")
         _exactly_one(self, "extrinsics", "extrinsics_file", "camera pose")
+        if self.log_fsync not in ("every", "clean"):
+            raise ValueError(f"log_fsync must be 'every' or 'clean', got {str(self.log_fsync)[:40]!r}")
 
     def camera_spec(self) -> PinholeParams | str:
         """What :func:`lab.camera.as_camera` reads: ``camera_json`` when set, else ``camera``."""

@@ -8,8 +8,10 @@ One event a line, ``{"e": KIND, "t": unix time, ...}``; kinds:
 ``target``  a queued target: ``id``, ``source`` (``<frame>#<j>``), ``frame``, ``picking`` and
             ``approach`` (6 floats, m / rad, base frame), ``class``, ``score``;
             ``requeued_from`` (an earlier id) when it is a returned target
-``claim``   ``id`` served (``via`` the XML-RPC method, ``client`` address, ``lease_s``, ``run``)
-``release`` ``id`` back to the queue (``why``: lease expired, released, earlier run) as ``new_id``
+``claim``   ``id`` served (``via`` the XML-RPC method, ``client`` identity, ``lease_s``, ``run``)
+``release`` ``id`` back to the queue (``why``: lease expired, released, earlier run) as ``new_id``;
+            ``target``: the new id's whole ``target`` event -- a requeue is this ONE record, so
+            a kill can never retire a berry without queueing it again
 ``report``  ``id`` finished with ``status``
 ``refused`` a report / release / pose call refused: ``id``, ``why``
 ``reject``  a berry the picking loop could not offer: ``source``, ``reason``
@@ -18,8 +20,12 @@ One event a line, ``{"e": KIND, "t": unix time, ...}``; kinds:
 
 :func:`replay` reads a log back into :class:`LogState`; :class:`PickLog` opens one (replaying
 it first), refuses a log written for another frames source, and cuts a torn last line (the
-write of an event the process did not live to acknowledge). Flushed per event means a
-``kill -9`` loses nothing already answered; a power cut may lose what the OS had not written.
+write of an event the process did not live to acknowledge). Every event is one line
+written with one ``write`` on an ``O_APPEND`` descriptor, so a ``kill -9`` between any two
+writes leaves whole records; ``fsync`` (``robot.log_fsync``) is ``every`` (each record is
+on disk before the call that made it is answered: a power cut loses nothing answered) or
+``clean`` (only on close: a power cut may lose what the OS had not written). The log is
+read line by line at start, never whole.
 """
 
 from __future__ import annotations
@@ -33,7 +39,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-__all__ = ["PickLog", "LogState", "replay"]
+__all__ = ["PickLog", "LogState", "replay", "FSYNC_POLICIES"]
+
+#: ``robot.log_fsync``: ``every`` record, or only on a ``clean`` close
+FSYNC_POLICIES: tuple[str, ...] = ("every", "clean")
 
 log = logging.getLogger(__name__)
 
@@ -60,26 +69,31 @@ def replay(path: str | os.PathLike) -> LogState:
     state = LogState()
     if not path.exists():
         return state
-    raw = path.read_bytes()
-    lines = raw.split(b"\n")
     offset = 0
-    for n, line in enumerate(lines, 1):
-        last = n == len(lines)
-        if last and not line:
-            break
-        try:
-            ev = json.loads(line)
-            if not isinstance(ev, dict) or ev.get("e") not in _KINDS:
-                raise ValueError(f"unknown event {str(ev)[:80]}")
-            _apply(state, ev)
-        except (ValueError, KeyError, TypeError) as exc:
-            if last:  # no newline after it: the process died writing it
-                state.torn_at = offset
+    with open(path, "rb") as fh:
+        for n, line in enumerate(fh, 1):   # streamed: one line in memory at a time
+            last = not line.endswith(b"\n")
+            if not _replay_line(state, path, n, line, last, offset):
                 break
-            raise ValueError(f"{path}: line {n} is not a pick-log event ({exc}); "
-                             "fix or move the file (robot.log)") from None
-        offset += len(line) + 1
+            offset += len(line)
     return state
+
+
+def _replay_line(state: LogState, path: Path, n: int, line: bytes, last: bool, offset: int) -> bool:
+    """Apply one line; False at a torn last line (recorded in ``state.torn_at``): one without
+    its newline was not wholly written, even where its first bytes parse."""
+    if last:
+        state.torn_at = offset
+        return False
+    try:
+        ev = json.loads(line)
+        if not isinstance(ev, dict) or ev.get("e") not in _KINDS:
+            raise ValueError(f"unknown event {str(ev)[:80]}")
+        _apply(state, ev)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: line {n} is not a pick-log event ({str(exc)[:120]}); "
+                         "fix or move the file (robot.log)") from None
+    return True
 
 
 def _apply(state: LogState, ev: dict) -> None:
@@ -99,6 +113,8 @@ def _apply(state: LogState, ev: dict) -> None:
     elif kind == "release":
         t = state.targets[int(ev["id"])]
         t["state"], t["why"] = "retired", str(ev["why"])
+        if isinstance(ev.get("target"), dict):    # the atomic requeue: the new target in the same record
+            _apply(state, {**ev["target"], "e": "target"})
     elif kind == "report":
         t = state.targets[int(ev["id"])]
         t["state"], t["status"] = "reported", str(ev["status"])
@@ -109,10 +125,13 @@ class PickLog:
 
     Opening replays the file (:attr:`previous`), refuses a log of another frames source,
     cuts a torn last line, and appends a ``run`` event (:attr:`run` = last run + 1).
-    :meth:`append` writes one event and flushes it; thread-safe.
+    :meth:`append` writes one event with one ``write`` (fsynced under ``fsync="every"``); thread-safe.
     """
 
-    def __init__(self, path: str | os.PathLike, *, frames: str, model: str):
+    def __init__(self, path: str | os.PathLike, *, frames: str, model: str, fsync: str = "every"):
+        if fsync not in FSYNC_POLICIES:
+            raise ValueError(f"robot.log_fsync must be one of {', '.join(FSYNC_POLICIES)}, got {str(fsync)[:40]!r}")
+        self.fsync = fsync
         self.path = Path(path)
         self.previous = replay(self.path)
         if self.previous.frames is not None and self.previous.frames != str(frames):
@@ -126,25 +145,33 @@ class PickLog:
         self._lock = threading.Lock()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.path, "a", encoding="utf-8")
+            self._fd: Optional[int] = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         except OSError as exc:
             raise OSError(f"{self.path}: cannot open the pick log ({exc.strerror or exc})") from None
         self.append({"e": "run", "run": self.run, "frames": str(frames), "model": str(model)})
 
+    @property
+    def closed(self) -> bool:
+        return self._fd is None
+
     def append(self, event: dict) -> None:
-        line = json.dumps({**event, "t": round(time.time(), 3)}, separators=(",", ":")) + "\n"
+        """Write ``event`` (plus ``t``) as one line with one ``write``; fsync it under ``every``."""
+        line = (json.dumps({**event, "t": round(time.time(), 3)}, separators=(",", ":")) + "\n").encode()
         with self._lock:
-            if self._fh.closed:
+            if self._fd is None:
                 raise ValueError(f"{self.path}: pick log is closed")
-            self._fh.write(line)
-            self._fh.flush()
+            done = os.write(self._fd, line)
+            while done < len(line):      # a short write (a full disk): the rest, still appended
+                done += os.write(self._fd, line[done:])
+            if self.fsync == "every":
+                os.fsync(self._fd)
 
     def close(self) -> None:
         with self._lock:
-            if not self._fh.closed:
-                self._fh.flush()
-                os.fsync(self._fh.fileno())
-                self._fh.close()
+            if self._fd is not None:
+                os.fsync(self._fd)
+                os.close(self._fd)
+                self._fd = None
 
     def __enter__(self) -> "PickLog":
         return self

@@ -30,6 +30,7 @@ __all__ = [
     "FAULT_STALE_TARGET",
     "FAULT_BAD_REQUEST",
     "FAULT_INTERNAL",
+    "FAULT_NOT_OWNER",
     "BadRequest",
     "short",
     "parse_request",
@@ -42,6 +43,7 @@ FAULT_UNKNOWN_TARGET = 3   # an id that is not claimed: unknown, queued, or alre
 FAULT_STALE_TARGET = 4     # an id valid once: an earlier run, an expired lease, a released target
 FAULT_BAD_REQUEST = 5      # not an XML-RPC call (malformed XML, DOCTYPE / entity declarations)
 FAULT_INTERNAL = 6         # a server error (logged on the server; the message names nothing inside)
+FAULT_NOT_OWNER = 7        # a target claimed by another client (session / connection): not yours to report or release
 
 #: longest piece of a client's input echoed back in a fault message
 ECHO_CHARS = 64
@@ -52,6 +54,7 @@ class BadRequest(ValueError):
 
 
 _ADDRESS = re.compile(r"\s+at 0x[0-9a-fA-F]+")
+_OBJECT = re.compile(r"<(?:[\w]+\.)*(\w+) object>")
 
 
 def short(value: Any, limit: int = ECHO_CHARS) -> str:
@@ -63,7 +66,10 @@ def short(value: Any, limit: int = ECHO_CHARS) -> str:
     >>> short(xmlrpc.client.DateTime("20240102T03:04:05"))
     "<DateTime '20240102T03:04:05'>"
     """
-    text = _ADDRESS.sub("", repr(value))
+    try:
+        text = _OBJECT.sub(r"<\1>", _ADDRESS.sub("", repr(value)))
+    except RecursionError:
+        text = f"<{type(value).__name__} nested too deeply>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

@@ -17,7 +17,7 @@ from .config import RobotConfig
 from .poses import Envelope, pose_struct, pose_vector
 from .picklog import LogState, PickLog
 
-__all__ = ["RESULT_STATUSES", "P2_STATUS", "Target", "Rejection", "TargetRefused", "TargetQueue"]
+__all__ = ["RESULT_STATUSES", "P2_STATUS", "Target", "Rejection", "TargetRefused", "TargetQueue", "owns"]
 
 log = logging.getLogger(__name__)
 
@@ -63,13 +63,46 @@ class Rejection:
     position: Optional[tuple[float, ...]] = None
 
 
+#: longest piece of an id or string echoed into the pick log or a refusal
+_ECHO = 40
+
+
+def _echo(value) -> str:
+    text = str(value)
+    return text if len(text) <= _ECHO else text[: _ECHO - 3] + "..."
+
+
+def owns(owner: str, caller: Optional[str]) -> bool:
+    """Whether ``caller`` may report or release a target claimed by ``owner``.
+
+    Identities are ``"<ip>"`` (a call without a session), ``"<ip>|s:<session>"`` (a
+    session of ``hello()``), ``"<ip>|p2:<id>"`` (P2 with an explicit id) or
+    ``"<ip>|conn:<port>"`` (P2 without one: its connection). A call naming a session must
+    name the owner's; one without may act on the targets of its host's session-less and
+    connection identities. ``caller`` None: the server itself (no check).
+
+    >>> owns("10.0.0.5", "10.0.0.5"), owns("10.0.0.5|conn:4242", "10.0.0.5"), owns("10.0.0.5|s:a", "10.0.0.5")
+    (True, True, False)
+    >>> owns("10.0.0.5|s:a", "10.0.0.9|s:a"), owns("10.0.0.5", "10.0.0.6")
+    (True, False)
+    """
+    if caller is None or owner == caller:
+        return True
+    o_ip, _, o_key = owner.partition("|")
+    c_ip, _, c_key = caller.partition("|")
+    if c_key:
+        return c_key.startswith(("s:", "p2:")) and c_key == o_key
+    return c_ip == o_ip and (not o_key or o_key.startswith("conn:"))
+
+
 class TargetRefused(KeyError):
     """A call naming a target that is not claimed now. ``stale``: the id was valid once
-    (an earlier run, an expired lease, a release) -- the robot must not trust it."""
+    (an earlier run, an expired lease, a release) -- the robot must not trust it.
+    ``not_owner``: it is claimed, by another client."""
 
-    def __init__(self, target_id: int, why: str, *, stale: bool):
+    def __init__(self, target_id: int, why: str, *, stale: bool, not_owner: bool = False):
         super().__init__(target_id)
-        self.target_id, self.why, self.stale = target_id, why, stale
+        self.target_id, self.why, self.stale, self.not_owner = target_id, why, stale, not_owner
 
     def __str__(self) -> str:
         return self.why
@@ -98,7 +131,8 @@ class TargetQueue:
     """
 
     def __init__(self, envelope: Envelope, *, approach_offset_m: float, duplicate_distance_m: float,
-                 lease_s: float, log: Optional[PickLog] = None, clock=time.monotonic):
+                 lease_s: float, log: Optional[PickLog] = None, clock=time.monotonic,
+                 log_fsync: Optional[str] = None):
         if not (approach_offset_m >= 0 and duplicate_distance_m >= 0):
             raise ValueError("approach_offset_m and duplicate_distance_m must be >= 0")
         if not (math.isfinite(lease_s) and lease_s > 0):
@@ -107,17 +141,18 @@ class TargetQueue:
         self.approach_offset_m = float(approach_offset_m)
         self.duplicate_distance_m = float(duplicate_distance_m)
         self.lease_s = float(lease_s)
+        self.log_fsync = log_fsync           # set on an attached log (None: the log's own)
         self._log: Optional[PickLog] = None
         self._clock = clock
         self._lock = threading.RLock()
         self._pending: deque[Target] = deque()
-        self._claimed: dict[int, tuple[Target, float, str]] = {}   # id -> (target, deadline, client)
+        self._claimed: dict[int, tuple[Target, float, str]] = {}   # id -> (target, deadline, owner)
         self._held: dict[int, str] = {}        # claimed in an earlier run, lease still running -> why
         self._results: dict[int, str] = {}
         self._history: dict[int, str] = {}     # ids no longer valid -> why
         self._positions: list[tuple[int, str, tuple[float, float, float]]] = []  # (id, frame, position)
         self._sources: set[str] = set()        # sources already in the pick log
-        self._p2_last: dict[str, int] = {}     # client -> id handed out by get_next_pose
+        self._p2_last: dict[str, int] = {}     # P2 identity -> id handed out by get_next_pose
         self._next_id = 1
         self.run = 1
         self.rejected: list[Rejection] = []
@@ -135,6 +170,8 @@ class TargetQueue:
             if self._log is not None or self._next_id != 1 or self._positions:
                 raise ValueError("attach_log: the queue already has a log or targets")
             self._log = log
+            if self.log_fsync is not None:
+                log.fsync = self.log_fsync
             self.run = log.run
             self.restore(log.previous)
 
@@ -142,7 +179,8 @@ class TargetQueue:
     def from_config(cls, cfg: RobotConfig, *, log: Optional[PickLog] = None) -> "TargetQueue":
         """An empty queue with the envelope, approach offset, duplicate distance and lease of ``cfg``."""
         return cls(Envelope.from_config(cfg.envelope), approach_offset_m=cfg.approach_offset_m,
-                   duplicate_distance_m=cfg.duplicate_distance_m, lease_s=cfg.lease_s, log=log)
+                   duplicate_distance_m=cfg.duplicate_distance_m, lease_s=cfg.lease_s, log=log,
+                   log_fsync=cfg.log_fsync)
 
     def _write(self, event: dict) -> None:
         if self._log is not None:
@@ -169,9 +207,10 @@ class TargetQueue:
                 elif ev["state"] == "claimed" and (left := ev["claimed_at"] + ev["lease_s"] - time.time()) > 0:
                     # a robot may still be at this berry: nobody else is sent there before its
                     # lease runs out; then it is queued again under a new id
-                    self._claimed[tid] = (t, self._clock() + left, f"run {ev.get('claim_run', '?')}")
+                    self._claimed[tid] = (t, self._clock() + left, str(ev.get("client", "")))
                     self._held[tid] = (f"target {tid} is stale: claimed in run {ev.get('claim_run', '?')}, before "
-                                       "this server restarted; it returns to the queue when its lease runs out")
+                                       "this server restarted; it returns to the queue when its lease runs out "
+                                       "or its holder releases it")
                 else:
                     self._requeue(t, f"from run {ev.get('run', '?')}, unfinished when that server stopped",
                                   front=False)
@@ -234,12 +273,15 @@ class TargetQueue:
             self._log_target(target)
         return target
 
-    def _log_target(self, t: Target, requeued_from: Optional[int] = None) -> None:
+    def _target_event(self, t: Target, requeued_from: Optional[int] = None) -> dict:
         ev = {"e": "target", "id": t.id, "run": self.run, "source": t.source, "frame": t.frame,
               "picking": list(t.picking), "approach": list(t.approach), "class": t.class_name, "score": t.score}
         if requeued_from is not None:
             ev["requeued_from"] = requeued_from
-        self._write(ev)
+        return ev
+
+    def _log_target(self, t: Target) -> None:
+        self._write(self._target_event(t))
 
     def _requeue(self, t: Target, why: str, *, front: bool = True) -> Target:
         new = replace(t, id=self._next_id)
@@ -250,8 +292,10 @@ class TargetQueue:
         else:
             self._pending.append(new)
         self.requeued += 1
-        self._write({"e": "release", "id": t.id, "why": why, "new_id": new.id})
-        self._log_target(new, requeued_from=t.id)
+        # ONE record: the old id retired and the new one queued together (a kill between two
+        # writes would retire the berry for good)
+        self._write({"e": "release", "id": t.id, "why": why, "new_id": new.id,
+                     "target": self._target_event(new, requeued_from=t.id)})
         log.info("target %d back in the queue as target %d: %s", t.id, new.id, why)
         return new
 
@@ -261,14 +305,15 @@ class TargetQueue:
         for tid in gone:  # newest first to the head: the oldest ends up first
             t, _, client = self._claimed.pop(tid)
             self._held.pop(tid, None)
-            self._requeue(t, f"its lease of {self.lease_s:g} s ran out without a report (client {client or '?'})")
+            self._requeue(t, f"its lease of {self.lease_s:g} s ran out without a report (client {_echo(client or '?')})")
 
     # -- consumer side
     def claim(self, *, client: str = "", via: str = "claim", p2: bool = False) -> Optional[Target]:
         """Pop the oldest pending target and lease it to ``client``; None when empty.
 
-        ``p2``: P2's ``get_next_pose()``: the target this client got from its previous
-        ``get_next_pose()``, if still claimed, counts as done with :data:`P2_STATUS`.
+        ``client`` is the claimant's identity (:func:`owns`). ``p2``: P2's ``get_next_pose()``:
+        the target this identity got from its previous ``get_next_pose()``, if still claimed,
+        counts as done with :data:`P2_STATUS` -- this call proves that answer arrived.
         """
         with self._lock:
             self._expire()
@@ -283,9 +328,20 @@ class TargetQueue:
             self.served.append(t.id)
             if p2:
                 self._p2_last[client] = t.id
-            self._write({"e": "claim", "id": t.id, "via": via, "client": client, "lease_s": self.lease_s,
+            self._write({"e": "claim", "id": t.id, "via": via, "client": _echo(client), "lease_s": self.lease_s,
                          "run": self.run})
         return t
+
+    def p2_rekey(self, old: str, new: str, target_id: int) -> None:
+        """A P2 answer (``target_id``) that ``old`` never received was handed to ``new`` (a
+        retry on a new connection): the target is ``new``'s now."""
+        with self._lock:
+            if self._p2_last.get(old) == target_id:
+                del self._p2_last[old]
+            entry = self._claimed.get(target_id)
+            if entry is not None:
+                self._p2_last[new] = target_id
+                self._claimed[target_id] = (entry[0], entry[1], new)
 
     def last_p2_target(self, client: str = "") -> int:
         """Id of the target ``client`` last got from ``get_next_pose()`` while still claimed, else -1."""
@@ -294,7 +350,14 @@ class TargetQueue:
             tid = self._p2_last.get(client, -1)
             return tid if tid in self._claimed else -1
 
-    def _refuse(self, target_id: int, what: str) -> TargetRefused:
+    def _refuse(self, target_id: int, what: str, caller: Optional[str] = None) -> TargetRefused:
+        entry = self._claimed.get(target_id)
+        if entry is not None and not owns(entry[2], caller) and (what != "report_result" or target_id not in self._held):
+            why = f"target {target_id} is claimed by another client"
+            self.refusals += 1
+            self._write({"e": "refused", "id": target_id, "call": what, "why": why, "client": _echo(caller)})
+            log.warning("refused %s(%d) from %s: %s", what, target_id, _echo(caller), why)
+            return TargetRefused(target_id, why, stale=False, not_owner=True)
         if target_id in self._held:
             why, stale = self._held[target_id], True
         elif target_id in self._results:
@@ -324,25 +387,31 @@ class TargetQueue:
         self._results[target_id] = status
         self._write({"e": "report", "id": target_id, "status": status})
 
-    def report(self, target_id: int, status: str) -> None:
-        """Record ``status`` (one of :data:`RESULT_STATUSES`) for a claimed target."""
+    def report(self, target_id: int, status: str, *, client: Optional[str] = None) -> None:
+        """Record ``status`` (one of :data:`RESULT_STATUSES`) for a target claimed by
+        ``client`` (None: no owner check; else :func:`owns`)."""
         if status not in RESULT_STATUSES:
             raise ValueError(f"status must be one of {', '.join(RESULT_STATUSES)}, got {str(status)[:40]!r}")
         with self._lock:
             self._expire()
-            if target_id not in self._claimed or target_id in self._held:
-                raise self._refuse(target_id, "report_result")
+            entry = self._claimed.get(target_id)
+            if entry is None or target_id in self._held or not owns(entry[2], client):
+                raise self._refuse(target_id, "report_result", client)
             self._finish(target_id, status)
 
-    def release(self, target_id: int) -> int:
-        """Give a claimed target back (a robot that will not pick it); returns its new id."""
+    def release(self, target_id: int, *, client: Optional[str] = None) -> int:
+        """Give a claimed target back (a robot that will not pick it); returns its new id.
+        Only its holder may (``client`` None: no check): a target held from an earlier run
+        returns early only when the client that claimed it then releases it."""
         with self._lock:
             self._expire()
-            if target_id not in self._claimed:
-                raise self._refuse(target_id, "release_target")
-            t, _, client = self._claimed.pop(target_id)
+            entry = self._claimed.get(target_id)
+            if entry is None or not owns(entry[2], client) or (target_id in self._held and client is not None
+                                                                and entry[2] != client):
+                raise self._refuse(target_id, "release_target", client)
+            t, _, owner = self._claimed.pop(target_id)
             self._held.pop(target_id, None)
-            return self._requeue(t, f"released by client {client or '?'}").id
+            return self._requeue(t, f"released by client {_echo(owner or '?')}").id
 
     def pending(self) -> int:
         with self._lock:

@@ -4,15 +4,33 @@ Whitelisted methods (:data:`METHODS`), faults ``FAULT_*`` of :mod:`lab.robot.pro
 HTTP 411 / 413 for bodies without a length or too large, 503 beyond ``max_connections``
 open connections (served by a :class:`concurrent.futures.ThreadPoolExecutor` of as many
 workers). A connection idle for ``connection_timeout_s`` is closed, and so is one
-whose request (first byte to last) takes longer than ``request_timeout_s`` -- a client
-dripping one byte a second holds nothing. Listen backlog :data:`LISTEN_BACKLOG`; IPv4 or
-IPv6 (``host`` "::1" / "::").
+whose request does not *arrive* (first byte to last) within ``request_timeout_s`` -- a
+client dripping one byte a second holds nothing; the handler's work and the answer are not
+cut (cutting them made the stdlib client retry a call already executed). At the cap, a
+keep-alive connection idle for ``connection_timeout_s / 20`` or longer is closed to make room
+(the oldest first), so idle sockets left by earlier robot cycles cannot lock a robot out.
+Listen backlog :data:`LISTEN_BACKLOG`; IPv4 or IPv6 (``host`` "::1" / "::").
+
+Exactly once: the answer of a call that changes the queue (:data:`IDEMPOTENT`) is kept until
+it was written to the socket; a call with the same body from the same address whose first
+answer was never written (the stdlib client's automatic retry after a dropped connection)
+gets that answer again instead of running twice.
+
+Identity: ``hello()`` hands out a session id; a claim naming it belongs to that session, and
+only a call naming it may report or release the target (else fault :data:`FAULT_NOT_OWNER`).
+A claim without one belongs to the client's address. P2's ``get_next_pose(client_id)`` is
+keyed by ``client_id`` when given, else by the connection (address and port): a P2 program
+keeps one keep-alive connection, and a restarted one is a new client whose old target comes
+back when its lease runs out.
 """
 
 from __future__ import annotations
 
 import errno
+import hashlib
 import inspect
+import re
+import secrets
 import logging
 import socket
 import threading
@@ -28,6 +46,7 @@ from .protocol import (
     FAULT_BAD_ARGUMENTS,
     FAULT_BAD_REQUEST,
     FAULT_INTERNAL,
+    FAULT_NOT_OWNER,
     FAULT_STALE_TARGET,
     FAULT_UNKNOWN_METHOD,
     FAULT_UNKNOWN_TARGET,
@@ -48,6 +67,8 @@ __all__ = [
     "FAULT_STALE_TARGET",
     "FAULT_BAD_REQUEST",
     "FAULT_INTERNAL",
+    "FAULT_NOT_OWNER",
+    "IDEMPOTENT",
     "TargetServer",
     "check_port",
 ]
@@ -63,7 +84,16 @@ LISTEN_BACKLOG = 1024
 #: the XML-RPC method names a client may call
 METHODS: tuple[str, ...] = ("get_next_pose", "get_last_target_id", "get_next_target", "get_next_target_id",
                             "get_approach_pose", "get_picking_pose", "report_result", "release_target",
-                            "targets_pending", "system.listMethods")
+                            "targets_pending", "hello", "system.listMethods")
+
+#: the methods whose answer is replayed, not recomputed, for a retried call (same body, same address)
+IDEMPOTENT: frozenset[str] = frozenset({"get_next_pose", "get_next_target", "get_next_target_id", "report_result",
+                                        "release_target", "hello"})
+
+#: unanswered-answer memory: at most this many kept at once
+_MAX_ANSWERS = 4096
+
+_SESSION = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
 
 
 def check_port(port) -> int:
@@ -88,19 +118,31 @@ class _Handler(SimpleXMLRPCRequestHandler):
         """Requests until the client closes, idles past ``connection_timeout_s``, or one
         request takes longer than ``request_timeout_s`` from its first byte."""
         self.close_connection = False
+        served = False
         while not self.close_connection:
             self.connection.settimeout(self.server.connection_timeout_s)
+            if served:
+                self.server._idle(self.connection, True)
             try:
                 if not self.rfile.peek(1):          # the client closed
                     return
-            except OSError:                         # idle timeout, reset
+            except (OSError, ValueError):           # idle timeout, reset, evicted
                 return
+            finally:
+                if served:
+                    self.server._idle(self.connection, False)
             self.connection.settimeout(self.server.request_timeout_s)
-            token = self.server._watch(self.connection)
+            self._token = self.server._watch(self.connection)
             try:
                 self.handle_one_request()
             finally:
-                self.server._unwatch(token)
+                self.server._unwatch(self._token)
+            served = True
+
+    def _arrived(self) -> None:
+        """The request is in: the deadline stops (the work and the answer are not cut)."""
+        self.server._unwatch(self._token)
+        self.connection.settimeout(self.server.connection_timeout_s)
 
     def _refuse(self, code: int, message: str) -> None:
         body = message.encode()
@@ -111,12 +153,16 @@ class _Handler(SimpleXMLRPCRequestHandler):
         self.send_header("Connection", "close")
         self.end_headers()
         self.wfile.write(body)
-        log.warning("refused request from %s: %d %s", self.client_address[0], code, message)
+        log.warning("refused request from %s: %d %s", self.client_address[0], code, message[:120])
 
     def do_POST(self):
         limit = self.server.max_request_bytes
         if self.headers.get("transfer-encoding"):
             self._refuse(411, "chunked requests are not accepted; send Content-Length")
+            return
+        lengths = {v.strip() for v in self.headers.get_all("content-length") or []}
+        if len(lengths) > 1:
+            self._refuse(400, "differing Content-Length headers")
             return
         try:
             size = int(self.headers.get("content-length", ""))
@@ -136,10 +182,17 @@ class _Handler(SimpleXMLRPCRequestHandler):
             self.rfile.read(size)  # the stdlib answers 404 unread, breaking keep-alive
             self.report_404()
             return
-        self.server._tls.client = self.client_address[0]
-        super().do_POST()
+        tls = self.server._tls
+        tls.client, tls.port, tls.answer = self.client_address[0], self.client_address[1], None
+        try:
+            super().do_POST()
+        except BaseException:
+            self.server._answered(tls.answer, delivered=False)
+            raise
+        self.server._answered(tls.answer, delivered=True)
 
     def decode_request_content(self, data):
+        self._arrived()
         if self.headers.get("content-encoding", "identity").lower() == "gzip":
             try:
                 return xmlrpc.client.gzip_decode(data, max_decode=self.server.max_request_bytes)
@@ -211,6 +264,12 @@ class TargetServer(SimpleXMLRPCServer):
         self._pool: Optional[ThreadPoolExecutor] = None
         self._deadlines: dict[int, tuple[float, socket.socket]] = {}
         self._tls = threading.local()
+        self._idle_since: dict[socket.socket, float] = {}   # keep-alive connections waiting -> since
+        self._evicted: set[socket.socket] = set()           # closed to make room: their slot is given away
+        self.evictions = 0
+        self._answers: dict[tuple, list] = {}   # (address, body hash) -> [[token, answer, undelivered, p2]]
+        self._answers_lock = threading.Lock()
+        self.replays = 0
         self._thread: Optional[threading.Thread] = None
         self._api: dict[str, Callable] = {
             "get_next_pose": self.get_next_pose,
@@ -222,6 +281,7 @@ class TargetServer(SimpleXMLRPCServer):
             "report_result": self.report_result,
             "release_target": self.release_target,
             "targets_pending": self.targets_pending,
+            "hello": self.hello,
             "system.listMethods": self.list_methods,
         }
         self._signatures = {name: inspect.signature(f) for name, f in self._api.items()}
@@ -263,15 +323,31 @@ class TargetServer(SimpleXMLRPCServer):
 
     # -- connections: a cap, a whole-request deadline, no tracebacks on stderr
     def process_request(self, request, client_address):
+        victim = None
         with self._conn_lock:
             stopping = self._stopping
             busy = self._active >= self.max_connections
+            if busy and not stopping and self._idle_since:
+                victim = min(self._idle_since, key=self._idle_since.__getitem__)
+                if time.monotonic() - self._idle_since[victim] >= self.connection_timeout_s / 20:
+                    del self._idle_since[victim]    # its slot goes to the newcomer
+                    self._evicted.add(victim)
+                    self._active -= 1
+                    self.evictions += 1
+                    busy = False
+                else:
+                    victim = None
             if not (busy or stopping):
                 self._active += 1
-                if self._pool is None:   # its threads start as connections come, up to the cap
-                    self._pool = ThreadPoolExecutor(max_workers=self.max_connections,
+                if self._pool is None:   # its threads start as connections come (evicted ones end at once)
+                    self._pool = ThreadPoolExecutor(max_workers=2 * self.max_connections,
                                                     thread_name_prefix=f"lab.robot:{self.port}")
                 pool = self._pool
+        if victim is not None:
+            try:
+                victim.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
         if stopping:
             self.shutdown_request(request)
         elif busy:
@@ -293,7 +369,11 @@ class TargetServer(SimpleXMLRPCServer):
         finally:
             with self._conn_lock:
                 self._open.discard(request)
-                self._active -= 1
+                self._idle_since.pop(request, None)
+                if request in self._evicted:
+                    self._evicted.discard(request)
+                else:
+                    self._active -= 1
             self.shutdown_request(request)
 
     def shutdown_request(self, request):
@@ -321,6 +401,13 @@ class TargetServer(SimpleXMLRPCServer):
                 self._lingering.pop(old)
                 old.close()
             self._lingering[request] = time.monotonic() + _LINGER_S
+
+    def _idle(self, sock, idle: bool) -> None:
+        with self._conn_lock:
+            if idle:
+                self._idle_since[sock] = time.monotonic()
+            else:
+                self._idle_since.pop(sock, None)
 
     def _watch(self, sock) -> int:
         with self._conn_lock:
@@ -355,6 +442,12 @@ class TargetServer(SimpleXMLRPCServer):
 
     # -- dispatch: parse strictly, whitelist, check arguments, never leak internals
     def _marshaled_dispatch(self, data, dispatch_method=None, path=None):
+        key = (self._client, hashlib.sha256(data).digest())
+        replay = self._replay(key)
+        if replay is not None:
+            return replay
+        self._tls.p2 = None
+        method = None
         try:
             params, method = parse_request(data)
             result = self._dispatch(method, params)
@@ -362,14 +455,69 @@ class TargetServer(SimpleXMLRPCServer):
             result = xmlrpc.client.Fault(FAULT_BAD_REQUEST, str(exc))
         except xmlrpc.client.Fault as fault:
             result = fault
+        except RecursionError:
+            result = xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS, "arguments nested too deeply")
         except Exception:  # noqa: BLE001 -- logged here, the client gets a code, not our internals
             log.exception("internal error answering a call")
             result = xmlrpc.client.Fault(FAULT_INTERNAL, "internal server error (logged on the server)")
         try:
-            return dump_response(result)
+            answer = dump_response(result)
+        except RecursionError:
+            answer = dump_response(xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS, "arguments nested too deeply"))
         except (TypeError, ValueError, OverflowError):
             log.exception("cannot marshal an answer")
-            return dump_response(xmlrpc.client.Fault(FAULT_INTERNAL, "internal server error (logged on the server)"))
+            answer = dump_response(xmlrpc.client.Fault(FAULT_INTERNAL, "internal server error (logged on the server)"))
+        if method in IDEMPOTENT:
+            self._remember(key, answer)
+        return answer
+
+    # -- exactly once: answers kept until written, replayed to a retry of a call never answered
+    def _remember(self, key: tuple, answer: bytes) -> None:
+        token = object()
+        with self._answers_lock:
+            while len(self._answers) >= _MAX_ANSWERS:
+                self._answers.pop(next(iter(self._answers)))
+            self._answers.setdefault(key, []).append([token, answer, False, self._tls.p2,
+                                                      time.monotonic() + self.queue.lease_s])
+        self._tls.answer = (key, token)
+
+    def _answered(self, handle, *, delivered: bool) -> None:
+        """The answer of ``handle`` was written (forget it) or not (keep it for a retry)."""
+        if handle is None:
+            return
+        key, token = handle
+        with self._answers_lock:
+            entries = self._answers.get(key, [])
+            for e in entries:
+                if e[0] is token:
+                    if delivered:
+                        entries.remove(e)
+                    else:
+                        e[2] = True
+                        log.warning("an answer to %s was not delivered; kept for the client's retry", key[0])
+                    break
+            if not entries:
+                self._answers.pop(key, None)
+
+    def _replay(self, key: tuple) -> Optional[bytes]:
+        now = time.monotonic()
+        with self._answers_lock:
+            entries = self._answers.get(key, [])
+            hit = next((e for e in entries if e[2] and e[4] > now), None)
+            if hit is None:
+                return None
+            hit[2] = False                      # handed out again: written now, or kept again
+            self.replays += 1
+            self._tls.answer = (key, hit[0])
+            p2 = hit[3]
+        if p2 is not None:                      # a P2 answer: the target is the new connection's
+            old, target_id, client_id = p2
+            new = self._p2_identity(client_id)
+            if new != old:
+                self.queue.p2_rekey(old, new, target_id)
+                hit[3] = (new, target_id, client_id)
+        log.info("replayed the unanswered answer of a retried call from %s", key[0])
+        return hit[1]
 
     def _dispatch(self, method, params):
         with self._calls_lock:
@@ -388,14 +536,34 @@ class TargetServer(SimpleXMLRPCServer):
     def _client(self) -> str:
         return getattr(self._tls, "client", "")
 
+    def _identity(self, session) -> str:
+        """The caller: its address, or ``address|s:session`` (see :func:`~lab.robot.queue.owns`)."""
+        if session == "":
+            return self._client
+        return f"{self._client}|s:{self._check_session(session)}"
+
+    def _p2_identity(self, client_id) -> str:
+        if client_id == "":
+            return f"{self._client}|conn:{getattr(self._tls, 'port', 0)}"
+        return f"{self._client}|p2:{self._check_session(client_id)}"
+
+    @staticmethod
+    def _check_session(session) -> str:
+        if not isinstance(session, str) or not _SESSION.fullmatch(session):
+            raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS, "session / client_id must be 1-64 letters, digits or "
+                                      f"_.:- (from hello()), got {short(session)}")
+        return session
+
     @staticmethod
     def _check_id(target_id) -> int:
-        if type(target_id) is not int:
-            raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS, f"target_id must be an integer, got {short(target_id)}")
+        if type(target_id) is not int or not -2**63 <= target_id < 2**63:
+            raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS, f"target_id must be a 64-bit integer, got {short(target_id)}")
         return target_id
 
     @staticmethod
     def _fault(exc: TargetRefused) -> xmlrpc.client.Fault:
+        if exc.not_owner:
+            return xmlrpc.client.Fault(FAULT_NOT_OWNER, exc.why)
         return xmlrpc.client.Fault(FAULT_STALE_TARGET if exc.stale else FAULT_UNKNOWN_TARGET, exc.why)
 
     def _claimed(self, target_id) -> Target:
@@ -404,38 +572,48 @@ class TargetServer(SimpleXMLRPCServer):
         except TargetRefused as exc:
             raise self._fault(exc) from None
 
-    def _claim(self, how: str, *, p2: bool = False) -> Optional[Target]:
-        t = self.queue.claim(client=self._client, via=how, p2=p2)
+    def _claim(self, how: str, client: str, *, p2: bool = False) -> Optional[Target]:
+        t = self.queue.claim(client=client, via=how, p2=p2)
         if t is not None:
             log.info("served target %d (%s) via %s: picking p[%.4f, %.4f, %.4f, %.4f, %.4f, %.4f] m/rad",
                      t.id, t.source, how, *t.picking)
         return t
 
     # -- the XML-RPC methods
-    def get_next_pose(self) -> list:
+    def hello(self) -> str:
+        """A new session id: pass it to the claims, reports and releases of one robot program;
+        its targets are then refused to every other caller (fault 7)."""
+        return f"r{self.queue.run}-{secrets.token_hex(8)}"
+
+    def get_next_pose(self, client_id="") -> list:
         """P2's call, P2's answer: the next target's picking point ``[x, y, z, 0, 0, 0]`` in
-        millimetres, base frame; :data:`P2_EMPTY_POSE` (1 km below the base) when none. The
-        target this client got from its previous ``get_next_pose()`` counts as done
-        (:data:`~lab.robot.queue.P2_STATUS`) unless reported; :meth:`get_last_target_id`
-        names it for a program that reports."""
-        t = self._claim("get_next_pose", p2=True)
+        millimetres, base frame; :data:`P2_EMPTY_POSE` (1 km below the base, -1000 m) when
+        none. The client is ``client_id`` when given, else this connection (address and
+        port). The target this client got from its previous ``get_next_pose()`` counts as
+        done (:data:`~lab.robot.queue.P2_STATUS`) unless reported -- the new call proves the
+        old answer arrived; :meth:`get_last_target_id` names it for a program that reports."""
+        who = self._p2_identity(client_id)
+        t = self._claim("get_next_pose", who, p2=True)
+        if t is not None:
+            self._tls.p2 = (who, t.id, client_id)
         return p2_pose(t.picking) if t else list(P2_EMPTY_POSE)
 
-    def get_last_target_id(self) -> int:
+    def get_last_target_id(self, client_id="") -> int:
         """Id of the target this client last got from ``get_next_pose()`` (still claimed), else -1."""
-        return self.queue.last_p2_target(self._client)
+        return self.queue.last_p2_target(self._p2_identity(client_id))
 
-    def get_next_target(self) -> dict:
+    def get_next_target(self, session="") -> dict:
         """{id, approach, picking, class, score, source}; id -1 and EMPTY_POSE poses when none."""
-        t = self._claim("get_next_target")
+        t = self._claim("get_next_target", self._identity(session))
         if t is None:
             return {"id": -1, "approach": dict(EMPTY_POSE), "picking": dict(EMPTY_POSE),
                     "class": "", "score": 0.0, "source": ""}
         return t.to_struct()
 
-    def get_next_target_id(self) -> int:
-        """Claim the next target; its id, or -1 when none is queued."""
-        t = self._claim("get_next_target_id")
+    def get_next_target_id(self, session="") -> int:
+        """Claim the next target (for ``session`` of :meth:`hello`, else this address); its id,
+        or -1 when none is queued."""
+        t = self._claim("get_next_target_id", self._identity(session))
         return -1 if t is None else t.id
 
     def get_approach_pose(self, target_id) -> dict:
@@ -444,22 +622,23 @@ class TargetServer(SimpleXMLRPCServer):
     def get_picking_pose(self, target_id) -> dict:
         return pose_struct(self._claimed(target_id).picking)
 
-    def report_result(self, target_id, status) -> bool:
+    def report_result(self, target_id, status, session="") -> bool:
         self._check_id(target_id)
         if not isinstance(status, str) or status not in RESULT_STATUSES:
             raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS,
                                       f"status must be one of {', '.join(RESULT_STATUSES)}, got {short(status)}")
         try:
-            self.queue.report(target_id, status)
+            self.queue.report(target_id, status, client=self._identity(session))
         except TargetRefused as exc:
             raise self._fault(exc) from None
         log.info("target %d: %s", target_id, status)
         return True
 
-    def release_target(self, target_id) -> int:
-        """Give a claimed target back to the queue; returns the id it is queued under now."""
+    def release_target(self, target_id, session="") -> int:
+        """Give a claimed target back to the queue; returns the id it is queued under now.
+        Only its claimant may (the same session, else the same address)."""
         try:
-            return self.queue.release(self._check_id(target_id))
+            return self.queue.release(self._check_id(target_id), client=self._identity(session))
         except TargetRefused as exc:
             raise self._fault(exc) from None
 
