@@ -16,7 +16,9 @@ One file per job:
   PyTorch vs exported forward pass (frame -> robot targets: :mod:`lab.robot.benchmark`);
 - :mod:`.export` -- the backbone exported to OpenVINO for CPU inference;
 - :mod:`.targets` -- the ``cpu`` profile's targets and the table that checks them;
-- :mod:`.offline` -- ``python -m lab evaluate``; :mod:`.cli` -- ``python -m lab detect``.
+- :mod:`.offline` -- ``python -m lab evaluate``; :mod:`.cli` -- ``python -m lab detect``;
+- :mod:`.sim_to_real` -- real pictures as a training set (stage 06): the real-picture models, fine-tuning
+  from the renders and the data-efficiency curve (issue 20).
 
 Dataset registration is :func:`lab.datasets.register_datasets` / :func:`lab.datasets.register_coco_split`.
 Importing this package needs neither detectron2 nor torch (they are imported where used).
@@ -31,6 +33,7 @@ from .config import (
     CONFIG_DIR,
     DATASETS,
     P1_BACKBONES,
+    RENDER_DATASETS,
     AugmentConfig,
     BenchmarkConfig,
     DetectionConfig,
@@ -39,8 +42,10 @@ from .config import (
     Profile,
     add_strawberry_config,
     build_config,
+    check_init,
     check_strawberry_config,
     dataset_name,
+    init_weights,
     profile_opts,
 )
 from .augmentation import build_train_augmentations
@@ -71,7 +76,9 @@ from .inference import (
     read_strawberry_config,
 )
 from .runner import (
+    HOW_TO_ENABLE_REAL,
     benchmark_table,
+    benchmarked_models,
     coco_table,
     collect_models,
     eval_camera,
@@ -83,15 +90,25 @@ from .runner import (
     picking_table,
     summary_metrics,
     summary_path,
+    skipped_model_metrics,
     summary_table,
     table3_pivot,
     train_and_evaluate,
+    train_pictures,
 )
-from .train import MEMORY_FORMATS, compute_path, cpu_isa, resolve_memory_format, train, trainer_class, write_loss_csv
+from .train import MEMORY_FORMATS, check_init_weights, compute_path, cpu_isa, resolve_memory_format, train, trainer_class, write_loss_csv
 
 __all__ = [
     "BACKBONES",
     "DATASETS",
+    "RENDER_DATASETS",
+    "check_init",
+    "init_weights",
+    "check_init_weights",
+    "HOW_TO_ENABLE_REAL",
+    "benchmarked_models",
+    "train_pictures",
+    "skipped_model_metrics",
     "CONFIG_DIR",
     "BASE_CONFIG",
     "Profile",

@@ -19,7 +19,8 @@ and the robot's CPU-sized backbone (issue 21), chosen by measured forward cost a
 without downloads: ``RegNetY-400MF-FPN`` (zoo base R50-FPN key-points, trunk swapped for Detectron-2's RegNet
 through :mod:`lab.detection.backbones`; lab file keypoint_rcnn_RegNetY_400MF_FPN_strawberry.yaml).
 
->>> picking = {"keypoint_visible_thresh": 0.5, "offset_ratio": 0.25, "depth_half_window_px": 2}
+>>> picking = {"keypoint_visible_thresh": 0.5, "offset_ratio": 0.25, "depth_half_window_px": 2,
+...            "depth_margin_ratio": 0.5, "depth_quantiles": [0.25, 0.75], "depth_axis_offset_ratio": 0.3}
 >>> load_config(PickingConfig, picking, section="detection.picking").depth_half_window_px
 2
 >>> load_config(PickingConfig, {**picking, "offset": 0.1}, section="detection.picking")
@@ -44,6 +45,8 @@ __all__ = [
     "BACKBONES",
     "P1_BACKBONES",
     "DATASETS",
+    "RENDER_DATASETS",
+    "check_init",
     "CONFIG_DIR",
     "BASE_CONFIG",
     "Profile",
@@ -56,6 +59,7 @@ __all__ = [
     "check_strawberry_config",
     "profile_opts",
     "dataset_name",
+    "init_weights",
     "build_config",
 ]
 
@@ -69,8 +73,11 @@ BACKBONES: dict[str, tuple[str, str]] = {
 }
 #: P1's three backbones (Table III); the others are the lab's own
 P1_BACKBONES: tuple[str, ...] = ("R50-FPN", "X101", "X101-FPN")
-#: the data-set keys of the conversion stage the detector trains on
-DATASETS: tuple[str, ...] = ("dataset1", "dataset2")
+#: the data-set keys of the conversion stage the detector trains on: the two render sets and the real
+#: StrawDI_Db1 pictures of ``convert.sdi_root`` (``sdi``; trained on only where the root holds pictures)
+DATASETS: tuple[str, ...] = ("dataset1", "dataset2", "sdi")
+#: the data sets of the lab's own renders: a real model can start from one (``init``)
+RENDER_DATASETS: tuple[str, ...] = ("dataset1", "dataset2")
 CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs"
 BASE_CONFIG = "Base-Strawberry.yaml"
 
@@ -81,7 +88,9 @@ class Profile:
     """One training schedule (``detection.profiles.<name>``; DVC lists each profile as its own key)."""
 
     max_iter: dict[str, int] = MISSING            # {dataset: iterations}
-    iter_factor: dict[str, float] = MISSING       # {backbone: factor on max_iter}
+    # {backbone: factor on max_iter}: one factor per backbone, whatever the data set (the data set's own
+    # length is max_iter[dataset]; e.g. cpu: R50-FPN 0.8 x dataset2 200 = 160 iterations)
+    iter_factor: dict[str, float] = MISSING
     steps: list[float] = MISSING                  # fractions of max_iter where the LR drops x0.1
     base_lr: dict[str, float] = MISSING           # {backbone: lr}
     opts: dict[str, Any] = MISSING                # {Detectron-2 KEY: value} for every model
@@ -107,6 +116,9 @@ class PickingConfig:
     keypoint_visible_thresh: float = MISSING   # a key-point counts as seen above this heat-map score
     offset_ratio: float = MISSING              # estimated picking point: this x top->bottom above the top
     depth_half_window_px: int = MISSING        # depth: median of a (2w+1)^2 window
+    depth_margin_ratio: float = MISSING        # picking depth within the berry's range +- this x its length
+    depth_quantiles: list[float] = MISSING     # the berry's depth range: these quantiles of its mask's depths
+    depth_axis_offset_ratio: float = MISSING   # berry-derived depth: near surface + this x its length
 
 
 @dataclass
@@ -124,12 +136,28 @@ class ModelSpec:
 
     backbone: str = MISSING   # a key of BACKBONES
     dataset: str = MISSING    # a key of DATASETS
+    init: str = "scratch"     # scratch, or a render data set whose <backbone>_<init> model it starts from
 
     def __post_init__(self):
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone must be one of {', '.join(BACKBONES)}, got '{self.backbone}'")
         if self.dataset not in DATASETS:
             raise ValueError(f"dataset must be one of {', '.join(DATASETS)}, got '{self.dataset}'")
+        check_init(self.init, dataset=self.dataset)
+
+
+def check_init(init: str, *, dataset: str) -> None:
+    """Raise ValueError unless ``init`` is ``scratch`` or a render data set other than ``dataset``.
+
+    >>> check_init("dataset2", dataset="sdi")
+    >>> check_init("sdi", dataset="sdi")
+    Traceback (most recent call last):
+    ...
+    ValueError: init must be scratch or one of dataset1, dataset2 (not the model's own data set sdi), got 'sdi'
+    """
+    if init != "scratch" and (init not in RENDER_DATASETS or init == dataset):
+        raise ValueError(f"init must be scratch or one of {', '.join(RENDER_DATASETS)} "
+                         f"(not the model's own data set {dataset}), got '{init}'")
 
 
 @dataclass
@@ -140,6 +168,7 @@ class DetectionConfig:
     num_threads: int = MISSING       # torch intra-op threads (0: torch's default); fixed for reproducibility
     backbone: str = MISSING          # a key of BACKBONES
     dataset: str = MISSING           # a key of DATASETS
+    init: str = MISSING              # scratch | a render data set: start from <models_dir>/<backbone>_<init>
     part: str = MISSING              # train | summary
     models: dict[str, ModelSpec] = MISSING  # the models the pipeline trains ({name: backbone + data set}; dvc foreach)
     profile: str = MISSING           # a key of profiles
@@ -175,6 +204,7 @@ class DetectionConfig:
             raise ValueError(f"export_precision must be f32 or bf16, got '{self.export_precision}'")
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone must be one of {', '.join(BACKBONES)}, got '{self.backbone}'")
+        check_init(self.init, dataset=self.dataset)
         for name, prof in self.profiles.items():
             if prof.precision not in ("auto", "bf16", "fp32", "amp"):
                 raise ValueError(f"profiles.{name}.precision must be auto, bf16, fp32 or amp, got '{prof.precision}'")
@@ -198,8 +228,11 @@ def add_strawberry_config(cfg) -> None:
     cfg.STRAWBERRY = CN()
     # lab backbone name the config was built for (a key of lab.detection.BACKBONES)
     cfg.STRAWBERRY.BACKBONE = ""
-    # data set key (dataset1 / dataset2); "" for a config not tied to one
+    # data set key (dataset1 / dataset2 / sdi); "" for a config not tied to one
     cfg.STRAWBERRY.DATASET = ""
+    # the render data set whose model's weights the training started from ("": from scratch;
+    # detection.init). Not None: a model trained before this key reads as from scratch
+    cfg.STRAWBERRY.INIT = ""
     # params profile the config came from (cpu / paper / a test profile)
     cfg.STRAWBERRY.PROFILE = ""
     # training photometric augmentation (detection.augment): RandomBrightness /
@@ -278,6 +311,16 @@ def profile_opts(profile: Profile, *, backbone: str, dataset: str | None) -> lis
     return opts
 
 
+def init_weights(params: DetectionConfig, *, backbone: str) -> Path:
+    """``<models_dir>/<backbone>_<init>/model_final.pth``: the render model a fine-tuning starts from.
+
+    >>> p = DetectionConfig.__new__(DetectionConfig); p.models_dir, p.init = "data/models", "dataset2"
+    >>> init_weights(p, backbone="R50-FPN").as_posix()
+    'data/models/R50-FPN_dataset2/model_final.pth'
+    """
+    return Path(params.models_dir) / f"{backbone}_{params.init}" / "model_final.pth"
+
+
 def dataset_name(dataset: str, split: str) -> str:
     """Detectron-2 catalog name of one COCO split: ``strawberry_<dataset>_<split>``.
 
@@ -337,6 +380,11 @@ def build_config(
         cfg.DATASETS.TRAIN, cfg.DATASETS.TEST = (), ()
     cfg.TEST.EVAL_PERIOD = int(prof.eval_period)
     cfg.merge_from_list(profile_opts(prof, backbone=backbone, dataset=dataset))
+    if params.init != "scratch":
+        # fine-tuning: Detectron-2's DetectionCheckpointer loads the render model's weights
+        # (lab.detection.train.check_init_weights first refuses a head of another shape)
+        st.INIT = params.init
+        cfg.MODEL.WEIGHTS = str(init_weights(params, backbone=backbone))
     cfg.merge_from_list(_as_opts(overrides))
     if output_dir is not None:
         cfg.OUTPUT_DIR = str(output_dir)

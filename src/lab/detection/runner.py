@@ -22,11 +22,12 @@ from .evaluate import (
     image_depth,
     keypoint_ap,
     load_coco,
+    image_truth_points,
     picking_errors,
     standard_coco,
     table3_metrics,
 )
-from .inference import load_predictor, read_rgb
+from .inference import read_rgb
 from .benchmark import inference_benchmark, training_benchmark
 from .export import export_for_inference, openvino_available
 from .train import train
@@ -38,6 +39,10 @@ __all__ = [
     "eval_camera",
     "evaluation_metrics",
     "train_and_evaluate",
+    "benchmarked_models",
+    "train_pictures",
+    "skipped_model_metrics",
+    "HOW_TO_ENABLE_REAL",
     "collect_models",
     "summary_metrics",
     "summary_table",
@@ -97,7 +102,10 @@ def evaluation_metrics(coco_gt, results: list, cfg: DetectionConfig, *, image_ro
     (:func:`eval_camera`). The detection stage and ``python -m lab evaluate`` both call this."""
     image_root = Path(image_root)
     pick = picking_errors(coco_gt, results, match_iou=cfg.match_iou, half_window=cfg.picking.depth_half_window_px,
-                          depth_lookup=lambda im: image_depth(im, root=image_root))
+                          margin_ratio=cfg.picking.depth_margin_ratio, quantiles=cfg.picking.depth_quantiles,
+                          axis_offset_ratio=cfg.picking.depth_axis_offset_ratio,
+                          depth_lookup=lambda im: image_depth(im, root=image_root),
+                          truth_lookup=lambda im: image_truth_points(im, root=image_root))
     p2 = detector_metrics(coco_gt, results, score_thresh=cfg.score_thresh, match_iou=cfg.match_iou)
     return {
         "table3": table3_metrics(coco_gt, results, iou_thrs=cfg.iou_thrs, kpt_sigmas_avg=cfg.kpt_sigmas_avg),
@@ -112,29 +120,86 @@ def evaluation_metrics(coco_gt, results: list, cfg: DetectionConfig, *, image_ro
     }
 
 
+#: how a user turns the real-picture trainings on (written into every skipped metrics file)
+HOW_TO_ENABLE_REAL = ("set convert.sdi_root in params.yaml to a StrawDI_Db1 root holding <split>/img/*.png and "
+                      "<split>/label/*.png (train, val, test) and run dvc repro: the conversion writes "
+                      "data/coco/sdi/<split>.json with label-mask truth and the real-picture trainings run")
+
+
+def benchmarked_models(cfg: DetectionConfig) -> tuple[str, ...]:
+    """The models whose training step is timed on every compute path: the targets' model and the robot's
+    (``detection.targets.model`` / ``robot_model``); the others record ``benchmark.skipped``."""
+    return (cfg.targets.model, cfg.targets.robot_model)
+
+
+def train_pictures(coco_json: str | os.PathLike) -> int:
+    """How many images of a COCO split the conversion found on disk (``image_available`` not false).
+
+    >>> import json, tempfile; f = Path(tempfile.mkdtemp()) / "train.json"
+    >>> _ = f.write_text(json.dumps({"images": [{"id": 1}, {"id": 2, "image_available": False}]}))
+    >>> train_pictures(f), train_pictures(f.parent / "absent.json")
+    (1, 0)
+    """
+    p = Path(coco_json)
+    if not p.is_file():
+        return 0
+    return sum(1 for im in read_json(p).get("images", []) if im.get("image_available", True))
+
+
+def skipped_model_metrics(cfg: DetectionConfig, reason: str) -> dict:
+    """A model's metrics file when its data set has no training pictures: ``skipped`` true, the reason
+    and how to turn it on (:data:`HOW_TO_ENABLE_REAL`)."""
+    return {"backbone": cfg.backbone, "dataset": cfg.dataset, "init": cfg.init, "profile": cfg.profile,
+            "skipped": True, "reason": reason, "how_to_enable": HOW_TO_ENABLE_REAL}
+
+
 def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | None = None,
-                       overrides: dict | None = None) -> dict:
+                       overrides: dict | None = None, train_json: str | os.PathLike | None = None,
+                       out_dir: str | os.PathLike | None = None, metrics_file: str | os.PathLike | None = None,
+                       benchmark: bool | None = None) -> dict:
     """Train ``cfg.backbone`` on ``cfg.dataset`` with ``cfg.profile``, evaluate it, write its products.
 
     Writes :func:`model_dir` (model_final.pth, config.yaml, metrics.json with Detectron-2's
     losses, loss_history.json, losses.csv, picking_errors.json, inference/coco_instances_results.json)
     and :func:`metrics_path` (plain numbers: Table III, COCO AP, P2's view, picking errors,
     benchmark). COCO ``file_name`` is relative to ``image_root`` (None: the project root).
+    ``cfg.init`` other than scratch starts from the render model ``<models_dir>/<backbone>_<init>``.
+    A train split with no pictures on disk (:func:`train_pictures`: the real ``sdi`` set without
+    ``convert.sdi_root``) trains nothing: the metrics file says ``skipped`` and why
+    (:func:`skipped_model_metrics`), the model folder holds ``skipped.json``.
+    train_json : a subset of the train split (the data-efficiency curve) instead of ``<split>.json``;
+    out_dir / metrics_file : instead of :func:`model_dir` / :func:`metrics_path`; benchmark : time the
+    training step on every compute path (None: only the models of :func:`benchmarked_models`).
     Returns the metrics dict.
     """
     from ..config import project_root
 
     backbone, dataset = cfg.backbone, cfg.dataset
     coco_root = Path(cfg.coco_root)
-    out_dir = model_dir(cfg)
-    curve = cfg.profiles[cfg.profile].eval_period > 0  # the learning curve needs the val split
+    out_dir = Path(out_dir) if out_dir else model_dir(cfg)
+    metrics_file = Path(metrics_file) if metrics_file else metrics_path(cfg)
+    name = f"{backbone}_{dataset}"
+    if benchmark is None:
+        benchmark = name in benchmarked_models(cfg)
+    train_file = Path(train_json) if train_json else coco_root / dataset / f"{cfg.train_split}.json"
+    if train_pictures(train_file) == 0:
+        m = skipped_model_metrics(cfg, f"{train_file}: no training pictures on disk" if train_file.is_file() else
+                                  f"{train_file} not found")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_json(out_dir / "skipped.json", m)
+        write_json(metrics_file, m)
+        return m
+    curve = cfg.profiles[cfg.profile].eval_period > 0 and not (overrides or {}).get("TEST.EVAL_PERIOD", 1) == 0
     splits = dict.fromkeys((cfg.train_split, *([cfg.val_split] if curve else []), cfg.eval_split))
     jsons = {s: coco_root / dataset / f"{s}.json" for s in splits}
+    jsons[cfg.train_split] = train_file
     for s, p in jsons.items():
         if not p.is_file():
             raise FileNotFoundError(f"{p}: COCO {s} split of {dataset} not found (run the conversion stage)")
     image_root = Path(image_root) if image_root else project_root()
     out_dir.mkdir(parents=True, exist_ok=True)
+    if train_json:  # a subset: its own catalog name
+        overrides = {**(overrides or {}), "DATASETS.TRAIN": (f"{dataset_name(dataset, cfg.train_split)}_{train_file.stem}",)}
     eval_json = jsons[cfg.eval_split]
     eval_name = dataset_name(dataset, cfg.eval_split)
     if cfg.eval_max_images:
@@ -145,6 +210,8 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     lab_sets = str(coco_root) if (coco_root / dataset / "meta.json").is_file() else None
     regs = [] if lab_sets else [(dataset_name(dataset, s), str(jsons[s]), str(image_root))
                                 for s in splits if s != cfg.eval_split]
+    if train_json:
+        regs.append((overrides["DATASETS.TRAIN"][0], str(train_file), str(image_root)))
     if cfg.eval_max_images or not lab_sets:
         regs.append((eval_name, str(eval_json), str(image_root)))
     d2cfg = build_config(backbone, cfg, dataset=dataset, overrides=overrides, output_dir=out_dir)
@@ -157,8 +224,10 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     results = read_json(res_file) if res_file.is_file() else []
     hist = read_json(out_dir / "loss_history.json")
     times = [v for _, v in hist.get("time", [])]
+    skip = f"not timed: only {' and '.join(benchmarked_models(cfg))} (detection.targets) are"
     bench = training_benchmark(d2cfg, baseline_opts=dict(cfg.benchmark.baseline_opts), n_steps=int(cfg.benchmark.steps),
-                               warmup=int(cfg.benchmark.warmup), registrations=regs, coco_root=lab_sets)
+                               warmup=int(cfg.benchmark.warmup), registrations=regs,
+                               coco_root=lab_sets) if benchmark else {"skipped": skip}
 
     # the backbone exported for CPU inference (lab serve / lab evaluate use it), then the forward
     # pass of the PyTorch predictor and of the exported one, image by image, side by side
@@ -180,10 +249,11 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
         "n_eval_images": len(coco_gt.imgs),
         **evaluation_metrics(coco_gt, results, cfg, image_root=image_root, oks_sigmas=d2cfg.TEST.KEYPOINT_OKS_SIGMAS),
         "learning_curve": read_json(out_dir / "learning_curve.json"),
+        "init": cfg.init,
+        "n_train_images": train_pictures(train_file),
         "benchmark": {
-            **{k: bench[k] for k in ("speedup_vs_fp32", "speedup_bf16", "step_s", "precision", "channels_last",
-                                     "isa", "path", "faster_path")},
-            "components": bench["components"],
+            **({k: bench[k] for k in ("speedup_vs_fp32", "speedup_bf16", "step_s", "precision", "channels_last",
+                                      "isa", "path", "faster_path", "components")} if benchmark else bench),
             # Detectron-2's IterationTimer skips the first 3 iterations; shorter runs: wall / iterations
             "train_s_per_iter": float(np.median(times)) if times else wall / max(d2cfg.SOLVER.MAX_ITER, 1),
             "train_s_per_iter_source": "median iteration time" if times else "training wall time / iterations",
@@ -199,14 +269,15 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
         "machine": machine_info(),
     }
     write_json(out_dir / "picking_errors.json", metrics.pop("picking_rows"))
-    write_json(metrics_path(cfg), metrics)
+    write_json(metrics_file, metrics)
     return metrics
 
 
 # --------------------------------------------------------------------------- summary across models
 def collect_models(cfg: DetectionConfig) -> list[dict]:
     """Every model's metrics in ``cfg.metrics_dir`` (``03_detectron2_<backbone>_<dataset>.json``), sorted by name."""
-    return [read_json(p) for p in sorted(Path(cfg.metrics_dir).glob("03_detectron2_*_*.json")) if p.name != _SUMMARY]
+    ms = [read_json(p) for p in sorted(Path(cfg.metrics_dir).glob("03_detectron2_*_*.json")) if p.name != _SUMMARY]
+    return [m for m in ms if not m.get("skipped")]  # a real-picture model without pictures trained nothing
 
 
 def summary_metrics(models: list[dict], *, serve: dict | None = None) -> dict:

@@ -27,7 +27,7 @@ from .heads import register_heads
 
 __all__ = ["PRECISIONS", "MEMORY_FORMATS", "cpu_isa", "cpu_bf16_supported", "resolve_precision",
            "resolve_memory_format", "compute_path", "bf16_step_class", "trainer_class",
-           "setup_torch", "train", "write_loss_csv", "learning_curve"]
+           "setup_torch", "check_init_weights", "train", "write_loss_csv", "learning_curve"]
 
 #: precision settings of a profile: auto picks bf16 on a CPU with AVX-512-BF16 / AMX, CUDA AMP on a GPU
 PRECISIONS = ("auto", "bf16", "fp32", "amp")
@@ -199,6 +199,29 @@ def setup_torch(cfg) -> None:
     torch.use_deterministic_algorithms(True, warn_only=True)
 
 
+def check_init_weights(model, weights_file: str | os.PathLike) -> None:
+    """Raise before fine-tuning unless every tensor of ``weights_file`` (a Detectron-2 checkpoint,
+    ``{"model": state_dict}``) has the shape of ``model``'s tensor of that name and every tensor of
+    the model is in the file: Detectron-2's checkpointer would skip a mismatched head (another number
+    of classes or key-points) with a warning and train it from scratch unnoticed.
+    FileNotFoundError / ValueError name the file and the tensor."""
+    import torch
+
+    weights_file = Path(weights_file)
+    if not weights_file.is_file():
+        raise FileNotFoundError(f"{weights_file}: the model to fine-tune from is not there (train it first: "
+                                "detection.init names a render data set whose model the pipeline trains)")
+    ckpt = torch.load(weights_file, map_location="cpu", weights_only=False)
+    state = ckpt.get("model", ckpt) if isinstance(ckpt, dict) else {}
+    own = model.state_dict()
+    for name, tensor in own.items():
+        if name not in state:
+            raise ValueError(f"{weights_file}: has no tensor '{name}' (a model of another backbone or head)")
+        if tuple(state[name].shape) != tuple(tensor.shape):
+            raise ValueError(f"{weights_file}: tensor '{name}' has shape {tuple(state[name].shape)}, this model's "
+                             f"is {tuple(tensor.shape)} (another head: number of classes / key-points or head size)")
+
+
 _CURVE_KEYS = ("bbox/AP50", "segm/AP50", "keypoints/AP50", "bbox/AP", "segm/AP", "keypoints/AP")
 
 
@@ -236,8 +259,10 @@ def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: s
     if not logging.getLogger("detectron2").handlers:
         setup_logger(output=cfg.OUTPUT_DIR, distributed_rank=comm.get_rank(), name="detectron2")
     cls = trainer_class()
+    if cfg.MODEL.WEIGHTS:  # before the trainer opens its writers: a refused start leaves no open file
+        check_init_weights(cls.build_model(cfg), cfg.MODEL.WEIGHTS)
     trainer = cls(cfg)
-    trainer.resume_or_load(resume=False)
+    trainer.resume_or_load(resume=False)  # DetectionCheckpointer loads MODEL.WEIGHTS (fine-tuning)
     trainer.train()
     if final_eval:
         test_cfg = cfg.clone()

@@ -1,0 +1,300 @@
+"""Real pictures as a training set (issue 20): the real-picture models and the data-efficiency curve.
+
+Stage 06 (``notebooks/06_sim_to_real.ipynb``) runs these after scoring the render models on the real
+pictures (:func:`lab.detection.offline.sim_to_real`):
+
+- :func:`train_real_models` -- every ``sim2real.models`` entry (e.g. ``R50-FPN_sdi``: R50-FPN on the real
+  ``sdi`` train split, fine-tuned from the Dataset-2 renders, ``init: dataset2``) through the detection
+  stage's own :func:`~lab.detection.runner.train_and_evaluate`, metrics in
+  ``<detection.metrics_dir>/03_detectron2_<name>.json``;
+- :func:`data_efficiency` -- real test box mAP@0.5, segm / key-point AP50 (pluckable), P2 precision / recall
+  and the median picking-point error against N real training pictures (N = 0: renders only; the
+  ``sim2real.curve.sizes``; all), from scratch and from the renders, over seeded nested subsets
+  (:func:`nested_subsets`: 10 in 30 in 100);
+- :func:`real_photo_statistics` -- the domain-gap statistics of the real pictures measured from the
+  root (the recorded :data:`lab.synth.dataset2.REAL_STRAWDI_PHOTOS` only as a fallback, named so).
+
+Without real training pictures every part is skipped and says so (``skipped``, ``reason``,
+``how_to_enable``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..io import get_path, read_json, write_json
+from ..params import MISSING
+from .config import DetectionConfig, ModelSpec
+from .offline import SimToRealConfig
+from .runner import HOW_TO_ENABLE_REAL, train_and_evaluate, train_pictures
+
+__all__ = ["CurveConfig", "SimToRealStageConfig", "CURVE_METRICS", "STARTS", "nested_subsets", "curve_points",
+           "curve_iterations", "real_config", "curve_entry", "train_real_models", "data_efficiency",
+           "curve_table", "plot_curve", "sdi_table3", "real_photo_statistics", "REALISM_NOTES", "realism_text"]
+
+#: the curve's scores: name -> path in :func:`~lab.detection.runner.evaluation_metrics`
+CURVE_METRICS: dict[str, str] = {
+    "box_map50": "box_map50",
+    "segm.pluckable.AP50": "table3.segm.pluckable.AP50",
+    "keypoints.pluckable.AP50": "table3.keypoints.pluckable.AP50",
+    "p2.precision": "p2.all.pluckable_precision",
+    "p2.recall": "p2.all.pluckable_recall",
+    "picking.median_px": "picking.pluckable.pick_err_px_median",
+}
+#: the starts of a real training: none (the render model as it is), random weights, the render model
+STARTS = ("renders_only", "scratch", "from_renders")
+
+
+@dataclass
+class CurveConfig:
+    """``sim2real.curve``: the data-efficiency curve."""
+
+    backbones: list[str] = MISSING        # one curve each (its render model: <backbone>_<renders_dataset>)
+    sizes: list[int] = MISSING            # N real training pictures, increasing (nested subsets), then all
+    seed: int = MISSING                   # the subsets' permutation
+    iterations: dict[str, int] = MISSING  # {N or "all": training iterations}
+    eval_split: str = MISSING             # the real split every point is scored on
+    eval_max_images: int = MISSING        # 0 = the whole split
+
+    def __post_init__(self):
+        if list(self.sizes) != sorted(set(self.sizes)) or not all(n > 0 for n in self.sizes):
+            raise ValueError(f"sizes must be increasing positive numbers, got {self.sizes}")
+        missing = [str(n) for n in [*self.sizes, "all"] if str(n) not in self.iterations]
+        if missing:
+            raise ValueError(f"iterations has no entry for N = {', '.join(missing)}")
+
+
+@dataclass
+class SimToRealStageConfig(SimToRealConfig):
+    """params.yaml's ``sim2real`` section with the real-picture trainings of issue 20."""
+
+    models: dict[str, ModelSpec] = MISSING   # {<backbone>_<dataset>: backbone, real data set, init}
+    curve: CurveConfig = MISSING
+
+
+def nested_subsets(image_ids, sizes, *, seed: int) -> dict[int, list[int]]:
+    """Seeded nested subsets of ``image_ids``: one permutation (``numpy.random.default_rng(seed)``)
+    of the sorted ids, each subset its first N (so N = 10 lies in N = 30), sorted. Sizes above the
+    number of ids are left out.
+
+    >>> s = nested_subsets(range(100), [10, 30], seed=1)
+    >>> set(s[10]) < set(s[30]), len(s[30]), nested_subsets(range(5), [3, 9], seed=1).keys()
+    (True, 30, dict_keys([3]))
+    """
+    ids = sorted(int(i) for i in image_ids)
+    order = np.random.default_rng(int(seed)).permutation(len(ids))
+    return {int(n): sorted(ids[i] for i in order[: int(n)]) for n in sizes if int(n) <= len(ids)}
+
+
+def curve_points(n_train: int, sizes) -> list[str]:
+    """The curve's N labels for a train split of ``n_train`` pictures: each size below it, then ``all``.
+
+    >>> curve_points(100, [10, 30, 100]), curve_points(0, [10])
+    (['10', '30', 'all'], [])
+    """
+    if n_train <= 0:
+        return []
+    return [str(n) for n in sizes if n < n_train] + ["all"]
+
+
+def curve_iterations(cfg: CurveConfig) -> dict[str, int]:
+    """``{N: iterations}`` of the curve's trainings, as the report states them."""
+    return {str(k): int(v) for k, v in cfg.iterations.items()}
+
+
+def real_config(dcfg: DetectionConfig, spec: ModelSpec) -> DetectionConfig:
+    """The ``detection`` section for one real model: its backbone, data set and start."""
+    return dataclasses.replace(dcfg, backbone=spec.backbone, dataset=spec.dataset, init=spec.init)
+
+
+def curve_entry(scores: dict) -> dict:
+    """The curve's six numbers of one evaluation (:data:`CURVE_METRICS`; None where undefined).
+
+    >>> curve_entry({"box_map50": 50.0, "p2": {"all": {"pluckable_precision": 0.5}}})["p2.precision"]
+    0.5
+    """
+    out = {}
+    for name, path in CURVE_METRICS.items():
+        v = get_path(scores, path)
+        out[name] = None if v is None or (isinstance(v, float) and np.isnan(v)) else float(v)
+    return out
+
+
+def _skipped(reason: str) -> dict:
+    return {"skipped": True, "reason": reason, "how_to_enable": HOW_TO_ENABLE_REAL}
+
+
+def train_real_models(cfg: SimToRealStageConfig, dcfg: DetectionConfig) -> dict:
+    """Train and evaluate every ``cfg.models`` entry (:func:`~lab.detection.runner.train_and_evaluate`:
+    a train split without pictures writes the skipped metrics); {name: metrics}."""
+    return {name: train_and_evaluate(real_config(dcfg, spec)) for name, spec in cfg.models.items()}
+
+
+def _subset_file(coco: dict, ids: list[int], out: Path) -> Path:
+    keep = set(ids)
+    write_json(out, dict(coco, images=[im for im in coco["images"] if im["id"] in keep],
+                         annotations=[a for a in coco["annotations"] if a["image_id"] in keep]), indent=None)
+    return out
+
+
+def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained: dict | None = None) -> dict:
+    """The data-efficiency curve: per ``cfg.curve.backbones`` and start (:data:`STARTS`) and per N,
+    :func:`curve_entry` on the real ``curve.eval_split``. ``renders_only`` is N = 0 (the render model);
+    ``scratch`` / ``from_renders`` train on the nested subsets (:func:`nested_subsets`) for
+    ``curve.iterations[N]`` iterations (``all``: the whole split; the ``from_renders`` point reuses a
+    ``trained`` model of :func:`train_real_models` with that backbone and start). Models under
+    ``<results_dir>/curve/<backbone>_<start>_<N>``. Skipped (the reason, how to enable) without pictures."""
+    from .offline import evaluate_model
+
+    real, curve = cfg.real_dataset, cfg.curve
+    coco_dir = Path(cfg.coco_root) / real
+    train_file, eval_file = coco_dir / f"{dcfg.train_split}.json", coco_dir / f"{curve.eval_split}.json"
+    n_train = train_pictures(train_file)
+    out = {"iterations": curve_iterations(curve), "seed": int(curve.seed), "eval_split": curve.eval_split}
+    if n_train == 0 or train_pictures(eval_file) == 0:
+        return {**out, **_skipped(f"no real pictures in {train_file if n_train == 0 else eval_file}")}
+    coco = read_json(train_file)
+    ids = [im["id"] for im in coco["images"] if im.get("image_available", True)]
+    subsets = nested_subsets(ids, curve.sizes, seed=curve.seed)
+    points = curve_points(len(ids), curve.sizes)
+    work = Path(cfg.results_dir) / "curve"
+    work.mkdir(parents=True, exist_ok=True)
+    out.update(skipped=False, n_train_images=len(ids), subsets={str(n): s for n, s in subsets.items()},
+               models={})
+    for backbone in curve.backbones:
+        render_dir = Path(dcfg.models_dir) / f"{backbone}_{cfg.renders_dataset}"
+        m, _ = evaluate_model(render_dir, eval_file, cfg=dcfg, max_images=curve.eval_max_images, progress=False)
+        per = {"renders_only": {"0": curve_entry(m["scores"])}, "scratch": {}, "from_renders": {}}
+        for start in ("scratch", "from_renders"):
+            init = "scratch" if start == "scratch" else cfg.renders_dataset
+            spec = ModelSpec(backbone=backbone, dataset=real, init=init)
+            reuse = [n for n, s in cfg.models.items() if (s.backbone, s.dataset, s.init) == (backbone, real, init)]
+            for n in points:
+                if n == "all" and reuse and trained and not trained[reuse[0]].get("skipped"):
+                    per[start][n] = curve_entry(trained[reuse[0]])
+                    continue
+                name = f"{backbone}_{start}_{n}"
+                it = int(curve.iterations[n])
+                dc = dataclasses.replace(real_config(dcfg, spec), eval_split=curve.eval_split,
+                                         eval_max_images=int(curve.eval_max_images))
+                sub = None if n == "all" else _subset_file(coco, subsets[int(n)], work / f"train_{n}.json")
+                steps = tuple(s for s in (int(round(f * it)) for f in dcfg.profiles[dcfg.profile].steps) if 0 < s < it)
+                mm = train_and_evaluate(dc, train_json=sub, out_dir=work / name, metrics_file=work / f"{name}.json",
+                                        benchmark=False, overrides={"SOLVER.MAX_ITER": it, "SOLVER.STEPS": steps,
+                                                                    "TEST.EVAL_PERIOD": 0, "DATASETS.TEST": ()})
+                per[start][n] = curve_entry(mm)
+        out["models"][backbone] = per
+    return out
+
+
+def curve_table(curve: dict):
+    """pandas DataFrame of :func:`data_efficiency`: rows (backbone, start, N), the six scores."""
+    import pandas as pd
+
+    rows = [{"backbone": b, "start": start, "N": n, **v}
+            for b, per in curve.get("models", {}).items() for start, pts in per.items() for n, v in pts.items()]
+    return pd.DataFrame(rows, columns=["backbone", "start", "N", *CURVE_METRICS]).set_index(["backbone", "start", "N"])
+
+
+def plot_curve(axes, curve: dict, *, published: dict | None = None) -> None:
+    """Draw the curve (x: N real training pictures, ``all`` at the split's size) on three axes: box
+    mAP@0.5, segm AP50 and key-point AP50 (pluckable); the anchors as horizontal lines: renders only
+    (N = 0) and ``published`` ({metric: P1's figure on real StrawDI pictures, Table III Dataset-2})."""
+    n_all = curve.get("n_train_images", 0)
+    for ax, key in zip(axes, ("box_map50", "segm.pluckable.AP50", "keypoints.pluckable.AP50")):
+        for b, per in curve.get("models", {}).items():
+            r0 = per["renders_only"]["0"].get(key)
+            if r0 is not None:
+                ax.axhline(r0, ls=":", color="grey", label=f"{b} renders only (N = 0)")
+            for start in ("scratch", "from_renders"):
+                pts = [(n_all if n == "all" else int(n), v.get(key)) for n, v in per[start].items()]
+                pts = [(x, y) for x, y in pts if y is not None]
+                if pts:
+                    ax.plot(*zip(*sorted(pts)), marker="o", label=f"{b} {start.replace('_', ' ')}")
+        if published and published.get(key) is not None:
+            ax.axhline(published[key], ls="--", color="k", label=f"P1 published ({published[key]:.1f})")
+        ax.set(xscale="log", xlabel="real training pictures N", title=f"real {key}", ylim=(0, 100))
+    axes[0].set_ylabel("AP50 (%)")
+    axes[-1].legend(fontsize=7)
+
+
+def sdi_table3(models: list[dict]):
+    """Table III of the real-picture models (data set ``sdi``) beside P1's published Dataset-2 column
+    (P1's Dataset-2 is the real StrawDI_Db1): :func:`~lab.detection.runner.paper_table3` with ``sdi``
+    read as P1's ``dataset2``; the P1 rows are every backbone P1 published there."""
+    import pandas as pd
+
+    from ..papers import table3_rows
+    from .runner import summary_table
+
+    lab = summary_table([m for m in models if not m.get("skipped")])
+    p1 = pd.DataFrame([{"who": f"P1 {r['backbone']}", **r} for r in table3_rows("dataset2")])
+    p1["task"] = p1["task"].replace({"kp": "keypoints"})
+    rows = [p1[["who", "task", "class", "AP50", "AP70", "AP90"]]]
+    if len(lab):
+        lab = lab.assign(who="lab " + lab["backbone"] + " (sdi)")
+        rows.insert(0, lab[["who", "task", "class", "AP50", "AP70", "AP90"]])
+    return pd.concat(rows).pivot_table(index=["task", "class"], columns="who", values="AP50")
+
+
+def real_photo_statistics(cfg: SimToRealConfig, *, split: str, max_pictures: int = 30) -> dict:
+    """The domain-gap statistics of the real pictures (:func:`lab.synth.dataset2.picture_statistics`
+    pooled), measured on the first ``max_pictures`` of the real ``split`` whenever the root holds them;
+    else the recorded :data:`lab.synth.dataset2.REAL_STRAWDI_PHOTOS`, with their provenance (``source``)."""
+    from ..datasets import coco_image_root, resolve_image
+    from ..synth.dataset2 import REAL_STRAWDI_PHOTOS, picture_statistics, pool_statistics
+    from .inference import read_rgb
+
+    js = Path(cfg.coco_root) / cfg.real_dataset / f"{split}.json"
+    if train_pictures(js) == 0:
+        return {**REAL_STRAWDI_PHOTOS, "measured": False,
+                "source": f"recorded figures ({REAL_STRAWDI_PHOTOS['source']}): no real pictures in {js}"}
+    coco = read_json(js)
+    root = coco_image_root(js, coco)
+    by_image: dict = {}
+    for a in coco["annotations"]:
+        by_image.setdefault(a["image_id"], []).append(a)
+    ims = [im for im in sorted(coco["images"], key=lambda im: im["id"]) if im.get("image_available", True)]
+    stats = [picture_statistics(read_rgb(resolve_image(im, image_root=root)), by_image.get(im["id"], []))
+             for im in ims[:max_pictures]]
+    return {**pool_statistics(stats), "measured": True, "n_pictures": len(stats),
+            "source": f"measured now on {len(stats)} real {split} pictures of {js}"}
+
+
+#: what the Dataset-2 renderer does about the photos' structure (issue 20, item 6)
+REALISM_NOTES = {
+    "canopy at the top": "the renderer draws the plant's own leaves (synth2 n_leaves: 3-7 per picture, grown "
+                         "from the berries' crowns, shaded, with a cuticle sheen) behind the berries and the "
+                         "annotation's occluders over them; it draws no canopy band across the top of the frame",
+    "berries on long peduncles": "each berry gets a thin green peduncle from its calyx through the real "
+                                 "picking point, 0.6-1.6 times the calyx-to-picking-point distance beyond it "
+                                 "(synth2 peduncle_width_px 2-6): shorter than the photos' long hanging stems",
+    "dark mulch with a sheen": "the ground is grey plastic mulch (synth2 mulch_grey 95-135) with folds, sunlit "
+                               "reflections, dust, streaks and drops under the three lights: a lighter grey than "
+                               "the photos' dark mulch",
+}
+
+
+def realism_text(curve: dict) -> str:
+    """What the curve says the structural differences are worth: the box mAP@0.5 the real pictures add
+    over the renders (first curve model; N = 10 and all, from renders), or why it cannot say yet."""
+    lines = [f"- **{k}**: {v}." for k, v in REALISM_NOTES.items()]
+    if curve.get("skipped"):
+        lines.append(f"\nWhat the curve says they are worth: not measured here ({curve['reason']}); with real "
+                     "pictures, the gain of fine-tuning over renders only at N = 10 bounds what closing these "
+                     f"differences in the renderer could buy. To turn it on: {curve['how_to_enable']}.")
+        return "\n".join(lines)
+    b, per = next(iter(curve["models"].items()))
+    r0 = per["renders_only"]["0"]["box_map50"]
+    gains = {n: (v["box_map50"] - r0 if v["box_map50"] is not None and r0 is not None else None)
+             for n, v in per["from_renders"].items()}
+    lines.append(f"\nWhat the curve says ({b}, box mAP@0.5 on real {curve['eval_split']} pictures): renders only "
+                 f"{r0}; fine-tuned from the renders, gain over renders only per N: "
+                 + ", ".join(f"N = {n}: {g:+.1f}" if g is not None else f"N = {n}: n/a" for n, g in gains.items())
+                 + ". The gain at the smallest N is an upper bound on what the renderer's missing structure costs.")
+    return "\n".join(lines)
+

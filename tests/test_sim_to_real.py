@@ -1,0 +1,153 @@
+"""Real pictures as a training set (issue 20): a real-layout StrawDI root with label masks, trained
+on for two iterations (bitmask truth), fine-tuned from a render model, the curve's subsets, the skipped path."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from _datasets_fixtures import make_strawdi_root
+from lab import detection as D
+from lab.__main__ import main as lab_main
+from lab.config import load_params
+from lab.detection import sim_to_real as S
+from lab.params import load_config
+
+#: 128 px, a handful of ROIs, narrow heads, 2 iterations at a constant learning rate, no periodic evaluation
+TINY = {
+    "max_iter": {"sdi": 2}, "iter_factor": {b: 1.0 for b in D.BACKBONES}, "steps": [], "backbone_opts": {},
+    "dataset_opts": {"sdi": {"INPUT.MASK_FORMAT": "bitmask"}}, "precision": "fp32", "memory_format": "auto",
+    "eval_period": 0, "base_lr": {b: 1e-3 for b in D.BACKBONES},
+    "opts": {"INPUT.MIN_SIZE_TRAIN": [96], "INPUT.MAX_SIZE_TRAIN": 128, "INPUT.MIN_SIZE_TEST": 96,
+             "INPUT.MAX_SIZE_TEST": 128, "MODEL.RPN.PRE_NMS_TOPK_TRAIN": 128, "MODEL.RPN.POST_NMS_TOPK_TRAIN": 32,
+             "MODEL.RPN.PRE_NMS_TOPK_TEST": 64, "MODEL.RPN.POST_NMS_TOPK_TEST": 16,
+             "MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE": 16, "TEST.DETECTIONS_PER_IMAGE": 8,
+             "MODEL.FPN.OUT_CHANNELS": 32, "MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS": [32],
+             "MODEL.ROI_MASK_HEAD.NUM_CONV": 1, "MODEL.ROI_MASK_HEAD.CONV_DIM": 32, "MODEL.ROI_BOX_HEAD.NUM_CONV": 1,
+             "MODEL.ROI_BOX_HEAD.CONV_DIM": 32, "MODEL.ROI_BOX_HEAD.FC_DIM": 32, "SOLVER.WARMUP_ITERS": 0},
+}
+PARAMS = load_params("detection")
+
+
+def _cfg(root: Path, **kw) -> D.DetectionConfig:
+    p = copy.deepcopy(PARAMS)
+    p.update(backbone="RegNetY-400MF-FPN", dataset="sdi", init="scratch", profile="test", profiles={"test": TINY},
+             seed=1, bench_images=1, eval_max_images=0, coco_root=str(root / "coco"),
+             models_dir=str(root / "models"), metrics_dir=str(root / "metrics"), **kw)
+    return load_config(D.DetectionConfig, p, section="detection")
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory):
+    """A StrawDI_Db1 root in the real layout (3 train / 1 val / 1 test pictures, 128 x 96, label PNGs)
+    converted by ``lab convert`` and split into ``coco/sdi/<split>.json`` as the conversion stage lays it out."""
+    tmp = tmp_path_factory.mktemp("sdi")
+    root = make_strawdi_root(tmp / "StrawDI_Db1", per_split={"train": 3, "val": 1, "test": 1}, zipped=(),
+                             w=128, h=96)
+    one = tmp / "all.json"
+    assert lab_main(["convert", "--format", "sdi", "--root", str(root), "--out", str(one), "--absolute"]) == 0
+    coco = json.loads(one.read_text())
+    (tmp / "coco" / "sdi").mkdir(parents=True)
+    for split in ("train", "val", "test"):
+        ims = [im for im in coco["images"] if im["split"] == split]
+        keep = {im["id"] for im in ims}
+        (tmp / "coco" / "sdi" / f"{split}.json").write_text(json.dumps(
+            dict(coco, images=ims, annotations=[a for a in coco["annotations"] if a["image_id"] in keep])))
+    return tmp
+
+
+@pytest.fixture(scope="module")
+def trained(real):
+    """Two iterations on the real train split from scratch (the renders' stand-in for the fine-tuning test)."""
+    cfg = _cfg(real)
+    return cfg, D.train_and_evaluate(cfg)
+
+
+def test_two_iterations_on_real_pictures_with_bitmask_truth(real, trained):
+    cfg, m = trained
+    train = json.loads((real / "coco" / "sdi" / "train.json").read_text())
+    assert all(isinstance(a["segmentation"], dict) and "counts" in a["segmentation"] for a in train["annotations"])
+    assert not m.get("skipped") and m["dataset"] == "sdi" and m["init"] == "scratch" and m["max_iter"] == 2
+    assert m["n_train_images"] == 3 and m["n_eval_images"] == 1
+    saved = json.loads(D.metrics_path(cfg).read_text())
+    assert saved["box_map50"] == m["box_map50"] and "pluckable" in saved["table3"]["segm"]
+    # only the targets' and the robot's models time every compute path
+    assert "skipped" in saved["benchmark"] and "step_s" not in saved["benchmark"]
+    assert "MASK_FORMAT: bitmask" in (D.model_dir(cfg) / "config.yaml").read_text()
+
+
+def test_fine_tuning_loads_the_render_weights(real, trained, tmp_path):
+    import torch
+
+    cfg, _ = trained
+    renders = Path(cfg.models_dir) / "RegNetY-400MF-FPN_dataset2"  # the scratch model stands in for the render one
+    shutil.copytree(D.model_dir(cfg), renders, dirs_exist_ok=True)
+    ft = dataclasses.replace(cfg, init="dataset2")
+    out = tmp_path / "ft"
+    m = D.train_and_evaluate(ft, out_dir=out, metrics_file=tmp_path / "ft.json", overrides={"SOLVER.BASE_LR": 0.0})
+    assert m["init"] == "dataset2"
+    start = torch.load(renders / "model_final.pth", map_location="cpu", weights_only=False)["model"]
+    final = torch.load(out / "model_final.pth", map_location="cpu", weights_only=False)["model"]
+    # learning rate 0: the fine-tuned weights are the render model's, tensor for tensor
+    assert start.keys() == final.keys() and all(torch.equal(start[k], final[k]) for k in start)
+    assert str(renders / "model_final.pth") in (out / "config.yaml").read_text()
+
+
+def test_a_changed_head_shape_is_an_error_naming_the_file_and_tensor(real, trained, tmp_path):
+    cfg, _ = trained
+    renders = Path(cfg.models_dir) / "RegNetY-400MF-FPN_dataset2"
+    shutil.copytree(D.model_dir(cfg), renders, dirs_exist_ok=True)
+    ft = dataclasses.replace(cfg, init="dataset2")
+    with pytest.raises(ValueError, match=r"RegNetY-400MF-FPN_dataset2/model_final\.pth: tensor "
+                                         r"'roi_heads\.box_predictor\.cls_score\.weight' has shape"):
+        D.train_and_evaluate(ft, out_dir=tmp_path / "bad", metrics_file=tmp_path / "bad.json",
+                             overrides={"MODEL.ROI_HEADS.NUM_CLASSES": 3})
+    with pytest.raises(FileNotFoundError, match="X101_dataset2/model_final.pth"):
+        D.train_and_evaluate(dataclasses.replace(ft, backbone="X101"), out_dir=tmp_path / "x",
+                             metrics_file=tmp_path / "x.json")
+    with pytest.raises(ValueError, match="init must be scratch or one of dataset1, dataset2"):
+        dataclasses.replace(cfg, init="sdi")
+
+
+def test_curve_subsets_are_seeded_and_nested():
+    ids = list(range(1, 301))
+    a, b = S.nested_subsets(ids, [10, 30, 100], seed=2022), S.nested_subsets(ids[::-1], [10, 30, 100], seed=2022)
+    assert a == b  # the order the ids come in does not matter, the seed does
+    assert set(a[10]) < set(a[30]) < set(a[100]) and [len(a[n]) for n in (10, 30, 100)] == [10, 30, 100]
+    assert S.nested_subsets(ids, [10], seed=2023)[10] != a[10]
+    assert S.curve_points(100, [10, 30, 100]) == ["10", "30", "all"] and S.curve_points(300, [10]) == ["10", "all"]
+
+
+def test_curve_entry_reads_the_six_scores():
+    scores = {"box_map50": 40.0, "table3": {"segm": {"pluckable": {"AP50": 30.0}}, "keypoints": {"pluckable": {"AP50": 20.0}}},
+              "p2": {"all": {"pluckable_precision": 0.5, "pluckable_recall": float("nan")}},
+              "picking": {"pluckable": {"pick_err_px_median": 7.0}}}
+    assert S.curve_entry(scores) == {"box_map50": 40.0, "segm.pluckable.AP50": 30.0, "keypoints.pluckable.AP50": 20.0,
+                                     "p2.precision": 0.5, "p2.recall": None, "picking.median_px": 7.0}
+
+
+def test_without_pictures_everything_real_is_skipped(tmp_path):
+    (tmp_path / "coco" / "sdi").mkdir(parents=True)
+    published = json.loads((Path(__file__).parents[1] / "data" / "coco" / "sdi" / "test.json").read_text())
+    for split in ("train", "val"):
+        (tmp_path / "coco" / "sdi" / f"{split}.json").write_text(json.dumps(dict(published, images=[], annotations=[])))
+    (tmp_path / "coco" / "sdi" / "test.json").write_text(json.dumps(published))  # annotations, no pictures
+    cfg = _cfg(tmp_path)
+    m = D.train_and_evaluate(cfg)
+    saved = json.loads(D.metrics_path(cfg).read_text())
+    assert m == saved and saved["skipped"] is True and "no training pictures" in saved["reason"]
+    assert "convert.sdi_root" in saved["how_to_enable"] and (D.model_dir(cfg) / "skipped.json").is_file()
+    assert D.collect_models(cfg) == []  # the summary leaves a skipped model out
+    s2r = load_config(S.SimToRealStageConfig, {**load_params("sim2real"), "coco_root": str(tmp_path / "coco"),
+                                               "results_dir": str(tmp_path / "s2r")}, section="sim2real")
+    curve = S.data_efficiency(s2r, cfg)
+    assert curve["skipped"] is True and "convert.sdi_root" in curve["how_to_enable"]
+    assert curve["iterations"] == {"10": 60, "30": 120, "100": 240, "all": 240}
+    stats = S.real_photo_statistics(s2r, split="test")
+    assert stats["measured"] is False and "recorded figures" in stats["source"]
+    assert "not measured here" in S.realism_text(curve)
