@@ -207,6 +207,9 @@ detection:
     keypoint_visible_thresh: 0.02   # a key-point counts as seen above this heat-map score
     offset_ratio: 0.25       # unseen picking point: this fraction of top->bottom above the top
     depth_half_window_px: 2  # depth of a key-point: median of a (2w+1)^2 window
+    depth_margin_ratio: 0.5  # picking depth kept within the berry's depth range +- this x berry length (lab.picking.picking_point_3d)
+    depth_quantiles: [0.25, 0.75]   # the berry's depth range: these quantiles of its mask's (else box's) valid depths
+    depth_axis_offset_ratio: 0.3    # else the berry's: near surface + this x length (val split: picking z - near, median 0.28)
   targets:                   # what the cpu profile aims at on the 2-core lab machine (issue 11; lab.detection.targets)
     model: R50-FPN_dataset1  # the model the per-metric targets below apply to, whole test split
     metrics:                 # a metric path in its metrics file, >= or <=, the target

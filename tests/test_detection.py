@@ -216,14 +216,15 @@ def test_detector_view_and_illumination(tiny):
 def test_picking_errors_zero_for_truth_and_known_shift(tiny):
     coco = _coco(tiny / "coco" / "tiny" / "test.json")
     res = _gt_as_results(coco)
-    s = D.picking_errors(coco, res, match_iou=0.5, half_window=2)["summary"]
+    rule = {"half_window": 2, "margin_ratio": 0.5, "quantiles": (0.25, 0.75), "axis_offset_ratio": 0.3}
+    s = D.picking_errors(coco, res, match_iou=0.5, **rule)["summary"]
     assert s["all"]["n"] == 6 and s["all"]["pick_err_px_median"] == 0.0 and s["all"]["orient_err_deg_median"] == 0.0
     for r in res:
         r["keypoints"][0] += 3.0
         r["keypoints"][1] += 4.0
     depth = np.full((128, 128), 500, np.uint16)
     cam = CameraModel(K=np.array([[500.0, 0, 64], [0, 500.0, 64], [0, 0, 1]]), dist=np.zeros(5), image_size=(128, 128))
-    s = D.picking_errors(coco, res, match_iou=0.5, half_window=2, depth_lookup=lambda im: (depth, cam))["summary"]
+    s = D.picking_errors(coco, res, match_iou=0.5, **rule, depth_lookup=lambda im: (depth, cam))["summary"]
     assert s["pluckable"]["pick_err_px_median"] == pytest.approx(5.0)
     assert s["visible"]["pick_err_mm_median"] == pytest.approx(5.0)  # 5 px at 0.5 m, f = 500 px
 

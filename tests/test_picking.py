@@ -37,7 +37,9 @@ def test_depth_window_ignores_holes_and_uses_half_window():
 
 def test_params_hold_the_stage_thresholds():
     p = load_params("detection")["picking"]
-    assert set(p) == {"keypoint_visible_thresh", "offset_ratio", "depth_half_window_px"}
+    assert set(p) == {"keypoint_visible_thresh", "offset_ratio", "depth_half_window_px", "depth_margin_ratio",
+                      "depth_quantiles", "depth_axis_offset_ratio"}
+    assert 0 <= p["depth_quantiles"][0] <= p["depth_quantiles"][1] <= 1 and p["depth_margin_ratio"] > 0
     with pytest.raises(TypeError, match="half_window"):
         P.picking_geometry(_kps(), score_thresh=0.05, offset_ratio=0.25)  # no default of its own
 
@@ -115,3 +117,66 @@ def test_distorted_camera_backprojects_through_the_camera_model():
     pinhole = _geo(_kps(pick=(90, 50, 1.0)), depth=depth, camera=CAM)
     assert g["picking_xyz"][2] == pytest.approx(0.4)
     assert abs(g["picking_xyz"][0]) < abs(pinhole["picking_xyz"][0])  # k1 > 0 (pincushion) undone: the ray bends inwards
+
+
+# --------------------------------------------------------------------------- picking_point_3d
+#: the depth rule of these tests (the stage's and the robot's come from params.yaml detection.picking)
+RULE = {"half_window": 2, "margin_ratio": 0.5, "quantiles": (0.25, 0.75), "axis_offset_ratio": 0.3}
+
+
+def _peduncle_over_mulch(peduncle_mm=410):
+    """A berry (0.40 m, rows 30..69, cols 40..59) under a 1-px peduncle (col 50, rows 10..29,
+    ``peduncle_mm``; 0: a hole) in front of mulch at 1.20 m."""
+    depth = np.full((100, 100), 1200, np.uint16)
+    mask = np.zeros((100, 100), bool)
+    mask[30:70, 40:60] = True
+    depth[mask] = 400
+    depth[10:30, 50] = peduncle_mm
+    return depth, mask
+
+
+def test_window_on_the_background_is_moved_to_the_berry():
+    from lab.camera import depth_at
+
+    depth, mask = _peduncle_over_mulch()
+    # the old rule: the window's median is the mulch, 80 cm behind the berry
+    assert depth_at(depth, (50, 20), half_window=2) == pytest.approx(1.2)
+    r = P.picking_point_3d((50, 20), depth=depth, camera=CAM, mask=mask, **RULE)
+    # only the peduncle's pixels of the window lie on the berry's range: their depth is kept
+    assert r["depth_source"] == "picking_point" and r["depth_px"] == 5 and r["xyz"][2] == pytest.approx(0.41)
+    assert r["window_z"] == pytest.approx(1.2) and not r["rejected"]
+    # length 40 px at 0.4 m, f = 500 px: 32 mm; range [0.4 - 0.5 x 0.032, 0.4 + 0.5 x 0.032]
+    assert r["range_m"] == pytest.approx([0.384, 0.416])
+    # the peduncle lost in a hole: the window sees only mulch, rejected; depth from the berry
+    depth, mask = _peduncle_over_mulch(peduncle_mm=0)
+    r = P.picking_point_3d((50, 20), depth=depth, camera=CAM, mask=mask, **RULE)
+    assert r["rejected"] and r["depth_source"] == "mask"
+    assert r["xyz"] == pytest.approx([0.0, -30 / 500 * 0.4096, 0.4 + 0.3 * 0.032])   # near surface + 0.3 lengths
+    # a box instead of a mask (a detector without masks): the same berry depth
+    rb = P.picking_point_3d((50, 20), depth=depth, camera=CAM, box=[40, 30, 60, 70], **RULE)
+    assert rb["depth_source"] == "box" and rb["xyz"] == pytest.approx(r["xyz"])
+
+
+def test_picking_point_3d_without_a_berry_and_min_valid_px():
+    depth, mask = _peduncle_over_mulch()
+    # no berry region: the window as it is (the old rule), the top key-point where it is a hole
+    assert P.picking_point_3d((50, 20), depth=depth, camera=CAM, **RULE)["xyz"][2] == pytest.approx(1.2)
+    holed = depth.copy()
+    holed[15:26, 45:56] = 0
+    r = P.picking_point_3d((50, 20), depth=holed, camera=CAM, top_px=(50, 40), **RULE)
+    assert r["depth_source"] == "top" and r["xyz"][2] == pytest.approx(0.4)
+    # the robot's support gate: 5 peduncle pixels are fewer than min_valid_px 8 -> the berry's depth
+    r = P.picking_point_3d((50, 20), depth=depth, camera=CAM, mask=mask, min_valid_px=8, **RULE)
+    assert r["depth_source"] == "mask" and r["rejected"]
+    # nothing anywhere: no point
+    r = P.picking_point_3d((50, 20), depth=np.zeros((100, 100), np.uint16), camera=CAM, mask=mask, **RULE)
+    assert r["xyz"] is None and r["depth_source"] is None and r["window_px"] == 0
+
+
+def test_berry_depth_range_is_robust_to_mask_edges_on_the_background():
+    depth, mask = _peduncle_over_mulch()
+    spill = mask.copy()
+    spill[30:70, 38:40] = True     # a coarse mask spilling 2 columns onto the mulch (10 % of its pixels)
+    r = P.berry_depth_range(depth, camera=CAM, mask=spill, quantiles=(0.25, 0.75))
+    assert r["near"] == pytest.approx(0.4) and r["far"] == pytest.approx(0.4) and r["region"] == "mask"
+    assert P.berry_depth_range(depth, camera=CAM, quantiles=(0.25, 0.75)) is None

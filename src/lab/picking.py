@@ -7,8 +7,14 @@ camera frame (x right, y down, z forward), metres. Back-projection, depth sampli
 PCA axis are the lab's one implementation each (:func:`lab.camera.backproject_depth`,
 :func:`lab.camera.backproject_mask`, :func:`lab.camera.depth_at`, :func:`lab.geometry.principal_axis`).
 
-The picking point lies on the thin peduncle, where depth sensors often return a hole;
-its depth then comes from the berry (mask median, else the top key-point). When the
+The picking point lies on the thin peduncle, where depth sensors often return a hole or,
+worse, the background behind it (mulch tens of cm further away). :func:`picking_point_3d`
+-- the one rule the detection evaluation and the robot loop share -- keeps only the window
+pixels inside the berry's own depth range (robust quantiles of its mask cloud, else of its
+box) widened by a margin of ``margin_ratio`` berry lengths (the peduncle lies within a berry
+length of the berry's top); with none left the depth comes from the berry (its top
+key-point's window, else the near surface of its mask / box), and the result says which
+(``depth_source``). When the
 picking point itself was not seen (key-point score below the threshold) it is
 estimated from the top key-point and the approach axis, and the result says so
 (``picking_visible`` False, ``picking_estimated`` True).
@@ -27,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import CameraModel, backproject_depth, backproject_mask, depth_at
+from .camera import CameraModel, backproject_depth, backproject_mask, depth_at, depth_window
 from .geometry import principal_axis, unit
 from .schema import KEYPOINT_NAMES
 
@@ -35,6 +41,8 @@ __all__ = [
     "axis_from_keypoints",
     "estimate_picking_pixel",
     "picking_geometry",
+    "picking_point_3d",
+    "berry_depth_range",
     "angle_between_deg",
 ]
 
@@ -76,6 +84,116 @@ def angle_between_deg(a: np.ndarray, b: np.ndarray) -> float:
 def _mask_pixels(mask: np.ndarray) -> np.ndarray:
     vs, us = np.nonzero(mask)
     return np.stack([us, vs], axis=1).astype(float)
+
+
+def berry_depth_range(depth, *, camera: CameraModel, mask=None, box=None, quantiles, length_px: float = float("nan"),
+                      depth_scale: float = 0.001) -> dict | None:
+    """A berry's own depth range from its pixels: ``{"near", "far", "length_m", "n", "region"}``.
+
+    depth : (H, W) uint16 mm (0 = hole); mask : (H, W) bool (the berry's pixels; preferred), else
+    box : [x0, y0, x1, y1] pixels (the box holds background too: only the depths within one berry
+    length of the box's median are kept). quantiles : (lo, hi) in [0, 1], the robust near / far
+    ends of the valid depths (m). length_px : the berry's length in the image (top -> bottom),
+    NaN: the mask's / box's longer side; ``length_m`` = length_px x median depth / fx. None without
+    a region or without valid depth in it.
+
+    >>> cam = CameraModel(K=np.array([[500.0, 0, 5], [0, 500.0, 5], [0, 0, 1]]), dist=np.zeros(5), image_size=(10, 10))
+    >>> d = np.full((10, 10), 2000, np.uint16); d[2:8, 3:7] = 400
+    >>> r = berry_depth_range(d, camera=cam, box=[3, 2, 7, 8], quantiles=(0.1, 0.9))
+    >>> r["near"], r["far"], r["region"], round(r["length_m"], 4)
+    (0.4, 0.4, 'box', 0.0048)
+    """
+    depth = np.asarray(depth)
+    h, w = depth.shape[:2]
+    if mask is not None and np.any(mask):
+        m = np.asarray(mask, dtype=bool)
+        vs, us = np.nonzero(m)
+        side = float(max(us.max() - us.min(), vs.max() - vs.min()) + 1)
+        z = depth[m & (depth > 0)].astype(float) * depth_scale
+        region = "mask"
+    elif box is not None and np.all(np.isfinite(np.asarray(box, dtype=float))):
+        x0, y0, x1, y1 = (float(b) for b in box)
+        i0, j0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+        i1, j1 = min(int(np.ceil(x1)), w), min(int(np.ceil(y1)), h)
+        patch = depth[j0:j1, i0:i1].astype(float) * depth_scale
+        z = patch[patch > 0]
+        side = max(x1 - x0, y1 - y0)
+        region = "box"
+    else:
+        return None
+    z = z[np.isfinite(z)]
+    if not z.size:
+        return None
+    length_px = float(length_px) if np.isfinite(length_px) and length_px > 0 else side
+    length_m = length_px * float(np.median(z)) / camera.fx
+    if region == "box":  # the berry is the blob around the box's median depth
+        z = z[np.abs(z - np.median(z)) <= length_m]
+    lo, hi = np.quantile(z, [float(quantiles[0]), float(quantiles[1])])
+    return {"near": float(lo), "far": float(hi), "length_m": float(length_m), "n": int(z.size), "region": region}
+
+
+def picking_point_3d(picking_px, *, depth, camera: CameraModel, mask=None, box=None, top_px=None,
+                     length_px: float = float("nan"), half_window: int, margin_ratio: float, quantiles,
+                     axis_offset_ratio: float, min_valid_px: int = 1, depth_range_m=None,
+                     depth_scale: float = 0.001) -> dict:
+    """The 3-D picking point of one berry, its depth consistent with the berry -- the one rule of
+    the detection evaluation and the robot loop.
+
+    picking_px : (u, v) pixels; depth : (H, W) uint16 mm (0 = hole); mask / box ([x0, y0, x1, y1])
+    / top_px (the top key-point, (u, v)): what is known of the berry (any may be None).
+    Steps: the berry's range ``[near - margin, far + margin]`` (:func:`berry_depth_range`, margin
+    = ``margin_ratio`` x the berry's length in m), intersected with ``depth_range_m`` (the
+    sensor's); the picking window's (:func:`lab.camera.depth_window`, ``half_window``) pixels
+    inside it give the depth when at least ``min_valid_px`` remain (``depth_source``
+    "picking_point"); else the berry's: its near surface plus ``axis_offset_ratio`` x its length
+    (the peduncle leaves the berry on its axis, behind the visible surface; "mask" / "box"); else,
+    without depth on the berry but with a top key-point, that key-point's window ("top").
+    Without a berry region the window is used as is.
+
+    Returns {"xyz": [x, y, z] m or None, "depth_source", "depth_px" (valid pixels behind the
+    depth), "window_z" (the unfiltered window median, m, NaN: none), "window_px",
+    "rejected" (the window had depth but none of it on the berry), "range_m" [lo, hi] or None}.
+
+    >>> cam = CameraModel(K=np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]]), dist=np.zeros(5), image_size=(100, 100))
+    >>> d = np.full((100, 100), 1500, np.uint16); d[30:70, 40:60] = 400   # berry at 0.4 m over mulch at 1.5 m
+    >>> m = d == 400
+    >>> r = picking_point_3d((50, 20), depth=d, camera=cam, mask=m, top_px=(50, 31), half_window=2,
+    ...                      margin_ratio=1.0, quantiles=(0.1, 0.9), axis_offset_ratio=0.25)
+    >>> r["depth_source"], r["rejected"], round(r["xyz"][2], 4), r["window_z"]   # 0.4 m + 0.25 x 40 px x 0.4 m / 500 px
+    ('mask', True, 0.408, 1.5)
+    """
+    depth = np.asarray(depth)
+    window_z, window_n = depth_window(depth, picking_px, half_window=half_window, depth_range_m=depth_range_m,
+                                      depth_scale=depth_scale)
+    berry = berry_depth_range(depth, camera=camera, mask=mask, box=box, quantiles=quantiles, length_px=length_px,
+                              depth_scale=depth_scale)
+    need = max(int(min_valid_px), 1)
+    out = {"xyz": None, "depth_source": None, "depth_px": 0, "window_z": window_z, "window_px": window_n,
+           "rejected": False, "range_m": None}
+    if berry is None:
+        z, n, source = window_z, window_n, "picking_point"
+    else:
+        margin = float(margin_ratio) * berry["length_m"]
+        lo, hi = berry["near"] - margin, berry["far"] + margin
+        if depth_range_m is not None:
+            lo, hi = max(lo, float(depth_range_m[0])), min(hi, float(depth_range_m[1]))
+        out["range_m"] = [lo, hi]
+        z, n = depth_window(depth, picking_px, half_window=half_window, depth_range_m=(lo, hi), depth_scale=depth_scale)
+        source = "picking_point"
+        if n < need:
+            out["rejected"] = window_n >= need
+            z = berry["near"] + float(axis_offset_ratio) * berry["length_m"]
+            n, source = berry["n"], berry["region"]
+    if n < need and top_px is not None and berry is None:
+        z, n = depth_window(depth, top_px, half_window=half_window, depth_range_m=depth_range_m,
+                            depth_scale=depth_scale)
+        source = "top"
+    if n < need or not np.isfinite(z):
+        out["depth_px"] = int(n)
+        return out
+    out["xyz"] = backproject_depth(camera, np.asarray(picking_px, dtype=float)[None], np.array([z]))[0].tolist()
+    out["depth_source"], out["depth_px"] = source, int(n)
+    return out
 
 
 def picking_geometry(

@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import picking
-from ..camera import backproject_depth, depth_at
-from ..masks import greedy_match, mask_iou, to_rle
+from ..masks import greedy_match, mask_iou, segmentation_to_mask, to_rle
 from ..schema import CLASSES, KEYPOINT_NAMES, PLUCKABLE
 
 __all__ = [
@@ -34,6 +33,8 @@ __all__ = [
     "illumination_of",
     "detector_metrics",
     "image_depth",
+    "image_truth_points",
+    "pick_err_distribution",
     "picking_errors",
 ]
 
@@ -245,6 +246,23 @@ def image_depth(image: dict, *, root: str | os.PathLike):
     return s.depth, s.camera
 
 
+def pick_err_distribution(errors_mm) -> dict:
+    """The whole distribution of 3-D picking errors (mm; NaN: no 3-D point, left out):
+    ``pick_err_mm_p50`` / ``_p90`` / ``_p95`` / ``_max`` and ``pick_err_mm_over_20_share``
+    (the fraction > :data:`PICK_ERR_MM_LIMIT`); NaN for each without any finite error.
+
+    >>> d = pick_err_distribution([1.0, 2.0, 3.0, 50.0, float("nan")])
+    >>> d["pick_err_mm_p50"], d["pick_err_mm_max"], d["pick_err_mm_over_20_share"]
+    (2.5, 50.0, 0.25)
+    """
+    v = np.asarray(errors_mm, dtype=float)
+    v = v[np.isfinite(v)]
+    out = {f"pick_err_mm_p{q}": float(np.percentile(v, q)) if v.size else float("nan") for q in (50, 90, 95)}
+    out["pick_err_mm_max"] = float(v.max()) if v.size else float("nan")
+    out["pick_err_mm_over_20_share"] = float(np.mean(v > PICK_ERR_MM_LIMIT)) if v.size else float("nan")
+    return out
+
+
 def _box_centre_err(box_dt, box_gt) -> float:
     """Distance (px) between the centres of two COCO ``[x, y, w, h]`` boxes.
 
@@ -256,19 +274,63 @@ def _box_centre_err(box_dt, box_gt) -> float:
     return float(np.linalg.norm(cd - cg))
 
 
-def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int, depth_lookup=None) -> dict:
+def image_truth_points(image: dict, *, root: str | os.PathLike) -> dict | None:
+    """{berry_id: (3,) picking point, camera frame, m} of a Dataset-1 COCO image entry: the
+    annotated 3-D key-point ``keypoints_3d_m.picking_point`` of its ``truth_file`` (read by
+    :func:`lab.datasets.read_dataset1_sample`); None without one."""
+    from ..datasets import read_dataset1_sample
+
+    if not image.get("truth_file"):
+        return None
+    p = Path(root) / str(image["truth_file"])
+    if not p.is_file() or not p.name.endswith("_truth.json"):
+        return None
+    s = read_dataset1_sample(p.parent, p.name[: -len("_truth.json")], rgb=False)
+    return {int(k): np.asarray(b["keypoints_3d_m"]["picking_point"], dtype=float)
+            for k, b in s.truth.items() if "picking_point" in b.get("keypoints_3d_m", {})}
+
+
+def _berry_point_3d(kp: np.ndarray, segmentation, bbox_xywh, *, depth, camera, opts: dict):
+    """:func:`lab.picking.picking_point_3d` of one instance (COCO key-points (5, 3), its
+    segmentation and XYWH box): the mask, the box and the top key-point as the berry."""
+    h, w = depth.shape[:2]
+    mask = segmentation_to_mask(segmentation, h, w) if segmentation else None
+    x, y, bw, bh = (float(v) for v in bbox_xywh)
+    top, bottom = kp[1], kp[2]
+    length = float(np.linalg.norm(bottom[:2] - top[:2])) if top[2] > 0 and bottom[2] > 0 else float("nan")
+    return picking.picking_point_3d(kp[0, :2], depth=depth, camera=camera, mask=mask, box=[x, y, x + bw, y + bh],
+                                    top_px=kp[1, :2] if top[2] > 0 else None, length_px=length, **opts)
+
+
+#: the tail of the 3-D picking error the summary counts (the robot's failure, issue 24)
+PICK_ERR_MM_LIMIT = 20.0
+
+
+def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int, margin_ratio: float,
+                   quantiles, axis_offset_ratio: float, depth_lookup=None, truth_lookup=None) -> dict:
     """Picking-point error (px; mm where ``depth_lookup(image) -> (depth, camera)`` gives depth),
     box-centre error (px, P2's detector output) and orientation error (deg, top->bottom axis) of predictions matched to the ground
     truth by mask IoU >= ``match_iou`` (any class), per gt class and per picking-point visibility
-    (v = 2 visible, 1 occluded). Depth: median of a (2 half_window + 1)^2 window at each point.
-    Summary per group: ``n``, ``<err>_median`` / ``_mean`` and, for the px errors, ``_rms``
-    (sqrt of the mean squared Euclidean error: per-axis sd x sqrt 2 for isotropic Gaussian error).
+    (v = 2 visible, 1 occluded).
+
+    3-D: the predicted point is :func:`lab.picking.picking_point_3d` (its window depth only where
+    it lies on the berry: ``half_window``, ``margin_ratio``, ``quantiles``, ``axis_offset_ratio``; the mask, box and top
+    key-point as the berry; its ``depth_source`` in the row); the annotated point is the truth's
+    3-D key-point where ``truth_lookup(image) -> {berry_id: xyz}`` has it, else the annotated
+    2-D point through the same rule with the annotated mask.
+    Summary per group: ``n``, ``<err>_median`` / ``_mean``, for the px errors ``_rms``
+    (sqrt of the mean squared Euclidean error: per-axis sd x sqrt 2 for isotropic Gaussian error),
+    and for ``pick_err_mm`` the distribution: ``_p50`` / ``_p90`` / ``_p95`` / ``_max`` and
+    ``pick_err_mm_over_20_share`` (fraction of berries with a 3-D error > 20 mm).
     Returns {"rows": [...per matched berry...], "summary": {...}}."""
     names = {c["id"]: c["name"] for c in coco_gt.loadCats(coco_gt.getCatIds())}
+    opts = {"half_window": half_window, "margin_ratio": margin_ratio, "quantiles": quantiles,
+            "axis_offset_ratio": axis_offset_ratio}
     rows = []
     for img_id in sorted(coco_gt.getImgIds()):
         pairs, _, _ = match_image(coco_gt, results, img_id, min_iou=match_iou)
         dk = depth_lookup(coco_gt.imgs[img_id]) if depth_lookup and pairs else None
+        truth = truth_lookup(coco_gt.imgs[img_id]) if truth_lookup and pairs and dk is not None else None
         for d, g in pairs:
             gk = np.asarray(g["keypoints"], dtype=float).reshape(-1, 3)
             pk = np.asarray(d["keypoints"], dtype=float).reshape(-1, 3)
@@ -280,14 +342,18 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
                    "box_centre_err_px": _box_centre_err(d["bbox"], g["bbox"]),
                    "orient_err_deg": picking.angle_between_deg(pk[2, :2] - pk[1, :2], gk[2, :2] - gk[1, :2])
                    if gk[1, 2] > 0 and gk[2, 2] > 0 else float("nan"),
-                   "pick_err_mm": float("nan")}
+                   "pick_err_mm": float("nan"), "depth_source": None}
             if dk is not None:
                 depth, camera = dk
-                zs = [depth_at(depth, pk[0, :2], half_window=half_window),
-                      depth_at(depth, gk[0, :2], half_window=half_window)]
-                if all(np.isfinite(zs)):
-                    xyz = backproject_depth(camera, np.stack([pk[0, :2], gk[0, :2]]), np.array(zs))
-                    row["pick_err_mm"] = float(np.linalg.norm(xyz[0] - xyz[1]) * 1000)
+                pred = _berry_point_3d(pk, d.get("segmentation"), d["bbox"], depth=depth, camera=camera, opts=opts)
+                if truth is not None and g.get("berry_id") in truth:
+                    true_xyz = truth[g["berry_id"]]
+                else:
+                    true_xyz = _berry_point_3d(gk, g.get("segmentation"), g["bbox"], depth=depth, camera=camera,
+                                               opts=opts)["xyz"]
+                row["depth_source"] = pred["depth_source"]
+                if pred["xyz"] is not None and true_xyz is not None:
+                    row["pick_err_mm"] = float(np.linalg.norm(np.asarray(pred["xyz"]) - np.asarray(true_xyz)) * 1000)
             rows.append(row)
 
     def stats(sel):
@@ -299,6 +365,7 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
             out[f"{key}_mean"] = float(np.mean(v)) if v.size else float("nan")
             if key.endswith("_px"):
                 out[f"{key}_rms"] = float(np.sqrt(np.mean(v ** 2))) if v.size else float("nan")
+        out.update(pick_err_distribution([r["pick_err_mm"] for r in sel]))
         return out
 
     summary = {"all": stats(rows)}

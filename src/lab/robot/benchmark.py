@@ -17,7 +17,7 @@ from .detectors import ModelDetector
 from .loop import frame_targets
 from .poses import camera_pose
 
-__all__ = ["serve_benchmark", "eval_frames", "serve_summary"]
+__all__ = ["serve_benchmark", "eval_frames", "serve_summary", "served_errors", "dry_run_errors"]
 
 
 def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1, exported: str = "auto") -> dict:
@@ -94,3 +94,60 @@ def serve_summary(det_cfg, robot_cfg, *, image_root: str | os.PathLike | None = 
     pytorch = serve_benchmark(model_dir, frames, robot_cfg=robot_cfg, exported="never")
     return {"model": model_dir.name, "backbone": st.BACKBONE, "dataset": st.DATASET, **served,
             "pytorch": {k: pytorch[k] for k in ("total_ms", "forward_ms", "outside_forward_fraction")}}
+
+
+def served_errors(candidates: list, berry_ids: list, truth: dict, *, T_base_cam) -> list[dict]:
+    """Distance (mm) of each served target (``skip`` None) of one frame to its berry's annotated
+    3-D picking point.
+
+    candidates : :func:`lab.robot.frame_targets` output; berry_ids : the berry of each detector
+    instance, same order (None: unknown); truth : {berry_id: (3,) camera frame, m};
+    T_base_cam : the camera pose the targets were served in. Targets without an annotated
+    berry are left out. Returns [{"source", "berry_id", "depth_source", "err_mm"}].
+    """
+    out = []
+    for c, bid in zip(candidates, berry_ids):
+        if c.skip is not None or bid is None or bid not in truth:
+            continue
+        true_base = T_base_cam.apply(np.asarray(truth[bid], dtype=float)[None])[0]
+        out.append({"source": c.source, "berry_id": bid, "depth_source": c.depth_source,
+                    "err_mm": float(np.linalg.norm(np.asarray(c.position) - true_base) * 1000)})
+    return out
+
+
+def dry_run_errors(coco_file, *, image_root, robot_cfg, picking=None, detector=None) -> dict:
+    """The robot's dry run (:func:`lab.robot.frame_targets`, the annotations detector unless
+    ``detector``) on the Dataset-1 frames of a COCO split, each served target's distance to its
+    berry's annotated 3-D picking point (``<stem>_truth.json``; :func:`served_errors`).
+
+    Returns {"n_frames", "n_targets", "rows", and the distribution of
+    :func:`lab.detection.evaluate.pick_err_distribution` (``pick_err_mm_p50`` ... ``_max``,
+    ``pick_err_mm_over_20_share``)}.
+    """
+    from ..datasets import read_dataset1_sample
+    from ..detection.evaluate import load_coco, pick_err_distribution
+    from .detectors import AnnotationDetector
+
+    detector = detector or AnnotationDetector()
+    T = camera_pose(robot_cfg.extrinsics_spec())
+    coco = load_coco(coco_file)
+    rows, n_frames = [], 0
+    for im in sorted(coco.imgs.values(), key=lambda im: im["id"]):
+        if not im.get("truth_file"):
+            continue
+        p = Path(image_root) / str(im["truth_file"])
+        s = read_dataset1_sample(p.parent, p.name[: -len("_truth.json")], rgb=True)
+        truth = {int(k): b["keypoints_3d_m"]["picking_point"] for k, b in s.truth.items() if "keypoints_3d_m" in b}
+        seen: list = []
+
+        def det(frame, _seen=seen):
+            found = detector(frame)
+            _seen.extend(i.extra.get("berry_id") for i in found)
+            return found
+
+        cands = frame_targets(s.rgb, s.depth, s.camera, detector=det, T_base_cam=T, cfg=robot_cfg, stem=s.stem,
+                              picking=picking, annotations=s.annotations)
+        rows += served_errors(cands, seen, truth, T_base_cam=T)
+        n_frames += 1
+    return {"n_frames": n_frames, "n_targets": len(rows), "rows": rows,
+            **pick_err_distribution([r["err_mm"] for r in rows])}

@@ -62,11 +62,32 @@ class AnnotationDetector:
                 raise ValueError(f"frame {frame.stem}: annotation {i} lacks a picking point or class ({exc})") from exc
             if vis <= 0:
                 continue
-            extra = {"annotation": i}
+            extra = {"annotation": i, **_berry_of(ann)}
             if "berry_id" in ann:
                 extra["berry_id"] = ann["berry_id"]
             out.append(Instance((u, v), float(ann.get("score", 1.0)), cls, None, extra, visible=vis >= 2))
         return out
+
+
+def _berry_of(ann: dict) -> dict:
+    """The berry of one Detectron-2 annotation for :func:`lab.picking.picking_point_3d`:
+    ``segmentation``, ``box`` [x0, y0, x1, y1] (``bbox_mode`` 0 XYXY, 1 XYWH), ``top_px`` and
+    ``length_px`` (top -> bottom) where its key-points are labelled."""
+    out: dict = {}
+    if ann.get("segmentation"):
+        out["segmentation"] = ann["segmentation"]
+    if ann.get("bbox") is not None and len(ann["bbox"]) == 4:
+        x0, y0, a, b = (float(v) for v in ann["bbox"])
+        out["box"] = [x0, y0, a, b] if int(ann.get("bbox_mode", 0)) == 0 else [x0, y0, x0 + a, y0 + b]
+    kp = np.asarray(ann.get("keypoints", []), dtype=float).ravel()
+    if kp.size == 3 * len(KEYPOINT_NAMES):
+        kp = kp.reshape(-1, 3)
+        top, bottom = kp[KEYPOINT_NAMES.index("top")], kp[KEYPOINT_NAMES.index("bottom")]
+        if top[2] > 0:
+            out["top_px"] = (float(top[0]), float(top[1]))
+            if bottom[2] > 0:
+                out["length_px"] = float(np.linalg.norm(bottom[:2] - top[:2]))
+    return out
 
 
 class ModelDetector:
@@ -80,7 +101,9 @@ class ModelDetector:
     ``category_id``; optionally ``picking_xyz`` (3-D picking point, camera frame, m: the
     detection stage's own depth fallbacks) and ``axis_xyz`` (the berry axis, top ->
     bottom, camera frame), whose reverse (bottom -> top: the tool slides up the berry onto
-    the peduncle) becomes the approach axis.
+    the peduncle) becomes the approach axis. Its ``bbox`` and ``top`` / ``bottom`` key-points
+    go to ``extra`` (``box``, ``top_px``, ``length_px``): the berry the loop checks the picking
+    depth against (:func:`lab.picking.picking_point_3d`).
     """
 
     def __init__(self, model_dir: str | os.PathLike, *, camera: Optional[CameraModel] = None, exported: str = "auto"):
@@ -144,7 +167,16 @@ def _as_instance(obj: Any) -> Instance:
     if axis is None:
         berry = _vec(_get(obj, "axis_xyz"), 3)
         axis = None if berry is None else tuple(-a for a in berry)
-    return Instance(pp, float(_get(obj, "score", default=1.0)), str(cls), axis,
+    extra = {}
+    box = _vec(_get(obj, "bbox"), 4)
+    if box is not None:
+        extra["box"] = list(box)   # lab.detection's [x0, y0, x1, y1]
+    kp = _get(obj, "keypoints")
+    if isinstance(kp, dict) and "top" in kp:
+        extra["top_px"] = tuple(float(a) for a in kp["top"][:2])
+        if "bottom" in kp:
+            extra["length_px"] = float(np.linalg.norm(np.subtract(kp["bottom"][:2], kp["top"][:2])))
+    return Instance(pp, float(_get(obj, "score", default=1.0)), str(cls), axis, extra,
                     point_cam=_vec(_get(obj, "picking_xyz"), 3),
                     visible=bool(_get(obj, "picking_visible", default=True)))
 
