@@ -382,6 +382,11 @@ stages:
       - localization.berry
       - localization.depth
       - localization.picking_depth_window_px
+      - localization.rgbd_inputs
+      - localization.mask_head_resolution
+      - localization.stem_offset_mm
+      - localization.picking_depth_margin_mm
+      - synth.berry.peduncle_radius_mm   # the measured stem offset of (d) (stem_offset_mm: null)
       - localization.extrinsic_noise
       - localization.robot_noise_mm
       - localization.tolerance_mm

@@ -74,6 +74,8 @@ from .detector import (
     per_axis_sd,
     pixel_error_to_angle,
     read_detector_errors,
+    read_detector_segm,
+    SEGM_IOU_THRESHOLDS,
 )
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table, solve_noise, with_noise
 from .simulation import (Cameras, build_cameras, simulated_camera_pose, plane_error_closed_form, simulate, detector_mask,
@@ -94,7 +96,7 @@ from .stage import (
 )
 from .tables import SWEEP_VARIABLES, TABLE_STATS, crossover, error_table, sweep, sweep_wide
 from .report import (camera_truth, intrinsics_table, depth_sd_at, settings_table, implied_table, crossover_table,
-                     off_plane_differences, check_stage)
+                     off_plane_differences, check_stage, mask_iou_shares, mask_quality_table)
 
 __all__ = [
     "LocalizationConfig", "ErrorSources", "MountConfig", "BerryConfig", "DepthConfig", "SweepConfig", "NoiseSweepConfig",
@@ -104,7 +106,8 @@ __all__ = [
     "resolve_stem_offset",
     "TABLE_STATS", "SWEEP_VARIABLES", "error_table", "sweep", "sweep_wide", "crossover",
     "DETECTED_POINTS", "CAMERA_KEYS", "read_detector_errors", "focal_length_px", "pixel_error_to_angle",
-    "convert_pixel_error", "per_axis_sd", "detector_angles", "detector_noise_px",
+    "convert_pixel_error", "per_axis_sd", "detector_angles", "detector_noise_px", "read_detector_segm",
+    "SEGM_IOU_THRESHOLDS", "mask_iou_shares", "mask_quality_table",
     "with_noise", "noise_sweep", "noise_curve", "solve_noise", "implied_noise", "pooled_table",
     "TABLE2_METHOD", "TABLE2_COLUMNS", "RGBD_METHODS", "RGBD_TABLE_STATS", "rgbd_inputs_table", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",
     "stage_metrics", "write_plots",

@@ -27,7 +27,8 @@ from ..io import read_json
 from .config import DETECTOR_GROUPS, DETECTOR_STATISTICS
 
 __all__ = ["DETECTED_POINTS", "CAMERA_KEYS", "read_detector_errors", "focal_length_px", "pixel_error_to_angle",
-           "convert_pixel_error", "per_axis_sd", "detector_angles", "detector_noise_px"]
+           "convert_pixel_error", "per_axis_sd", "detector_angles", "detector_noise_px", "SEGM_IOU_THRESHOLDS",
+           "read_detector_segm"]
 
 #: the two detected points and their key prefix in the detection metrics
 DETECTED_POINTS = {"box_centre": "box_centre_err_px", "picking_point": "pick_err_px"}
@@ -75,6 +76,30 @@ def read_detector_errors(path, *, statistic: str) -> dict:
             row[point] = None if g[key] is None else float(g[key])
         out[group] = row
     return {"path": str(path), "camera": {k: float(camera[k]) for k in CAMERA_KEYS}, "picking": out}
+
+
+#: the mask IoU thresholds of the detection stage's Table III segm AP (``table3.segm.<class>.AP50`` ...)
+SEGM_IOU_THRESHOLDS = (0.5, 0.7, 0.9)
+
+
+def read_detector_segm(path) -> dict:
+    """The detection stage's mask quality: ``{class: {0.5: AP50, 0.7: AP70, 0.9: AP90}}`` (%, per
+    class of ``table3.segm``). Raises ValueError naming the file and the missing key."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: detection metrics not found (run the detection stage: dvc repro detection)")
+    data = read_json(path)
+    segm = data.get("table3", {}).get("segm") if isinstance(data, dict) else None
+    if not isinstance(segm, dict) or not segm:
+        raise ValueError(f"{path}: no 'table3.segm' block (the mask AP per class)")
+    out = {}
+    for cls, row in segm.items():
+        keys = [f"AP{round(100 * t)}" for t in SEGM_IOU_THRESHOLDS]
+        missing = [k for k in keys if not isinstance(row.get(k), (int, float))]
+        if missing:
+            raise ValueError(f"{path}: table3.segm.{cls} lacks {missing}")
+        out[cls] = {t: float(row[k]) for t, k in zip(SEGM_IOU_THRESHOLDS, keys)}
+    return out
 
 
 def focal_length_px(camera) -> float:

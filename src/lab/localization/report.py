@@ -10,11 +10,12 @@ import pandas as pd
 
 from ..camera import stereo_depth_sd
 from .config import METHODS, LocalizationConfig
+from .detector import SEGM_IOU_THRESHOLDS
 from .simulation import Cameras
 from .tables import SWEEP_VARIABLES, sweep_wide
 
 __all__ = ["camera_truth", "intrinsics_table", "depth_sd_at", "settings_table", "implied_table", "crossover_table",
-           "off_plane_differences", "check_stage"]
+           "off_plane_differences", "check_stage", "mask_iou_shares", "mask_quality_table"]
 
 #: the keys of :func:`lab.localization.implied_noise` the finding table shows
 IMPLIED_KEYS = ("target_mm", "mean_px", "std_px", "rms_px_mean", "n_bracketed", "n_seeds")
@@ -120,3 +121,22 @@ def check_stage(results: dict, params: LocalizationConfig, plot_paths: list) -> 
         raise AssertionError(f"implied noise {imp['mean_px']} px outside the swept {min(noise_px)}..{max(noise_px)}")
     if not np.isfinite(saved["lab_detector"]["table2_row"]["mean_mm"]):
         raise AssertionError(f"{params.metrics}: the lab detector's Table 2 mean is not finite")
+
+
+def mask_iou_shares(targets: pd.DataFrame) -> dict:
+    """``{"0.5": share, ...}``: the share of targets whose (c) mask has an IoU of at least each
+    :data:`SEGM_IOU_THRESHOLDS` with the ray-cast silhouette (``mask_iou`` of :func:`simulate`)."""
+    iou = targets.loc[targets.method == "rgbd_mask_median", "mask_iou"].to_numpy(dtype=float)
+    return {f"{t:g}": float(np.mean(iou >= t)) for t in SEGM_IOU_THRESHOLDS}
+
+
+def mask_quality_table(targets: pd.DataFrame, segm: dict) -> pd.DataFrame:
+    """The simulated detector masks beside the detector's own: per IoU threshold, the share of
+    simulated (c) masks at least that good (%) and the detection stage's segm AP per class
+    (:func:`read_detector_segm`, %). AP is not a share of berries (it averages precision over
+    recall), so the columns agree in size, not exactly."""
+    shares = mask_iou_shares(targets)
+    rows = {f"IoU >= {t:g}": {"simulated masks, % at least": 100.0 * shares[f"{t:g}"],
+                             **{f"detector segm AP, {c}": ap[t] for c, ap in segm.items()}}
+            for t in SEGM_IOU_THRESHOLDS}
+    return pd.DataFrame(rows).T.round(1)

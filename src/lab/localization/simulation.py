@@ -336,7 +336,9 @@ def simulate(
     ``errors.pixel_noise`` is on. Returns one row per
     target and method: target, method, distance_mm, angle_deg, off_plane_mm, radius_mm,
     true_x/y/z, est_x/y/z (base frame, mm), error_mm (vision), arm_error_mm (vision +
-    robot positioning, Table 4), info (the RGB-D surface read: berry / peduncle / backdrop).
+    robot positioning, Table 4), info (the RGB-D surface read: berry / peduncle / backdrop, or
+    the berry's depth when (d) rejected its window), mask_iou (the target's (c) mask against
+    the ray-cast silhouette: a diagnostic from truth, read by no method).
     """
     p = params
     err = p.errors
@@ -428,6 +430,8 @@ def simulate(
         z_c, r_c = mask_median_depth(z_patch[mask], n_mask_px=int(mask.sum()), fx=rgbd.fx)
         est["rgbd_mask_median"] = T_nom.apply(backproject_depth(rgbd, uv_box, z_c / 1000.0)[0])
         info["rgbd_mask_median"] = "berry" if mask.any() else "outside"
+        sil = patch.surface == 0   # diagnostic only (truth): the mask's IoU with the ray-cast silhouette
+        iou = float((mask & sil).sum() / max((mask | sil).sum(), 1))
         # (d) the depth in a window around the detected picking point
         if camera_inputs:   # checked against the berry's depth, plus the measured stem offset
             z_p, k = consistent_picking_depth(z_win, berry_depth_mm=z_c, berry_radius_mm=r_c,
@@ -456,6 +460,7 @@ def simulate(
                     "error_mm": float(np.linalg.norm(e_mm - t_mm)),
                     "arm_error_mm": float(np.linalg.norm(e_mm - t_mm + robot[j, i])),
                     "info": info[meth],
+                    "mask_iou": iou,
                 }
             )
     return pd.DataFrame(rows)

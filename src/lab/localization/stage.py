@@ -10,6 +10,7 @@ import pandas as pd
 from .config import P2_TABLE2, P2_TABLE4, LocalizationConfig
 from .detector import detector_angles, detector_noise_px, focal_length_px
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table
+from .report import mask_iou_shares
 from .simulation import Cameras, resolve_stem_offset, simulate
 from .tables import SWEEP_VARIABLES, crossover, error_table, sweep, sweep_wide
 
@@ -110,14 +111,14 @@ def rgbd_inputs_table(results: dict) -> pd.DataFrame:
     """What issue 24 changed: methods (c), (d) on the stage's targets (on and off the plane)
     with ``annotated`` inputs (the ray-cast mask, the true stem radius: the stage before) and
     with ``camera`` inputs (a detector's mask, the measured stem offset, the depth checked
-    against the berry). One row per (inputs, scenario, method): the :data:`RGBD_TABLE_STATS`."""
+    against the berry). Index (scenario, method, inputs), columns: the :data:`RGBD_TABLE_STATS`."""
     rows = []
     for inputs in ("annotated", "camera"):
         for scenario, table in results["rgbd_inputs_tables"][inputs].items():
             for m in RGBD_METHODS:
                 rows.append({"inputs": inputs, "scenario": scenario, "method": m,
                              **{c: float(table.loc[m, c]) for c in RGBD_TABLE_STATS}})
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows).set_index(["scenario", "method", "inputs"]).sort_index()
 
 
 def _row(table: pd.DataFrame | None, noise_px: float | None) -> dict:
@@ -199,8 +200,9 @@ def stage_metrics(results: dict, params: LocalizationConfig) -> dict:
             "stem_offset": results["stem_offset"],
             "mask_head_resolution": params.mask_head_resolution,
             "picking_depth_margin_mm": params.picking_depth_margin_mm,
+            "mask_iou_share": mask_iou_shares(results["targets"]),
             "comparison": {f"{r.inputs}.{r.scenario}.{r.method}": {c: float(getattr(r, c)) for c in RGBD_TABLE_STATS}
-                           for r in rgbd_inputs_table(results).itertuples()},
+                           for r in rgbd_inputs_table(results).reset_index().itertuples()},
         },
         "crossover_off_plane_mm": {
             "rgbd_mask_median_beats_plane_box_centre": crossover(pos, worse="plane_box_centre", better="rgbd_mask_median"),
