@@ -105,6 +105,13 @@ def test_seed_makes_stage_deterministic(params, truth, detector_json):
     assert lab["picking_point_noise_px"] == pytest.approx(14.0 * f2 / 500.0 / np.sqrt(2.0))
     assert a["noise"]["source"]["pixel_noise_px"] == str(detector_json)
     assert list(a["table2"]) == ["p2", "implied_noise", "lab_detector"]
+    # issue 24: what (c), (d) read, the stem offset's source, both inputs on the same targets
+    rgbd = a["rgbd_inputs"]
+    assert rgbd["used"] == "camera" and rgbd["stem_offset"]["stem_offset_mm"] == p.stem_offset_mm
+    assert set(rgbd["comparison"]) == {f"{i}.{s}.{m}" for i in ("annotated", "camera") for s in ("on_plane", "off_plane")
+                                       for m in L.RGBD_METHODS}
+    assert rgbd["comparison"]["camera.on_plane.rgbd_picking_point"]["mean_mm"] == a["on_plane"]["rgbd_picking_point"]["mean_mm"]
+    assert set(rgbd["mask_iou_share"]) == {"0.5", "0.7", "0.9"}
     p = L.with_noise(p, 5.0, 5.0)
     d1 = L.simulate(p, cams, seed=5)
     pd.testing.assert_frame_equal(d1, L.simulate(p, cams, seed=5))
@@ -586,3 +593,36 @@ def test_camera_rgbd_methods_ignore_the_true_stem_radius_and_mask(params, truth,
     monkeypatch.setattr(S, "detector_mask", top_half)
     assert not np.allclose(_rgbd(L.simulate(p, cams, seed=3), "rgbd_mask_median"), base["camera"])
     np.testing.assert_array_equal(_rgbd(L.simulate(ann, cams, seed=3), "rgbd_mask_median"), base["annotated"])
+
+
+def test_mask_quality_table_sets_simulated_masks_beside_the_detectors(tmp_path):
+    targets = pd.DataFrame({"method": ["rgbd_mask_median"] * 4 + ["plane_box_centre"],
+                            "mask_iou": [0.4, 0.6, 0.8, 0.95, 0.0]})
+    assert L.mask_iou_shares(targets) == {"0.5": 0.75, "0.7": 0.5, "0.9": 0.25}
+    path = tmp_path / "det.json"
+    path.write_text(json.dumps({"table3": {"segm": {"pluckable": {"AP50": 80.0, "AP70": 60.0, "AP90": 4.0}}}}))
+    segm = L.read_detector_segm(path)
+    assert segm == {"pluckable": {0.5: 80.0, 0.7: 60.0, 0.9: 4.0}}
+    t = L.mask_quality_table(targets, segm)
+    assert t.index.tolist() == ["IoU >= 0.5", "IoU >= 0.7", "IoU >= 0.9"]
+    assert t["simulated masks, % at least"].tolist() == [75.0, 50.0, 25.0]
+    assert t["detector segm AP, pluckable"].tolist() == [80.0, 60.0, 4.0]
+    path.write_text(json.dumps({"table3": {"segm": {"pluckable": {"AP50": 80.0}}}}))
+    with pytest.raises(ValueError, match=r"det.json: table3.segm.pluckable lacks \['AP70', 'AP90'\]"):
+        L.read_detector_segm(path)
+    path.write_text(json.dumps({"picking": {}}))
+    with pytest.raises(ValueError, match="det.json: no 'table3.segm' block"):
+        L.read_detector_segm(path)
+
+
+def test_camera_picking_point_no_longer_serves_the_backdrop(params, truth):
+    """At the detector's picking-point error the window often misses the 3 px peduncle: the
+    annotated (d) then serves the backdrop (tens of mm), the camera-only (d) the berry's depth."""
+    p = dataclasses.replace(L.with_noise(_quiet(params, depth_noise=True), 6.0, 25.0), n_targets=30)
+    cams = L.build_cameras(p, camera_truth=truth)
+    cam = L.simulate(p, cams, seed=11)
+    ann = L.simulate(dataclasses.replace(p, rgbd_inputs="annotated"), cams, seed=11)
+    d_cam, d_ann = (df[df.method == "rgbd_picking_point"] for df in (cam, ann))
+    assert (d_ann["info"] == "backdrop").sum() >= 5 and not (d_cam["info"] == "backdrop").any()
+    assert (d_cam["info"] == "berry depth (window rejected)").sum() == (d_ann["info"] == "backdrop").sum()
+    assert d_cam.error_mm.max() < d_ann.error_mm.max() and d_cam.error_mm.mean() < 0.5 * d_ann.error_mm.mean()
