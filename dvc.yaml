@@ -204,6 +204,7 @@ stages:
         - detection.num_threads
         - detection.backbone
         - detection.dataset
+        - detection.init
         - detection.part
         - detection.profile
         - detection.num_gpus
@@ -400,11 +401,13 @@ stages:
           cache: false
 
   sim_to_real:
-    # every Dataset-2 model on the real StrawDI pictures of convert.sdi_root; without real
+    # every Dataset-2 model on the real StrawDI pictures of convert.sdi_root, then (issue 20) the real-picture
+    # models of sim2real.models (fine-tuned from the renders) and the data-efficiency curve; without real
     # pictures (the default root holds only test.zip) it writes a "skipped" report and metrics
     cmd: python -m lab run-notebook notebooks/06_sim_to_real.ipynb reports/06_sim_to_real.html --section sim2real
     deps:
       - notebooks/06_sim_to_real.ipynb
+      - configs
       - ${sim2real.coco_root}/${sim2real.real_dataset}
       - ${detection.models_dir}/R50-FPN_${sim2real.renders_dataset}
       - ${detection.models_dir}/RegNetY-400MF-FPN_${sim2real.renders_dataset}
@@ -425,8 +428,9 @@ stages:
       - src/lab/picking.py
       - src/lab/pipeline.py
       - src/lab/report.py
-      - src/lab/robot
       - src/lab/schema.py
+      - src/lab/synth/__init__.py
+      - src/lab/synth/dataset2
       - src/lab/templates
     params:
       - sim2real.coco_root
@@ -438,6 +442,24 @@ stages:
       - sim2real.n_examples
       - sim2real.results_dir
       - sim2real.metrics
+      - sim2real.models
+      - sim2real.curve
+      - detection.seed
+      - detection.num_threads
+      - detection.init
+      - detection.profile
+      - detection.num_gpus
+      - detection.coco_root
+      - detection.train_split
+      - detection.val_split
+      - detection.eval_split
+      - detection.eval_max_images
+      - detection.bench_images
+      - detection.export_precision
+      - detection.benchmark
+      - detection.augment
+      - detection.targets
+      - detection.profiles.${detection.profile}
       - detection.models_dir
       - detection.metrics_dir
       - detection.score_thresh
@@ -448,8 +470,11 @@ stages:
     outs:
       - ${sim2real.results_dir}
       - reports/06_sim_to_real.html
+      - ${detection.models_dir}/R50-FPN_sdi         # sim2real.models (skipped.json without real pictures)
     metrics:
       - ${sim2real.metrics}:
+          cache: false
+      - ${detection.metrics_dir}/03_detectron2_R50-FPN_sdi.json:
           cache: false
 
   report:

@@ -167,7 +167,8 @@ detection:
   seed: 2022
   num_threads: 2             # torch intra-op threads (0: torch's default); fixed, so two runs match
   backbone: R50-FPN          # a key of lab.detection.BACKBONES (dvc's foreach sets it per stage)
-  dataset: dataset1          # dataset1 (synthetic RGB-D) or dataset2 (semi-synthetic, 3 lights)
+  dataset: dataset1          # dataset1 (synthetic RGB-D), dataset2 (semi-synthetic, 3 lights) or sdi (real StrawDI_Db1)
+  init: scratch              # scratch, or a render data set: start from <models_dir>/<backbone>_<init> (fine-tuning)
   part: train                # train: one model; summary: Table III etc. across all models
   # the models the pipeline trains (one dvc stage each: detection@<name>): P1's three backbones on
   # Dataset-1 (Table III) and the robot's RegNetY-400MF-FPN on both data sets; on Dataset-2 R50-FPN and the
@@ -235,7 +236,9 @@ detection:
       # iterations by measured step cost (this profile, Dataset-1, 320 px; AMD EPYC Zen 4 AVX-512-BF16: R50-FPN
       # 1.39 s, RegNetY-400MF-FPN 0.91 s; Intel Xeon AMX: R50-FPN 0.96 s, X101-FPN 1.9 s, X101 2.6 s): the robot's
       # backbone gets the most, R50-FPN the Table III reference, the X101s what their step cost allows
-      max_iter: {dataset1: 500, dataset2: 200}
+      # sdi (real pictures, stage 06 only): 300 x 0.8 = 240 fine-tuning iterations of R50-FPN
+      # iter_factor is per backbone for every data set (R50-FPN: 0.8 x dataset2's 200 = 160 iterations)
+      max_iter: {dataset1: 500, dataset2: 200, sdi: 300}
       iter_factor: {R50-FPN: 0.8, X101: 0.12, X101-FPN: 0.25, RegNetY-400MF-FPN: 1.2}
       steps: [0.8]
       base_lr: {R50-FPN: 0.0025, X101: 0.0005, X101-FPN: 0.0025, RegNetY-400MF-FPN: 0.0025}   # X101 (C4) diverged at 1e-3
@@ -267,11 +270,14 @@ detection:
                SOLVER.WARMUP_ITERS: 20}
       dataset_opts:            # Dataset-2's berries are small in 1008 x 756 pictures: a larger input
         dataset2: {INPUT.MIN_SIZE_TRAIN: [400], INPUT.MAX_SIZE_TRAIN: 544, INPUT.MIN_SIZE_TEST: 400, INPUT.MAX_SIZE_TEST: 544}
+        # the real 1008 x 756 StrawDI pictures at Dataset-2's input (533 x 400), truth as label-mask RLE
+        sdi: {INPUT.MIN_SIZE_TRAIN: [400], INPUT.MAX_SIZE_TRAIN: 544, INPUT.MIN_SIZE_TEST: 400, INPUT.MAX_SIZE_TEST: 544,
+              INPUT.MASK_FORMAT: bitmask}
       precision: auto          # bf16 autocast where the CPU has AVX-512-BF16 / AMX, else fp32
       memory_format: auto      # channels_last where it measured faster (with bf16), else NCHW (issue 21)
       eval_period: 200         # val-split AP every 200 iterations (and after the last)
     paper:                   # P1's schedule, full heads, for a GPU
-      max_iter: {dataset1: 2200, dataset2: 20000}
+      max_iter: {dataset1: 2200, dataset2: 20000, sdi: 20000}
       iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0, RegNetY-400MF-FPN: 1.0}
       steps: [0.75, 0.9]
       base_lr: {R50-FPN: 0.0025, X101: 0.0025, X101-FPN: 0.0025, RegNetY-400MF-FPN: 0.0025}
@@ -280,7 +286,8 @@ detection:
         SOLVER.WARMUP_ITERS: 200
         DATALOADER.NUM_WORKERS: 4
       backbone_opts: {}        # no per-backbone changes
-      dataset_opts: {}
+      dataset_opts:
+        sdi: {INPUT.MASK_FORMAT: bitmask}   # label-mask RLE truth
       precision: auto          # CUDA AMP on a GPU (bf16 autocast on a CPU that has it)
       memory_format: auto
       eval_period: 500
@@ -297,6 +304,18 @@ sim2real:
   n_examples: 2                    # real pictures drawn with the predictions of each model
   results_dir: data/sim2real       # each model's COCO results on the real split (skipped.json when skipped)
   metrics: reports/metrics/06_sim_to_real.json
+  # issue 20: trainings on the real pictures (only when convert.sdi_root holds a train split with pictures)
+  models:                          # trained here, metrics as the detection stage's: <metrics_dir>/03_detectron2_<name>.json
+    R50-FPN_sdi: {backbone: R50-FPN, dataset: sdi, init: dataset2}   # fine-tuned from the renders
+  curve:                           # the data-efficiency curve on the real test split (lab.detection.sim_to_real)
+    backbones: [R50-FPN]
+    sizes: [10, 30, 100]           # nested seeded subsets of the real train split (10 in 30 in 100), then all of it
+    seed: 2022
+    # iterations per N (N = all: as many as R50-FPN_sdi, 300 x 0.8); with 100 real training pictures N = 100
+    # is "all": 2 x (60 + 120 + 240) = 840 iterations in all (~1.5 s each on 2 cores at 533 x 400) + 7 evaluations
+    iterations: {"10": 60, "30": 120, "100": 240, "all": 240}
+    eval_split: test
+    eval_max_images: 0             # 0 = the whole real test split
 
 weight:
   seed: 2022

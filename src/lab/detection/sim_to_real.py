@@ -34,7 +34,7 @@ from .runner import HOW_TO_ENABLE_REAL, train_and_evaluate, train_pictures
 
 __all__ = ["CurveConfig", "SimToRealStageConfig", "CURVE_METRICS", "STARTS", "nested_subsets", "curve_points",
            "curve_iterations", "real_config", "curve_entry", "train_real_models", "data_efficiency",
-           "curve_table", "plot_curve", "sdi_table3", "real_photo_statistics", "REALISM_NOTES", "realism_text"]
+           "curve_table", "plot_curve", "published_anchors", "transfer_table", "sdi_table3", "real_photo_statistics", "REALISM_NOTES", "realism_text"]
 
 #: the curve's scores: name -> path in :func:`~lab.detection.runner.evaluation_metrics`
 CURVE_METRICS: dict[str, str] = {
@@ -220,6 +220,34 @@ def plot_curve(axes, curve: dict, *, published: dict | None = None) -> None:
         ax.set(xscale="log", xlabel="real training pictures N", title=f"real {key}", ylim=(0, 100))
     axes[0].set_ylabel("AP50 (%)")
     axes[-1].legend(fontsize=7)
+
+
+def published_anchors() -> dict:
+    """P1's figures on real StrawDI pictures (Table III, Dataset-2, pluckable AP50; the best of its
+    backbones there) keyed as the curve's scores; P1 publishes no box mAP.
+
+    >>> published_anchors()
+    {'segm.pluckable.AP50': 72.12, 'keypoints.pluckable.AP50': 64.32}
+    """
+    from ..papers import table3_rows
+
+    rows = [r for r in table3_rows("dataset2") if r["class"] == "pluckable"]
+    return {f"{'keypoints' if t == 'kp' else t}.pluckable.AP50": max(r["AP50"] for r in rows if r["task"] == t)
+            for t in ("segm", "kp")}
+
+
+def transfer_table(curve: dict):
+    """Realism judged by transfer: per curve backbone, renders only (N = 0), fine-tuned from the renders
+    and real only (from scratch) on all the real training pictures, the six scores on the real test split."""
+    import pandas as pd
+
+    rows = []
+    for b, per in curve.get("models", {}).items():
+        for label, start, n in (("renders only", "renders_only", "0"), ("fine-tuned from renders", "from_renders", "all"),
+                                ("real only (scratch)", "scratch", "all")):
+            if n in per.get(start, {}):
+                rows.append({"backbone": b, "model": label, **per[start][n]})
+    return pd.DataFrame(rows, columns=["backbone", "model", *CURVE_METRICS]).set_index(["backbone", "model"])
 
 
 def sdi_table3(models: list[dict]):
