@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from _datasets_fixtures import make_strawdi_root
@@ -141,3 +142,74 @@ def test_stage_notebook_skips_cleanly_without_real_pictures(tmp_path):
     m = json.loads((tmp_path / "m.json").read_text())
     assert m["skipped"] and "no real pictures" in m["reason"] and (tmp_path / "res" / "skipped.json").is_file()
     assert "To turn this stage on" in html.read_text() and "convert.sdi_root" in html.read_text()
+
+
+# --------------------------------------------------------------------------- 3-D picking error (issue 24)
+def _peduncle_coco(tmp_path):
+    """Three 100 x 100 images, one berry each (0.40 m, rows 30..69, cols 40..59) under a peduncle
+    (col 50, rows 10..29) in front of mulch at 1.20 m; in image 2 the peduncle is a depth hole.
+    Predictions: the berry's own mask; the picking pixel exact (1, 2) or 40 px to the side (3)."""
+    from lab.detection.evaluate import load_coco
+
+    poly = [[40.0, 30.0, 60.0, 30.0, 60.0, 70.0, 40.0, 70.0]]
+    kp = [50, 20, 2, 50, 30, 2, 50, 70, 2, 40, 50, 2, 60, 50, 2]
+    images = [{"id": i, "file_name": f"{i}.png", "height": 100, "width": 100} for i in (1, 2, 3)]
+    anns = [{"id": i, "image_id": i, "category_id": 1, "bbox": [40, 30, 20, 40], "area": 800, "iscrowd": 0,
+             "segmentation": poly, "keypoints": kp, "num_keypoints": 5, "berry_id": 10 + i} for i in (1, 2, 3)]
+    coco = {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "pluckable"},
+                                                                    {"id": 2, "name": "unpluckable"}]}
+    path = tmp_path / "gt.json"
+    path.write_text(json.dumps(coco))
+    results = [{"image_id": i, "category_id": 1, "bbox": [40, 30, 20, 40], "score": 0.9, "segmentation": poly,
+                "keypoints": ([90, 20, 0.5] if i == 3 else [50, 20, 0.5]) + kp[3:]} for i in (1, 2, 3)]
+    depths = {}
+    for i in (1, 2, 3):
+        d = np.full((100, 100), 1200, np.uint16)
+        d[30:70, 40:60] = 400
+        d[10:30, 50] = 0 if i == 2 else 410
+        depths[i] = d
+    return load_coco(path), results, depths
+
+
+def test_picking_errors_move_a_background_window_to_the_berry_and_report_the_tail(tmp_path):
+    from lab.camera import CameraModel
+
+    cam = CameraModel(K=np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]]), dist=np.zeros(5), image_size=(100, 100))
+    coco, results, depths = _peduncle_coco(tmp_path)
+    true_xyz = np.array([0.0, -30 / 500 * 0.41, 0.41])    # the annotated 3-D picking point, on the peduncle
+    out = D.picking_errors(coco, results, match_iou=0.5, half_window=2, margin_ratio=0.5, quantiles=(0.25, 0.75),
+                           axis_offset_ratio=0.3, depth_lookup=lambda im: (depths[im["id"]], cam),
+                           truth_lookup=lambda im: {10 + im["id"]: true_xyz})
+    rows = {r["image_id"]: r for r in out["rows"]}
+    assert rows[1]["depth_source"] == "picking_point" and rows[1]["pick_err_mm"] == pytest.approx(0.0, abs=1e-9)
+    # the hole: the window sees only mulch (0.79 m too far), so the berry gives the depth:
+    # near 0.40 m + 0.3 x 40 px x 0.4 m / 500 px = 0.4096 m
+    z = 0.4 + 0.3 * 0.032
+    assert rows[2]["depth_source"] == "mask"
+    assert rows[2]["pick_err_mm"] == pytest.approx(np.linalg.norm([0, 30 / 500 * (0.41 - z), 0.41 - z]) * 1000)
+    # 40 px to the side lands on the mulch too: depth from the berry, the lateral error stays (> 20 mm)
+    lateral = np.linalg.norm(np.array([40 / 500 * z, -30 / 500 * z, z]) - true_xyz) * 1000
+    assert rows[3]["depth_source"] == "mask" and rows[3]["pick_err_mm"] == pytest.approx(lateral) and lateral > 20
+    for group in ("all", "pluckable", "visible"):
+        s = out["summary"][group]
+        errs = sorted(r["pick_err_mm"] for r in out["rows"])
+        assert s["pick_err_mm_max"] == pytest.approx(lateral) and s["pick_err_mm_p50"] == pytest.approx(errs[1])
+        assert s["pick_err_mm_p90"] == pytest.approx(np.percentile(errs, 90))
+        assert s["pick_err_mm_p95"] == pytest.approx(np.percentile(errs, 95))
+        assert s["pick_err_mm_over_20_share"] == pytest.approx(1 / 3)
+    s = out["summary"]["occluded"]
+    assert s["n"] == 0 and np.isnan(s["pick_err_mm_p95"]) and np.isnan(s["pick_err_mm_over_20_share"])
+    # without the truth: the annotated 2-D point through the same rule (the peduncle's depth, 0.41 m)
+    again = D.picking_errors(coco, results, match_iou=0.5, half_window=2, margin_ratio=0.5, quantiles=(0.25, 0.75),
+                             axis_offset_ratio=0.3, depth_lookup=lambda im: (depths[im["id"]], cam))
+    assert again["rows"][0]["pick_err_mm"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_pick_err_distribution_on_a_hand_made_list():
+    from lab.detection.evaluate import pick_err_distribution
+
+    d = pick_err_distribution([1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 15.0, 17.0, 100.0, float("nan")])
+    assert d == pytest.approx({"pick_err_mm_p50": 10.0, "pick_err_mm_p90": 25.3, "pick_err_mm_p95": 62.65,
+                               "pick_err_mm_max": 100.0, "pick_err_mm_over_20_share": 0.1})
+    assert d["pick_err_mm_over_20_share"] == 0.1
+    assert all(np.isnan(v) for v in pick_err_distribution([float("nan")]).values())

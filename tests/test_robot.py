@@ -699,3 +699,82 @@ def test_frame_source_tells_cameras_from_folders(tmp_path):
     with pytest.raises(FileNotFoundError, match="frames folder not found"):
         list(robot.frame_source(tmp_path / "nope", camera=None))
     assert robot.frame_source("camera:3", camera=None).__name__ == "iter_camera_frames"
+
+
+# --------------------------------------------------------------------------- the picking depth (issue 24)
+MULCH_MM, BERRY_MM, PEDUNCLE_MM = 700, 300, 305
+
+
+def _write_peduncle_frames(folder):
+    """Two Dataset-1 frames of one pluckable berry (0.30 m, cols 300..319, rows 230..269) under a
+    3-px peduncle (cols 309..311, rows 200..229: 0.305 m in p000, a depth hole in p001) in front
+    of mulch at 0.70 m -- inside the envelope, so a window on the mulch would be served.
+    ``<stem>_truth.json`` holds the annotated 3-D picking point (on the peduncle, 0.305 m)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    u, v = 310.0, 215.0
+    z = PEDUNCLE_MM / 1000
+    pick_3d = [(u - CAM["cx"]) / CAM["fx"] * z, (v - CAM["cy"]) / CAM["fy"] * z, z]
+    for stem, ped in (("p000", PEDUNCLE_MM), ("p001", 0)):
+        depth = np.full((480, 640), MULCH_MM, np.uint16)
+        depth[230:270, 300:320] = BERRY_MM
+        depth[200:230, 309:312] = ped
+        cv2.imwrite(str(folder / f"{stem}_rgb.png"), np.full((480, 640, 3), 60, np.uint8))
+        np.save(folder / f"{stem}_rdepth.npy", depth)
+        kp = [u, v, 2, u, 231.0, 2, u, 269.0, 2, 301.0, 250.0, 2, 318.0, 250.0, 2]
+        ann = {"bbox": [300.0, 230.0, 320.0, 270.0], "bbox_mode": 0, "category_id": 0, "keypoints": kp,
+               "segmentation": [[300.0, 230.0, 320.0, 230.0, 320.0, 270.0, 300.0, 270.0]], "berry_id": 7}
+        (folder / f"{stem}.json").write_text(json.dumps(
+            {"file_name": f"{stem}_rgb.png", "image_id": stem, "height": 480, "width": 640, "annotations": [ann]}))
+        (folder / f"{stem}_truth.json").write_text(json.dumps(
+            {"stem": stem, "camera": CAM, "berries": [{"berry_id": 7, "keypoints_3d_m": {"picking_point": pick_3d}}]}))
+    return folder, np.array(pick_3d)
+
+
+def test_dry_run_serves_the_berry_depth_not_the_mulch_behind_the_peduncle(tmp_path):
+    from lab.robot.benchmark import dry_run_errors
+
+    folder, pick_3d = _write_peduncle_frames(tmp_path / "frames")
+    cam = CameraModel.from_params(CAM)
+    rule = robot.loop.picking_params()
+    cands = {}
+    for frame in robot.iter_frames(folder, camera=cam):
+        (c,) = robot.frame_targets(frame.rgb, frame.depth, cam, detector=robot.AnnotationDetector(),
+                                   T_base_cam=_rig(), cfg=CFG, stem=frame.stem, picking=rule,
+                                   annotations=frame.annotations)
+        cands[frame.stem] = c
+    # p000: the peduncle's own 15 window pixels (>= min_valid_px 8) lie on the berry: its depth
+    c = cands["p000"]
+    assert c.is_target and c.depth_source == "picking_point" and c.depth_px == 15
+    assert np.allclose(c.position, R_DEFAULT @ pick_3d + T_DEFAULT, atol=1e-9)
+    # p001: the window sees only mulch (0.40 m behind): rejected, the berry's depth is served
+    c = cands["p001"]
+    length_m = 38 * 0.300 / CAM["fx"]            # top -> bottom 38 px at the berry's 0.30 m
+    z = 0.300 + rule.depth_axis_offset_ratio * length_m
+    p_cam = np.linalg.solve(R_DEFAULT, np.array(c.position) - T_DEFAULT)
+    assert c.is_target and c.depth_source == "mask" and p_cam[2] == pytest.approx(z)
+    assert abs(p_cam[2] - MULCH_MM / 1000) > 0.35
+    # the whole dry run over a COCO split of these frames: served targets against the annotated point
+    coco = {"images": [{"id": i, "file_name": f"{s}_rgb.png", "height": 480, "width": 640,
+                        "truth_file": str(folder / f"{s}_truth.json")} for i, s in enumerate(("p000", "p001"))],
+            "annotations": [], "categories": [{"id": 1, "name": "pluckable"}]}
+    (tmp_path / "split.json").write_text(json.dumps(coco))
+    out = dry_run_errors(tmp_path / "split.json", image_root="/", robot_cfg=CFG, picking=rule)
+    assert out["n_frames"] == 2 and out["n_targets"] == 2
+    assert [r["depth_source"] for r in out["rows"]] == ["picking_point", "mask"]
+    assert out["rows"][0]["err_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert out["pick_err_mm_max"] == pytest.approx(out["rows"][1]["err_mm"]) and out["pick_err_mm_max"] < 20.0
+    assert out["pick_err_mm_over_20_share"] == 0.0
+
+
+def test_robot_picking_rule_comes_from_detection_picking(tmp_path):
+    import yaml
+
+    rule = robot.loop.picking_params()
+    from lab.config import load_params
+
+    p = load_params("detection")["picking"]
+    assert rule.depth_margin_ratio == p["depth_margin_ratio"] and list(rule.depth_quantiles) == p["depth_quantiles"]
+    bad = tmp_path / "params.yaml"
+    bad.write_text(yaml.safe_dump({"detection": {"picking": {"depth_margin_ratio": 0.5}}}))
+    with pytest.raises(ValueError, match="depth_quantiles"):
+        robot.loop.picking_params(bad)
