@@ -273,6 +273,7 @@ stages:
       - detection.eval_split
       - detection.bench_images
       - detection.targets
+      - detection.picking   # the robot's dry run: the picking-depth rule
       - robot
     outs:
       - reports/03_detectron2_backbones.html
