@@ -8,6 +8,7 @@ kill mid-pick) are killed in ``finally``. The measured figures are printed (``py
 from __future__ import annotations
 
 import json
+from collections import Counter
 import os
 import re
 import selectors
@@ -720,3 +721,273 @@ def test_urscript_globals_top_level_whole_path_checked():
         assert f"is_within_safety_limits({pose})" in cycle[:first_move], pose
     assert "grasp_detected()" in cycle and 'rpc_factory("xmlrpc", SERVER_URL)' in cycle.split("while True:")[1]
     assert "is_empty_pose(" in cycle[:first_move] and "How it was checked" in script
+
+
+# --------------------------------------------------------------------------- exactly once (issue 23)
+
+
+def _offer_grid(q, n, prefix="f"):
+    for i in range(n):
+        q.offer([0.35 + 0.03 * (i % 10), -0.2 + 0.03 * (i // 10), 0.4], [1, 0, 0], source=f"{prefix}{i}#0",
+                frame=f"{prefix}{i}")
+
+
+def _plain_proxy(srv):
+    # the stdlib transport as a robot program uses it: keep-alive, its automatic retry after a drop
+    return xmlrpc.client.ServerProxy(srv.url + "/RPC2")
+
+
+def test_slow_handler_runs_once_and_a_dropped_answer_is_replayed_not_rerun(monkeypatch):
+    """A 1 s handler under a 0.5 s deadline: answered, executed once. An answer lost with its
+    connection: the stdlib client retries by itself and gets the first answer again."""
+    cfg = _cfg(request_timeout_s=0.5, connection_timeout_s=5.0)
+    q = robot.TargetQueue.from_config(cfg)
+    _offer_grid(q, 6)
+    runs = {"claim": 0, "report": 0}
+    claim, report = q.claim, q.report
+
+    def slow_claim(**kw):
+        runs["claim"] += 1
+        time.sleep(1.0)
+        return claim(**kw)
+
+    def slow_report(*a, **kw):
+        runs["report"] += 1
+        time.sleep(1.0)
+        return report(*a, **kw)
+
+    monkeypatch.setattr(q, "claim", slow_claim)
+    monkeypatch.setattr(q, "report", slow_report)
+    with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
+        tid = c.get_next_target_id()
+        assert c.report_result(tid, "picked") is True
+        pose = c.get_next_pose()
+        assert pose != robot.P2_EMPTY_POSE
+        assert runs == {"claim": 2, "report": 1} and srv.replays == 0
+        monkeypatch.setattr(q, "claim", claim)
+        monkeypatch.setattr(q, "report", report)
+
+        # now the first answer of each call is lost on the wire (the connection drops)
+        dropped = []
+        end_headers = robot.server._Handler.end_headers
+
+        def drop_first(handler):
+            if b" 200 " in b"".join(handler._headers_buffer) and not dropped:
+                dropped.append(1)
+                handler.connection.shutdown(socket.SHUT_RDWR)
+                raise BrokenPipeError("dropped by the test")
+            end_headers(handler)
+
+        monkeypatch.setattr(robot.server._Handler, "end_headers", drop_first)
+        served_before = len(q.served)
+        tid2 = c.get_next_target_id()                # executed once, answered on the retry
+        assert dropped and len(q.served) == served_before + 1 and q.served[-1] == tid2 and srv.replays == 1
+        dropped.clear()
+        assert c.report_result(tid2, "picked") is True   # a re-run would answer fault 3 "already reported"
+        assert srv.replays == 2 and q.results[tid2] == "picked"
+        dropped.clear()
+        pose2 = c.get_next_pose()                    # P2: the retry's connection gets the target
+        assert srv.replays == 3 and pose2 != pose and len(q.served) == served_before + 2
+        assert c.get_last_target_id() == q.served[-1]   # owned by the connection that received it
+        left = []
+        while (p := c.get_next_pose()) != robot.P2_EMPTY_POSE:
+            left.append(p)
+    # 6 berries: 2 picked, 2 + len(left) by P2, each once, none in flight or lost
+    assert len(left) == 2 and q.pending() == 0 and q.in_flight() == 0
+    assert sorted(Counter(q.results.values()).items()) == [("picked", 2), ("served", 4)]
+
+
+def _short_run(path, clock):
+    """A run touching every kind of record: claims, a report, a lease expiry, a release."""
+    with robot.PickLog(path, frames="K", model="m") as log:
+        q = _queue(clock, log=log, lease_s=10.0)
+        _offer_grid(q, 4)
+        a, b, c = q.claim(client="r"), q.claim(client="r"), q.claim(client="r")
+        q.report(a.id, "picked")
+        clock.t = 11.0                                # b and c: leases out, requeued
+        q.pending()
+        b2 = q.claim(client="r")
+        q.release(b2.id, client="r")
+        q.reject("f9#0", "depth from 3 of 25 pixels")
+        q.report(q.claim(client="r").id, "failed")
+        q.claim(client="r")                           # in flight when the server dies
+
+
+def _drain_after_restart(path):
+    clock = _Clock()
+    with robot.PickLog(path, frames="K", model="m") as log:
+        q = _queue(clock, log=log, lease_s=10.0)
+        _offer_grid(q, 4)                             # the loop offers the same berries again
+        clock.t = 1e6                                 # held leases from the dead run run out
+        while (t := q.claim(client="r")) is not None:
+            q.report(t.id, "picked")
+
+
+def test_a_kill_at_every_record_boundary_loses_no_berry(tmp_path):
+    full = tmp_path / "full.jsonl"
+    _short_run(full, _Clock())
+    data = full.read_bytes()
+    ends = [i + 1 for i, b in enumerate(data) if b == ord("\n")]
+    cuts = [0] + ends + [e - 5 for e in ends]          # every boundary, and torn writes inside a record
+    assert any('"e":"release"' in s and '"target"' in s for s in data.decode().splitlines())
+    for cut in sorted(set(cuts)):
+        path = tmp_path / f"cut{cut}.jsonl"
+        path.write_bytes(data[:cut])
+        _drain_after_restart(path)
+        events = _log_events(path)
+        source = {e["id"]: e["source"] for e in _target_events(events)}
+        done = Counter(source[e["id"]] for e in events if e["e"] == "report")
+        assert set(done) == {f"f{i}#0" for i in range(4)}, (cut, done)        # none lost
+        assert max(done.values()) == 1, (cut, done)                           # none done twice
+    print(f"\n{len(set(cuts))} kills (every record boundary and inside each record): 0 berries lost")
+
+
+def test_two_p2_clients_on_one_host_and_a_p2_restart_pick_each_berry_once():
+    cfg = _cfg(lease_s=0.6)
+    q = robot.TargetQueue.from_config(cfg)
+    _offer_grid(q, 8)
+    with robot.TargetServer.from_config(q, cfg) as srv:
+        got = {"a": [], "b": [], "a2": []}
+        a, b = _plain_proxy(srv), _plain_proxy(srv)
+        got["a"].append(tuple(a.get_next_pose()))
+        got["b"].append(tuple(b.get_next_pose()))
+        got["b"].append(tuple(b.get_next_pose()))     # closes b's first, not a's
+        assert q.in_flight() == 2 and list(q.results.values()) == ["served"]
+        a("close")()                                  # a is killed mid-pick: its berry is not picked
+        a2 = _plain_proxy(srv)                        # ... and restarted: a new client
+        got["a2"].append(tuple(a2.get_next_pose()))
+        assert q.in_flight() == 3                     # a's target still leased, not closed by a2
+
+        def drain():                                  # both pick until the queue is empty
+            while True:
+                pa, pb = tuple(a2.get_next_pose()), tuple(b.get_next_pose())
+                got["a2"].append(pa)
+                got["b"].append(pb)
+                if pa == pb == tuple(robot.P2_EMPTY_POSE):
+                    return
+
+        drain()
+        assert q.in_flight() == 1 and q.pending() == 0   # only a's, leased to the dead program
+        time.sleep(0.7)                               # its lease runs out: back in the queue
+        drain()
+        b("close")()
+        a2("close")()
+    empty = tuple(robot.P2_EMPTY_POSE)
+    picked = [p for k in ("b", "a2") for p in got[k] if p != empty]    # a's one pose was never picked
+    assert len(picked) == len(set(picked)) == 8                         # each berry once, none lost
+    assert got["a"][0] in picked and q.pending() == 0 and q.in_flight() == 0
+
+
+def test_targets_belong_to_their_claimant(tmp_path):
+    path = tmp_path / "pick_log.jsonl"
+    cfg = _cfg()
+    with robot.PickLog(path, frames="O", model="m") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        _offer_grid(q, 3)
+        with robot.TargetServer.from_config(q, cfg) as srv, _proxy(srv) as c:
+            s1, s2 = c.hello(), c.hello()
+            assert s1 != s2
+            t1 = c.get_next_target_id(s1)
+            for call in (lambda: c.report_result(t1, "picked", s2), lambda: c.release_target(t1, s2),
+                         lambda: c.report_result(t1, "picked")):      # another session, or none
+                with pytest.raises(xmlrpc.client.Fault) as exc:
+                    call()
+                assert exc.value.faultCode == robot.FAULT_NOT_OWNER and "another client" in exc.value.faultString
+            assert c.report_result(t1, "picked", s1)
+            t2 = c.get_next_target_id(s1)             # held across a restart below
+            with pytest.raises(xmlrpc.client.Fault) as exc:
+                c.report_result(t2, "picked", "x" * 65)
+            assert exc.value.faultCode == robot.FAULT_BAD_ARGUMENTS
+    with robot.PickLog(path, frames="O", model="m") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        with robot.TargetServer.from_config(q, cfg) as srv, _proxy(srv) as c:
+            with pytest.raises(xmlrpc.client.Fault) as exc:
+                c.release_target(t2, s2)              # not the holder: stays held
+            assert exc.value.faultCode == robot.FAULT_NOT_OWNER and q.pending() == 1
+            new = c.release_target(t2, s1)            # the holder gives it back early
+            assert new > t2 and q.pending() == 2
+
+
+def _raw_call(method, *params, big=None):
+    """A request as bytes; ``big`` replaces the int 424242 by digits the stdlib client cannot send."""
+    body = xmlrpc.client.dumps(params, method).encode()
+    if big is not None:
+        body = body.replace(b"424242", big.encode())
+    return (f"POST /RPC2 HTTP/1.1\r\nHost: x\r\nContent-Length: {len(body)}\r\n\r\n").encode() + body
+
+
+def test_refused_calls_grow_the_log_by_at_most_300_bytes(tmp_path):
+    path = tmp_path / "pick_log.jsonl"
+    cfg = _cfg(max_request_bytes=65536)
+    with robot.PickLog(path, frames="B", model="m", fsync="clean") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        _offer_grid(q, 1)
+        with robot.TargetServer.from_config(q, cfg) as srv, _proxy(srv) as c:
+            tid = c.get_next_target_id(c.hello())
+            calls = [_raw_call("report_result", 424242, "picked", big="9" * 4000),
+                     _raw_call("report_result", 424242, "picked", big=str(2**62)),
+                     _raw_call("release_target", 2**31 - 1), _raw_call("report_result", tid, "picked", "s" * 64),
+                     _raw_call("release_target", tid, "z" * 64), _raw_call("report_result", tid, "picked"),
+                     _raw_call("get_picking_pose", 7), _raw_call("report_result", tid, "p" * 5000),
+                     _raw_call("get_next_target_id", "q" * 5000), _raw_call("x" * 5000)]
+            growth = []
+            for req in calls:
+                before = path.stat().st_size
+                answer = _raw(srv, req)
+                body = answer.split(b"\r\n\r\n", 1)[1]
+                with pytest.raises(xmlrpc.client.Fault) as exc:
+                    xmlrpc.client.loads(body)
+                assert len(exc.value.faultString) <= 300, exc.value.faultString[:100]
+                growth.append(path.stat().st_size - before)
+    print(f"\npick-log growth per refused call: {growth} bytes")
+    assert max(growth) <= 300 and sum(g > 0 for g in growth) >= 5
+
+
+def test_200_idle_keepalive_sockets_do_not_delay_a_robot_call():
+    cfg = _cfg(connection_timeout_s=2.0, max_connections=100)
+    with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg) as srv:
+        idle = []
+        try:
+            for _ in range(200):                       # each made a call and stays open, idle
+                s = socket.create_connection((srv.host, srv.port), timeout=5)
+                s.sendall(_call_bytes("targets_pending"))
+                idle.append((s, _read_response(s)[:12]))
+            assert sum(a == b"HTTP/1.1 200" for _, a in idle) >= cfg.max_connections
+            time.sleep(cfg.connection_timeout_s / 20 + 0.02)
+            assert len(srv._idle_since) >= 90          # the pool is full of idle keep-alive sockets
+            t0 = time.perf_counter()
+            with _proxy(srv) as c:
+                assert c.targets_pending() == 0
+            waited = time.perf_counter() - t0
+        finally:
+            for s, _ in idle:
+                s.close()
+    print(f"\na robot call with 200 idle keep-alive sockets open: {waited * 1000:.0f} ms "
+          f"(connection_timeout_s / 10 = {cfg.connection_timeout_s * 100:.0f} ms), {srv.evictions} evicted")
+    assert waited < cfg.connection_timeout_s / 10 and srv.evictions >= 1
+
+
+def _deep_and_duplicate_lengths(server):
+    deep = "<value><array><data>" * 1400 + "<value><int>1</int></value>" + "</data></array></value>" * 1400
+    body = (f"<?xml version='1.0'?><methodCall><methodName>release_target</methodName><params><param>{deep}"
+            "</param></params></methodCall>").encode()
+    req = f"POST /RPC2 HTTP/1.1\r\nHost: x\r\nContent-Length: {len(body)}\r\n\r\n".encode() + body
+    answer = _raw(server, req)
+    assert b"<int>2</int>" in answer and b"faultCode" in answer, answer[-300:]
+    body = _call_bytes("targets_pending").split(b"\r\n\r\n", 1)[1]
+    req = (f"POST /RPC2 HTTP/1.1\r\nHost: x\r\nContent-Length: {len(body)}\r\nContent-Length: 5\r\n\r\n").encode() + body
+    assert _raw(server, req).startswith(b"HTTP/1.1 400")
+
+
+def test_deep_arguments_duplicate_lengths_and_a_corrupt_frame(tmp_path, caplog):
+    cfg = _cfg(max_request_bytes=65536)
+    with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg) as srv:
+        _deep_and_duplicate_lengths(srv)
+    frames = _write_frames(tmp_path / "frames")
+    bad = sorted(frames.glob("*_rdepth.npy"))[0]
+    bad.write_bytes(bad.read_bytes()[:90])            # truncated mid-header
+    with caplog.at_level("WARNING", logger="lab.robot.frames"):
+        got = [f.stem for f in robot.iter_frames(frames, camera=CameraModel.from_params(CAM))]
+    n = len(list(frames.glob("*_rdepth.npy")))
+    assert len(got) == n - 1 and bad.name.split("_rdepth")[0] not in got
+    assert any(bad.name in r.getMessage() and "skipped" in r.getMessage() for r in caplog.records)

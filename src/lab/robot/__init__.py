@@ -37,22 +37,26 @@ Pieces (pure functions first, sockets and files at the edges):
 XML-RPC methods (see :data:`METHODS`):
 
 =========================== ==============================================================
-``get_next_pose()``         P2's call, P2's answer: ``[x, y, z, 0, 0, 0]`` in **mm** (picking
+``hello()``                 a new session id for one robot program (optional argument
+                            ``session`` of the calls below: its targets are then its own).
+``get_next_pose([cid])``    P2's call, P2's answer: ``[x, y, z, 0, 0, 0]`` in **mm** (picking
                             point, base frame); :data:`P2_EMPTY_POSE` (z = -1e6 mm, 1 km
                             below the base: unreachable, never a motion) when none. The
-                            target counts as done (:data:`P2_STATUS`) at this client's next
-                            ``get_next_pose()`` unless reported first.
-``get_last_target_id()``    id of the target this client last got from ``get_next_pose()``
+                            client is ``cid`` when given, else the connection. Its target
+                            counts as done (:data:`P2_STATUS`) at its next
+                            ``get_next_pose()`` (which proves the answer arrived) unless
+                            reported first.
+``get_last_target_id([cid])`` id of the target this client last got from ``get_next_pose()``
                             (still claimed), else -1: a P2 program can report it.
-``get_next_target()``       ``{id, approach, picking, class, score, source}``; ``id`` = -1
+``get_next_target([s])``   ``{id, approach, picking, class, score, source}``; ``id`` = -1
                             and both poses = :data:`EMPTY_POSE` when the queue is empty.
-``get_next_target_id()``    claims the next target and returns its id (-1 when empty) --
+``get_next_target_id([s])`` claims the next target and returns its id (-1 when empty) --
                             for URScript, which reads scalars and poses, not nested
                             structs; follow with the two calls below.
 ``get_approach_pose(id)``   approach pose of a claimed target.
 ``get_picking_pose(id)``    picking pose of a claimed target.
-``report_result(id, s)``    ``s`` in :data:`RESULT_STATUSES`; returns True.
-``release_target(id)``      give a claimed target back; returns the id it is queued under.
+``report_result(id, st[, s])`` ``st`` in :data:`RESULT_STATUSES`; returns True.
+``release_target(id[, s])`` give a claimed target back; returns the id it is queued under.
 ``targets_pending()``       number of targets still queued (not yet claimed).
 ``system.listMethods()``    the names above.
 =========================== ==============================================================
@@ -61,7 +65,9 @@ Errors are XML-RPC faults with the codes ``FAULT_*`` of :mod:`lab.robot.protocol
 method, 2 bad arguments, 3 unknown / not claimed / already reported id, 4 stale id (an
 earlier run, an expired lease, a released target), 5 not an XML-RPC call (malformed,
 DOCTYPE / entity declarations), 6 internal error (logged; the message names nothing
-inside). An oversized body is answered HTTP 413, no Content-Length 411, over the connection
+inside), 7 a target claimed by another client (another session, address or connection). A
+retried call whose first answer was never written gets that answer, not a second run. An
+oversized body is answered HTTP 413, no Content-Length 411, over the connection
 cap 503 (``xmlrpc.client.ProtocolError`` on the client). The server keeps answering after
 any of them. Doubles are written as plain decimals (the XML-RPC spec has no exponent).
 
@@ -94,12 +100,13 @@ from .protocol import (
     FAULT_BAD_ARGUMENTS,
     FAULT_BAD_REQUEST,
     FAULT_INTERNAL,
+    FAULT_NOT_OWNER,
     FAULT_STALE_TARGET,
     FAULT_UNKNOWN_METHOD,
     FAULT_UNKNOWN_TARGET,
 )
-from .queue import P2_STATUS, RESULT_STATUSES, Rejection, Target, TargetQueue, TargetRefused
-from .server import LISTEN_BACKLOG, METHODS, RESERVED_PORTS, TargetServer, check_port
+from .queue import P2_STATUS, RESULT_STATUSES, Rejection, Target, TargetQueue, TargetRefused, owns
+from .server import IDEMPOTENT, LISTEN_BACKLOG, METHODS, RESERVED_PORTS, TargetServer, check_port
 
 __all__ = [
     "RobotConfig",
@@ -119,6 +126,9 @@ __all__ = [
     "FAULT_STALE_TARGET",
     "FAULT_BAD_REQUEST",
     "FAULT_INTERNAL",
+    "FAULT_NOT_OWNER",
+    "IDEMPOTENT",
+    "owns",
     "check_port",
     "p2_pose",
     "TargetRefused",

@@ -3,6 +3,7 @@ a plain folder of pictures, or a live camera."""
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,11 @@ from ..datasets import dataset1_stems, read_dataset1_sample
 from ..io import read_rgb
 
 __all__ = ["Frame", "iter_frames", "iter_camera_frames", "frame_source"]
+
+log = logging.getLogger(__name__)
+
+#: what reading a corrupt or truncated frame file raises (numpy, OpenCV / PIL, JSON)
+_UNREADABLE = (ValueError, OSError, EOFError, KeyError)
 
 _PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -38,9 +44,17 @@ def _frame_stem(path: Path) -> str:
 
 def _dataset1_frames(folder: Path, camera: CameraModel) -> Iterator[Frame]:
     for stem in dataset1_stems(folder):
-        s = read_dataset1_sample(folder, stem, camera=camera, rgb=True)
+        try:
+            s = read_dataset1_sample(folder, stem, camera=camera, rgb=True)
+        except FileNotFoundError:    # a missing file is a broken folder: named, it stops the loop
+            raise
+        except _UNREADABLE as exc:   # one corrupt frame does not stop a running server
+            _skip(folder, stem, exc)
+            continue
         if s.depth.shape != s.rgb.shape[:2]:
-            raise ValueError(f"{s.paths['depth']}: depth shape {s.depth.shape} does not match image {s.rgb.shape[:2]}")
+            log.warning("%s: skipped: depth shape %s does not match image %s", s.paths["depth"], s.depth.shape,
+                        s.rgb.shape[:2])
+            continue
         yield Frame(stem=stem, rgb=s.rgb, depth=s.depth, path=Path(s.paths["rgb"]), annotations=list(s.annotations))
 
 
@@ -50,7 +64,20 @@ def _picture_frames(folder: Path) -> Iterator[Frame]:
         files = sorted(p for p in folder.iterdir()
                        if p.suffix.lower() in _PICTURE_SUFFIXES and not p.name.startswith("."))
     for path in files:
-        yield Frame(stem=_frame_stem(path), rgb=read_rgb(path), depth=None, path=path)
+        try:
+            rgb = read_rgb(path)
+        except _UNREADABLE as exc:
+            log.warning("%s: skipped, cannot be read (%s)", path, str(exc)[:160])
+            continue
+        yield Frame(stem=_frame_stem(path), rgb=rgb, depth=None, path=path)
+
+
+def _skip(folder: Path, stem: str, exc: BaseException) -> None:
+    """Log a Dataset-1 sample that cannot be read, naming its files (the message may not)."""
+    text = str(exc)
+    named = str(folder) in text or stem in text
+    files = "" if named else f" ({', '.join(sorted(p.name for p in folder.glob(stem + '_*')))[:200]})"
+    log.warning("%s/%s%s: skipped, cannot be read: %s", folder, stem, files, text[:160])
 
 
 def iter_frames(folder: str | os.PathLike, *, camera: CameraModel) -> Iterator[Frame]:
@@ -60,6 +87,8 @@ def iter_frames(folder: str | os.PathLike, *, camera: CameraModel) -> Iterator[F
     by :func:`lab.datasets.read_dataset1_sample` (RGB, depth (H, W) uint16 mm, annotations;
     ``camera`` is the intrinsics for a sample without its own). Any other folder is a
     folder of pictures, RGB only: its ``*_rgb.png``, else every ``*.png`` / ``*.jpg``.
+    A frame that cannot be read (a truncated file, a depth of another shape) is skipped with
+    a warning naming its files; the frames after it are served. A missing file is an error.
     """
     folder = Path(folder)
     if not folder.is_dir():

@@ -110,6 +110,7 @@ def _apply(state: LogState, ev: dict) -> None:
         t = state.targets[int(ev["id"])]
         t["state"], t["claimed_at"], t["lease_s"] = "claimed", float(ev["t"]), float(ev["lease_s"])
         t["claim_run"] = ev.get("run")
+        t["client"] = str(ev.get("client", ""))
     elif kind == "release":
         t = state.targets[int(ev["id"])]
         t["state"], t["why"] = "retired", str(ev["why"])

@@ -328,17 +328,16 @@ class TargetQueue:
             self.served.append(t.id)
             if p2:
                 self._p2_last[client] = t.id
-            self._write({"e": "claim", "id": t.id, "via": via, "client": _echo(client), "lease_s": self.lease_s,
+            self._write({"e": "claim", "id": t.id, "via": via, "client": str(client)[:160], "lease_s": self.lease_s,
                          "run": self.run})
         return t
 
-    def p2_rekey(self, old: str, new: str, target_id: int) -> None:
-        """A P2 answer (``target_id``) that ``old`` never received was handed to ``new`` (a
-        retry on a new connection): the target is ``new``'s now."""
+    def p2_migrate(self, old: str, new: str) -> None:
+        """P2 identity ``old`` is ``new`` now (a retried call on a new connection proved it):
+        the target it got from ``get_next_pose()`` moves with it."""
         with self._lock:
-            if self._p2_last.get(old) == target_id:
-                del self._p2_last[old]
-            entry = self._claimed.get(target_id)
+            target_id = self._p2_last.pop(old, None)
+            entry = self._claimed.get(target_id) if target_id is not None else None
             if entry is not None:
                 self._p2_last[new] = target_id
                 self._claimed[target_id] = (entry[0], entry[1], new)

@@ -268,7 +268,7 @@ class TargetServer(SimpleXMLRPCServer):
         self._evicted: set[socket.socket] = set()           # closed to make room: their slot is given away
         self.evictions = 0
         self._answers: dict[tuple, list] = {}   # (address, body hash) -> [[token, answer, undelivered, p2]]
-        self._answers_lock = threading.Lock()
+        self._answers_lock = threading.Condition()
         self.replays = 0
         self._thread: Optional[threading.Thread] = None
         self._api: dict[str, Callable] = {
@@ -446,7 +446,6 @@ class TargetServer(SimpleXMLRPCServer):
         replay = self._replay(key)
         if replay is not None:
             return replay
-        self._tls.p2 = None
         method = None
         try:
             params, method = parse_request(data)
@@ -477,7 +476,7 @@ class TargetServer(SimpleXMLRPCServer):
         with self._answers_lock:
             while len(self._answers) >= _MAX_ANSWERS:
                 self._answers.pop(next(iter(self._answers)))
-            self._answers.setdefault(key, []).append([token, answer, False, self._tls.p2,
+            self._answers.setdefault(key, []).append([token, answer, False, self._p2_identity(""),
                                                       time.monotonic() + self.queue.lease_s])
         self._tls.answer = (key, token)
 
@@ -498,10 +497,15 @@ class TargetServer(SimpleXMLRPCServer):
                     break
             if not entries:
                 self._answers.pop(key, None)
+            self._answers_lock.notify_all()
 
     def _replay(self, key: tuple) -> Optional[bytes]:
         now = time.monotonic()
         with self._answers_lock:
+            # an answer of this call still being written: wait to learn whether it arrived (a
+            # client can see the drop and retry before the writer sees the failure)
+            self._answers_lock.wait_for(lambda: not any(not e[2] for e in self._answers.get(key, [])),
+                                        timeout=self.request_timeout_s)
             entries = self._answers.get(key, [])
             hit = next((e for e in entries if e[2] and e[4] > now), None)
             if hit is None:
@@ -509,13 +513,10 @@ class TargetServer(SimpleXMLRPCServer):
             hit[2] = False                      # handed out again: written now, or kept again
             self.replays += 1
             self._tls.answer = (key, hit[0])
-            p2 = hit[3]
-        if p2 is not None:                      # a P2 answer: the target is the new connection's
-            old, target_id, client_id = p2
-            new = self._p2_identity(client_id)
-            if new != old:
-                self.queue.p2_rekey(old, new, target_id)
-                hit[3] = (new, target_id, client_id)
+            old, new = hit[3], self._p2_identity("")
+            hit[3] = new
+        if new != old:   # the retry proves this connection is the client of the old one: P2 state moves
+            self.queue.p2_migrate(old, new)
         log.info("replayed the unanswered answer of a retried call from %s", key[0])
         return hit[1]
 
@@ -594,8 +595,6 @@ class TargetServer(SimpleXMLRPCServer):
         old answer arrived; :meth:`get_last_target_id` names it for a program that reports."""
         who = self._p2_identity(client_id)
         t = self._claim("get_next_pose", who, p2=True)
-        if t is not None:
-            self._tls.p2 = (who, t.id, client_id)
         return p2_pose(t.picking) if t else list(P2_EMPTY_POSE)
 
     def get_last_target_id(self, client_id="") -> int:
