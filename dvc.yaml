@@ -351,12 +351,15 @@ stages:
       - src/lab/__main__.py
       - src/lab/camera.py
       - src/lab/config.py
+      - src/lab/geometry.py
       - src/lab/io.py
       - src/lab/localization
       - src/lab/papers.py
       - src/lab/params.py
+      - src/lab/picking.py
       - src/lab/pipeline.py
       - src/lab/report.py
+      - src/lab/schema.py
       - src/lab/templates
     params:
       - calibration.truth
@@ -387,8 +390,10 @@ stages:
       - localization.rgbd_inputs
       - localization.mask_head_resolution
       - localization.stem_offset_mm
-      - localization.picking_depth_margin_mm
       - synth.berry.peduncle_radius_mm   # the measured stem offset of (d) (stem_offset_mm: null)
+      - detection.picking.depth_margin_ratio        # lab.picking.picking_point_3d's depth check, as the detector and robot use it
+      - detection.picking.depth_quantiles
+      - detection.picking.depth_axis_offset_ratio
       - localization.extrinsic_noise
       - localization.robot_noise_mm
       - localization.tolerance_mm

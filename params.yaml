@@ -408,13 +408,13 @@ localization:
   depth: {subpixel: 0.08, baseline_mm: 50.0, quant_mm: 1.0, focal_px: null}   # sigma_z = z^2 s / (f B)
   picking_depth_window_px: 5  # nearest depth within +-this many px of the picking point
   # what RGB-D methods (c), (d) read (issue 24): camera = a detector's mask (below), a measured
-  # stem offset and the picking depth checked against the berry's; annotated = the ray-cast mask
+  # stem offset and the picking depth checked against the berry's (lab.picking); annotated = the ray-cast mask
   # and the true stem radius where the ray hit the peduncle (the stage before issue 24; the
   # report shows both)
   rgbd_inputs: camera
   mask_head_resolution: 28    # Mask R-CNN's mask: 28 x 28 over the box (Detectron-2 ROI_MASK_HEAD: 14 px pooler, x2 deconv), pasted bilinearly, > 0.5
   stem_offset_mm: null        # picking depth = peduncle front + this; null: median of synth.berry.peduncle_radius_mm (Dataset-1's peduncles)
-  picking_depth_margin_mm: 10.0   # a window depth outside the berry's depth range (centre +- radius, from its mask) +- this is rejected
+  # (the camera-only (d) checks its depth with lab.picking.picking_point_3d and detection.picking's depth_* values)
   extrinsic_noise: {translation_mm: 1.0, rotation_deg: 0.2}   # hand-eye error, sd per axis
   robot_noise_mm: 1.5         # arm positioning error (Table 4), sd per axis
   tolerance_mm: 8.0           # success: error within this (P2: 46 of 50)

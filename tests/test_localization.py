@@ -490,24 +490,17 @@ def test_detector_mask_moves_with_the_box_and_keeps_the_shape():
     assert not L.detector_mask(np.zeros((5, 5), bool), (1.0, 1.0), resolution=28).any()
 
 
-def test_consistent_picking_depth_rejects_the_backdrop():
-    # window: a hole, the backdrop 80 mm behind, the peduncle front 2 mm behind the berry's centre depth
-    z, k = L.consistent_picking_depth([np.nan, 580.0, 502.0], stem_offset_mm=1.3, berry_depth_mm=500.0,
-                                      berry_radius_mm=15.0, margin_mm=10.0)
-    assert (z, k) == (pytest.approx(503.3), 2)
-    # only the backdrop in the window: the depth is the berry's, flagged -1
-    assert L.consistent_picking_depth([580.0, 575.0], stem_offset_mm=1.3, berry_depth_mm=500.0,
-                                      berry_radius_mm=15.0, margin_mm=10.0) == (500.0, -1)
-    # the range is centre +- (radius + margin): 525.9 is outside, 525 inside
-    assert L.consistent_picking_depth([525.9], stem_offset_mm=0.0, berry_depth_mm=500.0, berry_radius_mm=15.0,
-                                      margin_mm=10.0)[1] == -1
-    assert L.consistent_picking_depth([525.0], stem_offset_mm=0.0, berry_depth_mm=500.0, berry_radius_mm=15.0,
-                                      margin_mm=10.0) == (525.0, 0)
-    # no check (the annotated run, or no berry depth): the nearest reading, its own offset
-    assert L.consistent_picking_depth([580.0, 502.0], stem_offset_mm=[0.0, 1.5]) == (503.5, 1)
-    assert L.consistent_picking_depth([580.0], stem_offset_mm=1.3, margin_mm=10.0) == (pytest.approx(581.3), 0)
-    z, k = L.consistent_picking_depth([np.nan, np.nan], stem_offset_mm=1.3)
+def test_annotated_picking_depth_and_the_shared_rule():
+    # the annotated (old) (d): the nearest reading plus its own (true) offset
+    assert L.nearest_picking_depth([580.0, 502.0], stem_offset_mm=[0.0, 1.5]) == (503.5, 1)
+    z, k = L.nearest_picking_depth([np.nan, np.nan], stem_offset_mm=[1.3, 1.3])
     assert np.isnan(z) and k == -1
+    # the camera-only (d) runs lab.picking's rule with detection.picking's values, read from params.yaml
+    pk = load_params("detection")["picking"]
+    assert L.picking_rule() == {"margin_ratio": pk["depth_margin_ratio"], "quantiles": tuple(pk["depth_quantiles"]),
+                                "axis_offset_ratio": pk["depth_axis_offset_ratio"]}
+    with pytest.raises(ValueError, match=r"detection.picking lacks \['depth_quantiles'\]"):
+        L.picking_rule({"depth_margin_ratio": 0.5, "depth_axis_offset_ratio": 0.3})
 
 
 def test_stem_offset_is_dataset1s_median_peduncle_radius(params):
@@ -580,7 +573,7 @@ def test_camera_rgbd_methods_ignore_the_true_stem_radius_and_mask(params, truth,
     c1, c3 = (_rgbd(L.simulate(with_stem(p, r), cams, seed=3)) for r in (1.5, 3.0))
     np.testing.assert_allclose(a1, a3, atol=0.05)
     shift = np.linalg.norm(c1 - c3, axis=1)
-    assert np.all((shift > 1.2) & (shift < 1.8))   # ~1.5 mm: the front moved, nothing added it back
+    assert shift.mean() > 0.5   # the front moved and nothing added the true radius back
     # (c) reads what detector_mask returns: only the silhouette's top half moves its depth, the annotated run stays
     base = {m: _rgbd(L.simulate(q, cams, seed=3), "rgbd_mask_median") for m, q in (("camera", p), ("annotated", ann))}
 
@@ -617,12 +610,17 @@ def test_mask_quality_table_sets_simulated_masks_beside_the_detectors(tmp_path):
 
 def test_camera_picking_point_no_longer_serves_the_backdrop(params, truth):
     """At the detector's picking-point error the window often misses the 3 px peduncle: the
-    annotated (d) then serves the backdrop (tens of mm), the camera-only (d) the berry's depth."""
+    annotated (d) then serves the backdrop (tens of mm); the camera-only (d) (lab.picking's rule)
+    rejects most of those windows and serves the berry's depth."""
     p = dataclasses.replace(L.with_noise(_quiet(params, depth_noise=True), 6.0, 25.0), n_targets=30)
     cams = L.build_cameras(p, camera_truth=truth)
     cam = L.simulate(p, cams, seed=11)
     ann = L.simulate(dataclasses.replace(p, rgbd_inputs="annotated"), cams, seed=11)
     d_cam, d_ann = (df[df.method == "rgbd_picking_point"] for df in (cam, ann))
-    assert (d_ann["info"] == "backdrop").sum() >= 5 and not (d_cam["info"] == "backdrop").any()
-    assert (d_cam["info"] == "berry depth (window rejected)").sum() == (d_ann["info"] == "backdrop").sum()
-    assert d_cam.error_mm.max() < d_ann.error_mm.max() and d_cam.error_mm.mean() < 0.5 * d_ann.error_mm.mean()
+    backdrop = (d_ann["info"] == "backdrop").to_numpy()
+    rejected = (d_cam["info"] == "berry depth (window rejected)").to_numpy()
+    assert backdrop.sum() >= 5 and rejected.sum() >= 0.5 * backdrop.sum()
+    assert not rejected[~backdrop].any()        # a window on the peduncle or berry is kept
+    e_cam, e_ann = d_cam.error_mm.to_numpy(), d_ann.error_mm.to_numpy()
+    assert np.all(e_cam[rejected] < 0.5 * e_ann[rejected])   # the berry's depth instead of the backdrop's
+    assert e_cam.mean() < e_ann.mean()

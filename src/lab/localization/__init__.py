@@ -19,11 +19,12 @@ in the robot-base frame:
     berry centre. The mask is the one a detector gives (:func:`detector_mask`: Mask
     R-CNN's 28 x 28 mask, moved by the detector's measured box-centre error).
 ``rgbd_picking_point``
-    (d) nearest D435i depth in a small window around the picking point, checked against
-    the berry's depth from (c) (:func:`consistent_picking_depth`: the backdrop is rejected
-    and the berry's depth used), plus a stem offset measured from the data (Dataset-1's
-    median peduncle radius, :func:`resolve_stem_offset`), back-projected at the picking
-    point -> the picking point.
+    (d) the D435i depth in a small window around the picking point, checked against the
+    berry's depth range from its mask by :func:`lab.picking.picking_point_3d` (the rule the
+    detection stage and the robot use: the backdrop is rejected and the berry's depth used),
+    plus a stem offset measured from the data (Dataset-1's median peduncle radius,
+    :func:`resolve_stem_offset`) where the window's depth was kept, back-projected at the
+    picking point -> the picking point.
 
 ``rgbd_inputs: annotated`` runs (c), (d) as the stage did before issue 24, on the ray-cast
 mask and the true stem radius where the ray hit the peduncle: truth a camera lacks, kept
@@ -79,7 +80,8 @@ from .detector import (
 )
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table, solve_noise, with_noise
 from .simulation import (Cameras, build_cameras, simulated_camera_pose, plane_error_closed_form, simulate, detector_mask,
-                         mask_median_depth, consistent_picking_depth, median_peduncle_radius, resolve_stem_offset)
+                         mask_median_depth, nearest_picking_depth, picking_rule, median_peduncle_radius,
+                         resolve_stem_offset)
 from .stage import (
     TABLE2_COLUMNS,
     TABLE2_METHOD,
@@ -102,7 +104,7 @@ __all__ = [
     "LocalizationConfig", "ErrorSources", "MountConfig", "BerryConfig", "DepthConfig", "SweepConfig", "NoiseSweepConfig",
     "METHODS", "P2_TABLE2", "P2_TABLE4", "DETECTOR_GROUPS", "DETECTOR_STATISTICS",
     "Cameras", "build_cameras", "simulated_camera_pose", "plane_error_closed_form", "simulate",
-    "RGBD_INPUTS", "detector_mask", "mask_median_depth", "consistent_picking_depth", "median_peduncle_radius",
+    "RGBD_INPUTS", "detector_mask", "mask_median_depth", "nearest_picking_depth", "picking_rule", "median_peduncle_radius",
     "resolve_stem_offset",
     "TABLE_STATS", "SWEEP_VARIABLES", "error_table", "sweep", "sweep_wide", "crossover",
     "DETECTED_POINTS", "CAMERA_KEYS", "read_detector_errors", "focal_length_px", "pixel_error_to_angle",

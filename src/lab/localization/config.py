@@ -120,7 +120,7 @@ class LocalizationConfig:
     ``mask_head_resolution`` mask, moved by the detector's box-centre error), a stem offset
     measured from the data (``stem_offset_mm``; None = the median peduncle radius of
     Dataset-1, ``synth.berry.peduncle_radius_mm``) and a picking depth checked against the
-    berry's (``picking_depth_margin_mm``). ``annotated``: the ray-cast mask and, where the ray
+    berry's (:func:`lab.picking.picking_point_3d`, with ``detection.picking``'s values). ``annotated``: the ray-cast mask and, where the ray
     hit the peduncle, its true radius (the stage before issue 24, kept for comparison).
     """
 
@@ -151,7 +151,6 @@ class LocalizationConfig:
     rgbd_inputs: str = MISSING
     mask_head_resolution: int = MISSING
     stem_offset_mm: Optional[float] = MISSING
-    picking_depth_margin_mm: float = MISSING
     extrinsic_noise: ExtrinsicNoiseConfig = MISSING
     robot_noise_mm: float = MISSING
     tolerance_mm: float = MISSING
@@ -172,8 +171,6 @@ class LocalizationConfig:
             raise ValueError(f"mask_head_resolution must be >= 2 (Mask R-CNN: 28), got {self.mask_head_resolution}")
         if self.stem_offset_mm is not None and self.stem_offset_mm < 0:
             raise ValueError(f"stem_offset_mm must be >= 0 or null (Dataset-1's median peduncle radius), got {self.stem_offset_mm}")
-        if self.picking_depth_margin_mm < 0:
-            raise ValueError(f"picking_depth_margin_mm must be >= 0, got {self.picking_depth_margin_mm}")
         for key in ("pixel_noise_px", "picking_point_noise_px"):
             v = getattr(self, key)
             if v is not None and v < 0:

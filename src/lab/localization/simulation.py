@@ -23,10 +23,11 @@ from ..camera import (
     rotation_matrix,
     stereo_depth_sd,
 )
+from ..picking import picking_point_3d
 from .config import METHODS, LocalizationConfig
 
 __all__ = ["Cameras", "build_cameras", "simulated_camera_pose", "plane_error_closed_form", "simulate",
-           "detector_mask", "mask_median_depth", "consistent_picking_depth", "median_peduncle_radius",
+           "detector_mask", "mask_median_depth", "nearest_picking_depth", "picking_rule", "median_peduncle_radius",
            "resolve_stem_offset"]
 
 #: median of sqrt(1 - rho^2) over a disc: the visible surface of a sphere of radius r
@@ -181,18 +182,31 @@ class _Patch:
     surface: np.ndarray
 
 
-def _render_patch(rgbd: CameraModel, T_true: RigidTransform, centre_uv, half: float, scene) -> _Patch:
-    """Ray-cast the pixels within ``half`` px of ``centre_uv``; arrays shaped (rows, cols)."""
-    w, h = rgbd.image_size
-    u0, v0 = np.floor(np.asarray(centre_uv) - half).astype(int)
-    u1, v1 = np.ceil(np.asarray(centre_uv) + half).astype(int)
-    us = np.arange(max(u0, 0), min(u1, w - 1) + 1)
-    vs = np.arange(max(v0, 0), min(v1, h - 1) + 1)
-    uu, vv = np.meshgrid(us, vs)
+def _union_box(parts, image_size) -> tuple[int, int, int, int]:
+    """The pixel box (u0, v0, u1, v1), inclusive, holding every ``(centre_uv, half)`` square, clipped to the image."""
+    w, h = image_size
+    lo = np.min([np.floor(np.asarray(c, dtype=float) - hf) for c, hf in parts], axis=0).astype(int)
+    hi = np.max([np.ceil(np.asarray(c, dtype=float) + hf) for c, hf in parts], axis=0).astype(int)
+    u0, v0 = min(max(lo[0], 0), w - 1), min(max(lo[1], 0), h - 1)
+    return u0, v0, max(min(hi[0], w - 1), u0), max(min(hi[1], h - 1), v0)
+
+
+def _window_index(uv, half: int, shape):
+    """Row and column index arrays of the (2 half + 1)^2 window at ``uv`` (rounded), clipped to ``shape``."""
+    iu, iv = int(round(float(uv[0]))), int(round(float(uv[1])))
+    rows = np.arange(max(iv - half, 0), min(iv + half, shape[0] - 1) + 1)
+    cols = np.arange(max(iu - half, 0), min(iu + half, shape[1] - 1) + 1)
+    return np.ix_(rows, cols)
+
+
+def _render_patch(rgbd: CameraModel, T_true: RigidTransform, box, scene) -> _Patch:
+    """Ray-cast the pixels of ``box`` (u0, v0, u1, v1, inclusive); arrays shaped (rows, cols)."""
+    u0, v0, u1, v1 = box
+    uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
     grid = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
     rays = pixel_to_ray(rgbd, grid)
     s, what = _cast(T_true.t, T_true.apply_vector(rays), *scene)
-    z = np.where(what >= 0, s * rays[:, 2] * 1000.0, np.nan) if len(grid) else np.zeros(0)
+    z = np.where(what >= 0, s * rays[:, 2] * 1000.0, np.nan)
     return _Patch(z.reshape(uu.shape), what.reshape(uu.shape))
 
 
@@ -249,38 +263,44 @@ def mask_median_depth(depth_mm, *, n_mask_px: int, fx: float) -> tuple[float, fl
     return z_c, float(a_px * z_c / fx)
 
 
-def consistent_picking_depth(window_mm, *, stem_offset_mm, berry_depth_mm: float = float("nan"),
-                             berry_radius_mm: float = float("nan"), margin_mm: float | None = None) -> tuple[float, int]:
-    """Method (d): the picking point's depth from the readings of a window around it.
+def nearest_picking_depth(window_mm, *, stem_offset_mm) -> tuple[float, int]:
+    """Method (d) with annotated inputs (the stage before issue 24): the nearest reading of the
+    window (mm, NaN = no return) plus its ``stem_offset_mm`` (one per reading: the true stem
+    radius where the ray hit the peduncle). The camera-only (d) uses
+    :func:`lab.picking.picking_point_3d` instead. Returns (depth mm, index; NaN, -1 when nothing).
 
-    window_mm : (N,) or (rows, cols) readings (mm, NaN = no return); stem_offset_mm : added to
-    the reading used (the peduncle's front surface -> its axis), a number or one per reading.
-    With ``margin_mm`` given, the issue-24 rule (the same as :mod:`lab.picking`'s robust picking
-    point): readings outside the berry's depth range ``berry_depth_mm +- (berry_radius_mm +
-    margin_mm)`` (from its mask, method (c)) are rejected -- the peduncle hangs within a berry
-    of it, the backdrop behind does not; the nearest remaining reading is used; with none left
-    the depth is the berry's (``berry_depth_mm``: the peduncle lies on the berry's axis).
-    Without ``margin_mm`` (or without a berry depth) the nearest reading is used as it is.
-    Returns (depth mm, index of the reading used; -1: the berry's depth, NaN when nothing).
-
-    >>> consistent_picking_depth([np.nan, 580.0, 501.0], stem_offset_mm=1.5, berry_depth_mm=500.0,
-    ...                          berry_radius_mm=15.0, margin_mm=10.0)
-    (502.5, 2)
-    >>> consistent_picking_depth([580.0, 590.0], stem_offset_mm=1.5, berry_depth_mm=500.0,
-    ...                          berry_radius_mm=15.0, margin_mm=10.0)   # only the backdrop: the berry's depth
-    (500.0, -1)
+    >>> nearest_picking_depth([580.0, 502.0, np.nan], stem_offset_mm=[0.0, 1.5, 0.0])
+    (503.5, 1)
     """
     z = np.asarray(window_mm, dtype=float).ravel()
-    off = np.broadcast_to(np.asarray(stem_offset_mm, dtype=float).ravel() if np.ndim(stem_offset_mm)
-                          else float(stem_offset_mm), z.shape)
+    off = np.broadcast_to(np.asarray(stem_offset_mm, dtype=float).ravel(), z.shape)
     ok = np.isfinite(z)
-    check = margin_mm is not None and np.isfinite(berry_depth_mm) and np.isfinite(berry_radius_mm)
-    if check:
-        ok &= np.abs(z - berry_depth_mm) <= berry_radius_mm + float(margin_mm)
     if not ok.any():
-        return (float(berry_depth_mm), -1) if check else (float("nan"), -1)
+        return float("nan"), -1
     k = int(np.flatnonzero(ok)[np.argmin(z[ok])])
     return float(z[k] + off[k]), k
+
+
+def picking_rule(detection_picking: dict | None = None) -> dict:
+    """The depth check of :func:`lab.picking.picking_point_3d` as the detection stage and the robot
+    use it: ``margin_ratio``, ``quantiles``, ``axis_offset_ratio`` from params.yaml
+    ``detection.picking`` (``depth_margin_ratio``, ``depth_quantiles``, ``depth_axis_offset_ratio``),
+    or from ``detection_picking`` when given -- one source for the rule's values.
+
+    >>> picking_rule({"depth_margin_ratio": 0.5, "depth_quantiles": [0.25, 0.75], "depth_axis_offset_ratio": 0.3})
+    {'margin_ratio': 0.5, 'quantiles': (0.25, 0.75), 'axis_offset_ratio': 0.3}
+    """
+    if detection_picking is None:
+        from ..config import load_params
+
+        detection_picking = load_params("detection")["picking"]
+    keys = ("depth_margin_ratio", "depth_quantiles", "depth_axis_offset_ratio")
+    missing = [k for k in keys if k not in detection_picking]
+    if missing:
+        raise ValueError(f"params.yaml detection.picking lacks {missing} (lab.picking.picking_point_3d's rule)")
+    lo, hi = detection_picking["depth_quantiles"]
+    return {"margin_ratio": float(detection_picking["depth_margin_ratio"]), "quantiles": (float(lo), float(hi)),
+            "axis_offset_ratio": float(detection_picking["depth_axis_offset_ratio"])}
 
 
 def median_peduncle_radius(peduncle_radius_mm) -> float:
@@ -375,6 +395,7 @@ def simulate(
     rgbd = cameras.rgbd
     camera_inputs = p.rgbd_inputs == "camera"
     stem_offset = p.stem_offset_mm
+    picking_rule_ = picking_rule() if camera_inputs else None
     if camera_inputs and stem_offset is None:
         raise ValueError("stem_offset_mm is null: resolve it first (lab.localization.resolve_stem_offset: "
                          "the median peduncle radius of synth.berry.peduncle_radius_mm)")
@@ -417,33 +438,38 @@ def simulate(
         scene = (centre, r, stem_bottom, stem_top, berry.stem_radius_mm / 1000.0, plane_y + berry.background_mm / 1000.0)
         shift = uv_box - uvd[0]   # the detector's box (and its mask) error, px
         half = 1.3 * rgbd.fx * r / c_cam[2] + 3.0 + (float(np.abs(shift).max()) + 1.0 if camera_inputs else 0.0)
-        patch = _render_patch(rgbd, T_true, uvd[0], half, scene)
-        if camera_inputs:
-            mask = detector_mask(patch.surface == 0, shift, resolution=p.mask_head_resolution)
-        else:   # annotated: the ray-cast silhouette
-            mask = patch.surface == 0
-        z_patch = _depth_reading(rng, patch.z_mm, p, rgbd, err.depth_noise)
         w = p.picking_depth_window_px
-        win = _render_patch(rgbd, T_true, np.round(uv_pick), w, scene)
-        z_win = _depth_reading(rng, win.z_mm, p, rgbd, err.depth_noise)
+        box = _union_box([(uvd[0], half), (np.round(uv_pick), w)], rgbd.image_size)
+        patch = _render_patch(rgbd, T_true, box, scene)
+        sil = patch.surface == 0
+        mask = detector_mask(sil, shift, resolution=p.mask_head_resolution) if camera_inputs else sil
+        z_patch = _depth_reading(rng, patch.z_mm, p, rgbd, err.depth_noise)
+        iou = float((mask & sil).sum() / max((mask | sil).sum(), 1))   # diagnostic only (truth)
         # (c) median depth over the mask, at the box centre
-        z_c, r_c = mask_median_depth(z_patch[mask], n_mask_px=int(mask.sum()), fx=rgbd.fx)
+        z_c, _ = mask_median_depth(z_patch[mask], n_mask_px=int(mask.sum()), fx=rgbd.fx)
         est["rgbd_mask_median"] = T_nom.apply(backproject_depth(rgbd, uv_box, z_c / 1000.0)[0])
         info["rgbd_mask_median"] = "berry" if mask.any() else "outside"
-        sil = patch.surface == 0   # diagnostic only (truth): the mask's IoU with the ray-cast silhouette
-        iou = float((mask & sil).sum() / max((mask | sil).sum(), 1))
-        # (d) the depth in a window around the detected picking point
-        if camera_inputs:   # checked against the berry's depth, plus the measured stem offset
-            z_p, k = consistent_picking_depth(z_win, berry_depth_mm=z_c, berry_radius_mm=r_c,
-                                              margin_mm=p.picking_depth_margin_mm, stem_offset_mm=stem_offset)
-        else:   # annotated: the nearest depth, plus the true stem radius where the ray hit the peduncle
-            z_p, k = consistent_picking_depth(z_win, stem_offset_mm=np.where(win.surface == 1, berry.stem_radius_mm, 0.0))
-        if np.isfinite(z_p):
-            est["rgbd_picking_point"] = T_nom.apply(backproject_depth(rgbd, uv_pick, z_p / 1000.0)[0])
-            info["rgbd_picking_point"] = "berry depth (window rejected)" if k < 0 else _SURFACES[int(win.surface.ravel()[k])]
-        else:  # the detected picking point fell outside the depth image
-            est["rgbd_picking_point"] = np.full(3, np.nan)
-            info["rgbd_picking_point"] = "outside"
+        # (d) the depth around the detected picking point
+        crop = rgbd.crop(box[0], box[1], z_patch.shape[1], z_patch.shape[0])
+        uv_local = uv_pick - np.asarray(box[:2], dtype=float)
+        if camera_inputs:   # lab.picking's rule: checked against the berry's depth, + the measured stem offset
+            got = picking_point_3d(uv_local, depth=np.where(np.isfinite(z_patch), z_patch, 0.0), camera=crop,
+                                   mask=mask, half_window=w, **picking_rule_)
+            ok = got["xyz"] is not None
+            xyz = np.asarray(got["xyz"], dtype=float) if ok else np.full(3, np.nan)
+            if ok and got["depth_source"] == "picking_point":
+                xyz = xyz * (1.0 + stem_offset / 1000.0 / xyz[2])   # along the ray to the peduncle's axis
+            how = {"picking_point": "window", "mask": "berry depth (window rejected)" if got["rejected"]
+                   else "berry depth (no window depth)"}.get(got["depth_source"], "outside")
+        else:   # annotated: the nearest depth, + the true stem radius where the ray hit the peduncle
+            win = _window_index(uv_local, w, z_patch.shape)
+            win_s = patch.surface[win]
+            z_p, k = nearest_picking_depth(z_patch[win], stem_offset_mm=np.where(win_s == 1, berry.stem_radius_mm, 0.0))
+            ok = np.isfinite(z_p)
+            xyz = backproject_depth(crop, uv_local, z_p / 1000.0)[0] if ok else np.full(3, np.nan)
+            how = _SURFACES[int(win_s.ravel()[k])] if ok else "outside"
+        est["rgbd_picking_point"] = T_nom.apply(xyz) if ok else np.full(3, np.nan)
+        info["rgbd_picking_point"] = how
         truth = {"plane_box_centre": centre, "plane_picking_point": pick, "rgbd_mask_median": centre, "rgbd_picking_point": pick}
         for j, meth in enumerate(METHODS):
             t_mm, e_mm = truth[meth] * 1000.0, est[meth] * 1000.0

@@ -11,7 +11,7 @@ from .config import P2_TABLE2, P2_TABLE4, LocalizationConfig
 from .detector import detector_angles, detector_noise_px, focal_length_px
 from .noise import implied_noise, noise_curve, noise_sweep, pooled_table
 from .report import mask_iou_shares
-from .simulation import Cameras, resolve_stem_offset, simulate
+from .simulation import Cameras, picking_rule, resolve_stem_offset, simulate
 from .tables import SWEEP_VARIABLES, crossover, error_table, sweep, sweep_wide
 
 __all__ = ["TABLE2_METHOD", "TABLE2_COLUMNS", "RGBD_METHODS", "RGBD_TABLE_STATS", "rgbd_inputs_table", "resolve_noise", "run_stage", "table2", "with_p2", "table4_with_p2",
@@ -199,7 +199,8 @@ def stage_metrics(results: dict, params: LocalizationConfig) -> dict:
             "used": params.rgbd_inputs,
             "stem_offset": results["stem_offset"],
             "mask_head_resolution": params.mask_head_resolution,
-            "picking_depth_margin_mm": params.picking_depth_margin_mm,
+            "picking_rule": {"function": "lab.picking.picking_point_3d", "values": "params.yaml detection.picking",
+                             **{k: list(v) if isinstance(v, tuple) else v for k, v in picking_rule().items()}},
             "mask_iou_share": mask_iou_shares(results["targets"]),
             "comparison": {f"{r.inputs}.{r.scenario}.{r.method}": {c: float(getattr(r, c)) for c in RGBD_TABLE_STATS}
                            for r in rgbd_inputs_table(results).reset_index().itertuples()},
