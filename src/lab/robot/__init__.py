@@ -74,7 +74,8 @@ any of them. Doubles are written as plain decimals (the XML-RPC spec has no expo
 Layout (one job a file): ``config`` (schema of the ``robot`` section of params.yaml),
 ``poses`` (envelope, camera pose, tool rotation, pose structs), ``frames`` (frame
 sources), ``detectors``, ``queue`` (leases), ``picklog``, ``protocol`` (XML-RPC parsing,
-faults, doubles), ``server``, ``loop`` (:func:`frame_targets`, :func:`fill_queue`, :func:`serve`),
+faults, doubles), ``answers`` (replayed answers: exactly once), ``handler`` (one HTTP
+connection), ``server``, ``loop`` (:func:`frame_targets`, :func:`fill_queue`, :func:`serve`),
 ``cli`` (``python -m lab serve``). Every value comes from params.yaml through
 :class:`RobotConfig`; the CLI's flags replace keys of that section before it is validated.
 """

@@ -27,7 +27,6 @@ back when its lease runs out.
 from __future__ import annotations
 
 import errno
-import hashlib
 import inspect
 import re
 import secrets
@@ -38,8 +37,10 @@ import time
 import xmlrpc.client
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Optional
-from xmlrpc.server import SimpleXMLRPCRequestHandler, SimpleXMLRPCServer
+from xmlrpc.server import SimpleXMLRPCServer
 
+from .answers import AnswerMemory, call_key
+from .handler import _Handler
 from .config import RobotConfig
 from .poses import EMPTY_POSE, P2_EMPTY_POSE, p2_pose, pose_struct
 from .protocol import (
@@ -90,9 +91,6 @@ METHODS: tuple[str, ...] = ("get_next_pose", "get_last_target_id", "get_next_tar
 IDEMPOTENT: frozenset[str] = frozenset({"get_next_pose", "get_next_target", "get_next_target_id", "report_result",
                                         "release_target", "hello"})
 
-#: unanswered-answer memory: at most this many kept at once
-_MAX_ANSWERS = 4096
-
 _SESSION = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
 
 
@@ -106,103 +104,6 @@ def check_port(port) -> int:
     if not 0 <= port <= 65535:
         raise ValueError(f"port {port} out of range 0-65535 (params robot.port)")
     return port
-
-
-class _Handler(SimpleXMLRPCRequestHandler):
-    protocol_version = "HTTP/1.1"   # keep-alive, as the UR controller (and P2) use
-    rpc_paths = ("/", "/RPC2")
-    disable_nagle_algorithm = True  # headers and body go out as two writes: no 40 ms delayed-ACK stall
-    _DRAIN_LIMIT = 8 * 1024 * 1024  # read and drop at most this much of an oversized body
-
-    def handle(self):
-        """Requests until the client closes, idles past ``connection_timeout_s``, or one
-        request takes longer than ``request_timeout_s`` from its first byte."""
-        self.close_connection = False
-        served = False
-        while not self.close_connection:
-            self.connection.settimeout(self.server.connection_timeout_s)
-            if served:
-                self.server._idle(self.connection, True)
-            try:
-                if not self.rfile.peek(1):          # the client closed
-                    return
-            except (OSError, ValueError):           # idle timeout, reset, evicted
-                return
-            finally:
-                if served:
-                    self.server._idle(self.connection, False)
-            self.connection.settimeout(self.server.request_timeout_s)
-            self._token = self.server._watch(self.connection)
-            try:
-                self.handle_one_request()
-            finally:
-                self.server._unwatch(self._token)
-            served = True
-
-    def _arrived(self) -> None:
-        """The request is in: the deadline stops (the work and the answer are not cut)."""
-        self.server._unwatch(self._token)
-        self.connection.settimeout(self.server.connection_timeout_s)
-
-    def _refuse(self, code: int, message: str) -> None:
-        body = message.encode()
-        self.close_connection = True
-        self.send_response(code, message)
-        self.send_header("Content-Type", "text/plain")
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Connection", "close")
-        self.end_headers()
-        self.wfile.write(body)
-        log.warning("refused request from %s: %d %s", self.client_address[0], code, message[:120])
-
-    def do_POST(self):
-        limit = self.server.max_request_bytes
-        if self.headers.get("transfer-encoding"):
-            self._refuse(411, "chunked requests are not accepted; send Content-Length")
-            return
-        lengths = {v.strip() for v in self.headers.get_all("content-length") or []}
-        if len(lengths) > 1:
-            self._refuse(400, "differing Content-Length headers")
-            return
-        try:
-            size = int(self.headers.get("content-length", ""))
-        except ValueError:
-            self._refuse(411, "Content-Length required")
-            return
-        if size < 0 or size > limit:
-            left = min(max(size, 0), self._DRAIN_LIMIT)
-            while left > 0:  # drain so the client can read the answer instead of a reset
-                chunk = self.rfile.read(min(left, 65536))
-                if not chunk:
-                    break
-                left -= len(chunk)
-            self._refuse(413, f"request body of {size} bytes exceeds the limit of {limit} bytes")
-            return
-        if not self.is_rpc_path_valid():
-            self.rfile.read(size)  # the stdlib answers 404 unread, breaking keep-alive
-            self.report_404()
-            return
-        tls = self.server._tls
-        tls.client, tls.port, tls.answer = self.client_address[0], self.client_address[1], None
-        try:
-            super().do_POST()
-        except BaseException:
-            self.server._answered(tls.answer, delivered=False)
-            raise
-        self.server._answered(tls.answer, delivered=True)
-
-    def decode_request_content(self, data):
-        self._arrived()
-        if self.headers.get("content-encoding", "identity").lower() == "gzip":
-            try:
-                return xmlrpc.client.gzip_decode(data, max_decode=self.server.max_request_bytes)
-            except ValueError:
-                self._refuse(413, "gzip request body too large or invalid")
-                return None
-        return super().decode_request_content(data)
-
-    def log_message(self, format, *args):  # noqa: A002 (stdlib signature)
-        log.debug("%s - %s", self.client_address[0], format % args)
 
 
 #: a refused connection is read from for at most this long before it is closed
@@ -267,9 +168,7 @@ class TargetServer(SimpleXMLRPCServer):
         self._idle_since: dict[socket.socket, float] = {}   # keep-alive connections waiting -> since
         self._evicted: set[socket.socket] = set()           # closed to make room: their slot is given away
         self.evictions = 0
-        self._answers: dict[tuple, list] = {}   # (address, body hash) -> [[token, answer, undelivered, p2]]
-        self._answers_lock = threading.Condition()
-        self.replays = 0
+        self._memory = AnswerMemory(ttl_s=queue.lease_s, wait_s=self.request_timeout_s)
         self._thread: Optional[threading.Thread] = None
         self._api: dict[str, Callable] = {
             "get_next_pose": self.get_next_pose,
@@ -307,6 +206,11 @@ class TargetServer(SimpleXMLRPCServer):
         return cls(queue, cfg.host, cfg.port, max_request_bytes=cfg.max_request_bytes,
                    connection_timeout_s=cfg.connection_timeout_s, request_timeout_s=cfg.request_timeout_s,
                    max_connections=cfg.max_connections)
+
+    @property
+    def replays(self) -> int:
+        """Calls answered from :class:`~lab.robot.answers.AnswerMemory` instead of run again."""
+        return self._memory.replays
 
     @property
     def host(self) -> str:
@@ -442,10 +346,13 @@ class TargetServer(SimpleXMLRPCServer):
 
     # -- dispatch: parse strictly, whitelist, check arguments, never leak internals
     def _marshaled_dispatch(self, data, dispatch_method=None, path=None):
-        key = (self._client, hashlib.sha256(data).digest())
-        replay = self._replay(key)
+        key = call_key(self._client, data)
+        replay = self._memory.replay(key, conn=self._p2_identity(""))
         if replay is not None:
-            return replay
+            self._tls.answer, answer, old = replay
+            if old != self._p2_identity(""):   # the retry proves this connection is the old one's client
+                self.queue.p2_migrate(old, self._p2_identity(""))
+            return answer
         method = None
         try:
             params, method = parse_request(data)
@@ -467,58 +374,8 @@ class TargetServer(SimpleXMLRPCServer):
             log.exception("cannot marshal an answer")
             answer = dump_response(xmlrpc.client.Fault(FAULT_INTERNAL, "internal server error (logged on the server)"))
         if method in IDEMPOTENT:
-            self._remember(key, answer)
+            self._tls.answer = self._memory.remember(key, answer, conn=self._p2_identity(""))
         return answer
-
-    # -- exactly once: answers kept until written, replayed to a retry of a call never answered
-    def _remember(self, key: tuple, answer: bytes) -> None:
-        token = object()
-        with self._answers_lock:
-            while len(self._answers) >= _MAX_ANSWERS:
-                self._answers.pop(next(iter(self._answers)))
-            self._answers.setdefault(key, []).append([token, answer, False, self._p2_identity(""),
-                                                      time.monotonic() + self.queue.lease_s])
-        self._tls.answer = (key, token)
-
-    def _answered(self, handle, *, delivered: bool) -> None:
-        """The answer of ``handle`` was written (forget it) or not (keep it for a retry)."""
-        if handle is None:
-            return
-        key, token = handle
-        with self._answers_lock:
-            entries = self._answers.get(key, [])
-            for e in entries:
-                if e[0] is token:
-                    if delivered:
-                        entries.remove(e)
-                    else:
-                        e[2] = True
-                        log.warning("an answer to %s was not delivered; kept for the client's retry", key[0])
-                    break
-            if not entries:
-                self._answers.pop(key, None)
-            self._answers_lock.notify_all()
-
-    def _replay(self, key: tuple) -> Optional[bytes]:
-        now = time.monotonic()
-        with self._answers_lock:
-            # an answer of this call still being written: wait to learn whether it arrived (a
-            # client can see the drop and retry before the writer sees the failure)
-            self._answers_lock.wait_for(lambda: not any(not e[2] for e in self._answers.get(key, [])),
-                                        timeout=self.request_timeout_s)
-            entries = self._answers.get(key, [])
-            hit = next((e for e in entries if e[2] and e[4] > now), None)
-            if hit is None:
-                return None
-            hit[2] = False                      # handed out again: written now, or kept again
-            self.replays += 1
-            self._tls.answer = (key, hit[0])
-            old, new = hit[3], self._p2_identity("")
-            hit[3] = new
-        if new != old:   # the retry proves this connection is the client of the old one: P2 state moves
-            self.queue.p2_migrate(old, new)
-        log.info("replayed the unanswered answer of a retried call from %s", key[0])
-        return hit[1]
 
     def _dispatch(self, method, params):
         with self._calls_lock:
