@@ -6,6 +6,7 @@ See :mod:`lab.localization` for the set-up; public results are in millimetres.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -281,6 +282,14 @@ def nearest_picking_depth(window_mm, *, stem_offset_mm) -> tuple[float, int]:
     return float(z[k] + off[k]), k
 
 
+@functools.lru_cache(maxsize=4)
+def _detection_picking(path: str, mtime_ns: int) -> dict:
+    """params.yaml ``detection.picking``, read once per version of the file (simulate runs often)."""
+    from ..config import load_params
+
+    return dict(load_params("detection", path=path)["picking"])
+
+
 def picking_rule(detection_picking: dict | None = None) -> dict:
     """The depth check of :func:`lab.picking.picking_point_3d` as the detection stage and the robot
     use it: ``margin_ratio``, ``quantiles``, ``axis_offset_ratio`` from params.yaml
@@ -291,9 +300,10 @@ def picking_rule(detection_picking: dict | None = None) -> dict:
     {'margin_ratio': 0.5, 'quantiles': (0.25, 0.75), 'axis_offset_ratio': 0.3}
     """
     if detection_picking is None:
-        from ..config import load_params
+        from ..config import project_root
 
-        detection_picking = load_params("detection")["picking"]
+        path = project_root() / "params.yaml"
+        detection_picking = _detection_picking(str(path), path.stat().st_mtime_ns)
     keys = ("depth_margin_ratio", "depth_quantiles", "depth_axis_offset_ratio")
     missing = [k for k in keys if k not in detection_picking]
     if missing:
