@@ -991,3 +991,22 @@ def test_deep_arguments_duplicate_lengths_and_a_corrupt_frame(tmp_path, caplog):
     n = len(list(frames.glob("*_rdepth.npy")))
     assert len(got) == n - 1 and bad.name.split("_rdepth")[0] not in got
     assert any(bad.name in r.getMessage() and "skipped" in r.getMessage() for r in caplog.records)
+
+
+def test_pick_log_fsync_policies_write_whole_lines_and_are_measured(tmp_path):
+    from lab.robot.benchmark import pick_log_benchmark
+
+    for policy in ("every", "clean"):
+        path = tmp_path / f"{policy}.jsonl"
+        with robot.PickLog(path, frames="P", model="m", fsync=policy) as log:
+            log.append({"e": "report", "id": 1, "status": "picked"})
+        assert [e["e"] for e in _log_events(path)] == ["run", "report"]
+    with pytest.raises(ValueError, match="log_fsync must be one of every, clean"):
+        robot.PickLog(tmp_path / "x.jsonl", frames="P", model="m", fsync="sometimes")
+    q = robot.TargetQueue.from_config(_cfg(log_fsync="clean"))
+    with robot.PickLog(tmp_path / "cfg.jsonl", frames="P", model="m") as log:
+        q.attach_log(log)                        # the params key reaches the log the loop opened
+        assert log.fsync == "clean"
+    b = pick_log_benchmark(tmp_path, n=30)
+    print(f"\npick log, per record: fsync every {b['every_us']:.0f} us, clean {b['clean_us']:.0f} us (n={b['n']})")
+    assert b["n"] == 30 and b["every_us"] > 0 and b["clean_us"] > 0 and not list(tmp_path.glob("pick_log_bench*"))

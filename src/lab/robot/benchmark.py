@@ -17,7 +17,8 @@ from .detectors import ModelDetector
 from .loop import frame_targets
 from .poses import camera_pose
 
-__all__ = ["serve_benchmark", "eval_frames", "serve_summary", "served_errors", "dry_run_errors"]
+__all__ = ["serve_benchmark", "eval_frames", "serve_summary", "served_errors", "dry_run_errors",
+           "pick_log_benchmark"]
 
 
 def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1, exported: str = "auto") -> dict:
@@ -59,6 +60,32 @@ def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1, expo
             "forward_ms": float(np.median(forward)) * 1000,
             "outside_forward_fraction": float(1 - sum(forward) / sum(total)), "n_targets": int(n_targets),
             "exported": bool(det.predictor.exported)}
+
+
+def pick_log_benchmark(folder: str | os.PathLike, *, n: int = 200) -> dict:
+    """What ``robot.log_fsync`` costs: ``n`` report-sized records appended to a fresh pick log
+    in ``folder`` (the disk the log lives on) under each policy (:class:`lab.robot.PickLog`).
+
+    Returns {"n", "every_us", "clean_us"}: median microseconds per record (``every``: one
+    write + fsync; ``clean``: one write, fsync only on close).
+    """
+    from .picklog import FSYNC_POLICIES, PickLog
+
+    if n < 1:
+        raise ValueError("pick_log_benchmark: n must be >= 1")
+    out: dict = {"n": int(n)}
+    for policy in FSYNC_POLICIES:
+        path = Path(folder) / f"pick_log_benchmark_{policy}.jsonl"
+        path.unlink(missing_ok=True)
+        times = []
+        with PickLog(path, frames="benchmark", model="none", fsync=policy) as log:
+            for i in range(n):
+                t = time.perf_counter()
+                log.append({"e": "report", "id": i + 1, "status": "picked"})
+                times.append(time.perf_counter() - t)
+        path.unlink()
+        out[f"{policy}_us"] = float(np.median(times)) * 1e6
+    return out
 
 
 def eval_frames(coco_file, *, image_root, n: int) -> list:
