@@ -333,7 +333,7 @@ def test_p2_get_next_pose_is_reportable_and_ends_exit_when_done(tmp_path):
     assert not th.is_alive() and box["out"]["stopped"] == "done"   # exit_when_done fired
     assert len(poses) == 4
     assert box["out"]["results"] == {1: "served", 2: "failed", 3: "served", 4: "served"}
-    assert robot.P2_EMPTY_POSE[2] <= -1e6     # 1 km below the base, -1 m after P2's /1000
+    assert robot.P2_EMPTY_POSE[2] <= -1e6     # 1 km below the base: -1000 m after P2's /1000
     assert not robot.Envelope.from_config(cfg.envelope).contains(list(robot.EMPTY_POSE.values()))
 
 
