@@ -154,7 +154,7 @@ def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_ca
             elif r["xyz"] is None:
                 out.append(Candidate(**base, depth_px=n, **none,
                                      skip=f"picking point depth {r['window_z']:.3f} m off its berry "
-                                          f"{r['range_m']} and no depth on the berry"))
+                                          f"{r['range_m']} and fewer than min_valid_px {cfg.min_valid_px} depth pixels on the berry"))
                 continue
             else:
                 p_cam, n, source = np.asarray(r["xyz"], dtype=float), r["depth_px"], r["depth_source"]
