@@ -624,3 +624,18 @@ def test_camera_picking_point_no_longer_serves_the_backdrop(params, truth):
     e_cam, e_ann = d_cam.error_mm.to_numpy(), d_ann.error_mm.to_numpy()
     assert np.all(e_cam[rejected] < 0.5 * e_ann[rejected])   # the berry's depth instead of the backdrop's
     assert e_cam.mean() < e_ann.mean()
+
+
+def test_rgbd_inputs_table_lines_up_both_inputs_on_the_same_targets():
+    def table(c, d):
+        return pd.DataFrame({"mean_mm": [1.0, 2.0, c, d], "median_mm": [1.0, 2.0, c, d], "max_mm": [2.0, 3.0, c, d],
+                             "success_rate": [1.0, 1.0, 0.5, 0.25]}, index=list(L.METHODS))
+
+    results = {"rgbd_inputs_tables": {"annotated": {"on_plane": table(4.2, 43.8), "off_plane": table(4.7, 44.6)},
+                                      "camera": {"on_plane": table(4.3, 23.9), "off_plane": table(4.8, 30.9)}}}
+    t = L.rgbd_inputs_table(results)
+    assert t.index.names == ["scenario", "method", "inputs"] and list(t.columns) == list(L.RGBD_TABLE_STATS)
+    assert len(t) == 2 * 2 * 2 and set(t.index.get_level_values("method")) == set(L.RGBD_METHODS)
+    assert t.loc[("on_plane", "rgbd_picking_point", "annotated"), "mean_mm"] == 43.8
+    assert t.loc[("off_plane", "rgbd_picking_point", "camera"), "mean_mm"] == 30.9
+    assert t.loc[("on_plane", "rgbd_mask_median", "camera"), "success_rate"] == 0.5
