@@ -456,6 +456,16 @@ def test_check_stage(tmp_path):
     L.check_stage({**results, "implied": {"mean_px": None}}, p, paths)  # no implied noise: nothing to check
     metrics.write_text(json.dumps({**saved, "lab_detector": {"source": "det.json", "table2_row": {"mean_mm": float("nan")}}}))
     fails("Table 2 mean is not finite")
+    rgbd = {"comparison": {"annotated.on_plane.rgbd_picking_point": {"mean_mm": 43.8},
+                           "camera.on_plane.rgbd_picking_point": {"mean_mm": 23.9}},
+            "stem_offset": {"stem_offset_mm": 1.3, "source": "synth.berry.peduncle_radius_mm"}}
+    metrics.write_text(json.dumps({**saved, "rgbd_inputs": rgbd}))
+    L.check_stage(results, p, paths)  # passes
+    metrics.write_text(json.dumps({**saved, "rgbd_inputs": {**rgbd, "comparison": {
+        "camera.on_plane.rgbd_picking_point": {"mean_mm": 23.9}}}}))
+    fails("lacks the annotated or camera run")
+    metrics.write_text(json.dumps({**saved, "rgbd_inputs": {**rgbd, "stem_offset": {"stem_offset_mm": 1.3}}}))
+    fails("names no source")
 
 
 def test_off_plane_and_extrinsic_noise_are_typed(params):

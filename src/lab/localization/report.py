@@ -121,6 +121,14 @@ def check_stage(results: dict, params: LocalizationConfig, plot_paths: list) -> 
         raise AssertionError(f"implied noise {imp['mean_px']} px outside the swept {min(noise_px)}..{max(noise_px)}")
     if not np.isfinite(saved["lab_detector"]["table2_row"]["mean_mm"]):
         raise AssertionError(f"{params.metrics}: the lab detector's Table 2 mean is not finite")
+    if "rgbd_inputs" in saved:   # issue 24: both inputs on the same targets, the stem offset's source named
+        rgbd = saved["rgbd_inputs"]
+        if {k.split(".")[0] for k in rgbd["comparison"]} != {"annotated", "camera"}:
+            raise AssertionError(f"{params.metrics}: rgbd_inputs.comparison lacks the annotated or camera run")
+        if not all(np.isfinite(v["mean_mm"]) for v in rgbd["comparison"].values()):
+            raise AssertionError(f"{params.metrics}: an rgbd_inputs.comparison mean is not finite")
+        if not rgbd["stem_offset"].get("source"):
+            raise AssertionError(f"{params.metrics}: rgbd_inputs.stem_offset names no source")
 
 
 def mask_iou_shares(targets: pd.DataFrame) -> dict:
