@@ -85,8 +85,12 @@ class AnswerMemory:
         now = time.monotonic()
         with self._cv:
             # an answer to this call still being written: wait to learn whether it went out (a
-            # client can see the drop and retry before the writer sees the failure)
-            self._cv.wait_for(lambda: all(e[2] for e in self._answers.get(key, [])), timeout=self.wait_s)
+            # client can see the drop and retry before the writer sees the failure); only for
+            # those already there -- answers of calls after this one cannot be its first answer
+            sending = {e[0] for e in self._answers.get(key, []) if not e[2]}   # tokens: hashed by identity
+            if sending:
+                self._cv.wait_for(lambda: not any(e[0] in sending and not e[2]
+                                                  for e in self._answers.get(key, [])), timeout=self.wait_s)
             hit = next((e for e in self._answers.get(key, []) if e[2] and e[4] > now), None)
             if hit is None:
                 return None
