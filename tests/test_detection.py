@@ -57,7 +57,8 @@ def _tiny_cfg(root: Path) -> D.DetectionConfig:
     p = copy.deepcopy(PARAMS)
     p.update(backbone="R50-FPN", dataset="tiny", profile="test", profiles={"test": TINY}, seed=1, bench_images=1,
              eval_max_images=0, coco_root=str(root / "coco"), models_dir=str(root / "models"),
-             metrics_dir=str(root / "metrics"), benchmark={**PARAMS["benchmark"], "steps": 1, "warmup": 0})
+             metrics_dir=str(root / "metrics"), benchmark={**PARAMS["benchmark"], "steps": 1, "warmup": 0},
+             targets={**PARAMS["targets"], "model": "R50-FPN_tiny"})  # the targets' model: its step is benchmarked
     return _load(p)
 
 
@@ -135,8 +136,12 @@ def test_params_profiles_build(profile):
             cfg = D.build_config(bb, cfg_p, dataset=ds)
             assert cfg.SOLVER.MAX_ITER == round(prof["max_iter"][ds] * prof["iter_factor"][bb])
             assert cfg.STRAWBERRY.PROFILE == profile
-    if profile == "paper":
-        assert prof["max_iter"] == {"dataset1": 2200, "dataset2": 20000}
+    # the real StrawDI pictures: label-mask RLE truth read as bitmasks
+    assert D.build_config("R50-FPN", cfg_p, dataset="sdi").INPUT.MASK_FORMAT == "bitmask"
+    if profile == "cpu":  # the stated CPU input size of the real 1008 x 756 pictures: 533 x 400
+        assert D.build_config("R50-FPN", cfg_p, dataset="sdi").INPUT.MIN_SIZE_TRAIN == (400,)
+    if profile == "paper":  # P1's Dataset-2 is the real StrawDI: its 20,000 iterations
+        assert prof["max_iter"] == {"dataset1": 2200, "dataset2": 20000, "sdi": 20000}
         cfg = D.build_config("R50-FPN", cfg_p, dataset="dataset1")
         assert cfg.MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS == (512,) * 8  # full head
 
