@@ -151,3 +151,40 @@ def test_without_pictures_everything_real_is_skipped(tmp_path):
     stats = S.real_photo_statistics(s2r, split="test")
     assert stats["measured"] is False and "recorded figures" in stats["source"]
     assert "not measured here" in S.realism_text(curve)
+
+
+def test_curve_trains_each_start_on_the_nested_subsets_for_its_iterations(real, monkeypatch, tmp_path):
+    """data_efficiency's plumbing with the trainings stubbed (each returns its own N as box mAP): which
+    subsets, iterations and starts it trains, the reused fine-tuned model at N = all, the six scores."""
+    from lab.detection import offline
+
+    calls = []
+
+    def fake_train(dc, *, train_json=None, out_dir=None, metrics_file=None, benchmark=None, overrides=None):
+        ids = [im["id"] for im in json.loads(Path(train_json).read_text())["images"]] if train_json else None
+        calls.append((dc.init, ids, overrides["SOLVER.MAX_ITER"], benchmark))
+        return {"box_map50": float(len(ids) if ids else 99)}
+
+    monkeypatch.setattr(S, "train_and_evaluate", fake_train)
+    monkeypatch.setattr(offline, "evaluate_model", lambda *a, **k: ({"scores": {"box_map50": 5.0}}, []))
+    s2r = load_config(S.SimToRealStageConfig, {
+        **load_params("sim2real"), "coco_root": str(real / "coco"), "results_dir": str(tmp_path / "s2r"),
+        "curve": {"backbones": ["RegNetY-400MF-FPN"], "sizes": [1, 2], "seed": 3, "eval_split": "test",
+                  "eval_max_images": 0, "iterations": {"1": 4, "2": 6, "all": 8}},
+        "models": {"RegNetY-400MF-FPN_sdi": {"backbone": "RegNetY-400MF-FPN", "dataset": "sdi", "init": "dataset2"}}},
+        section="sim2real")
+    trained = {"RegNetY-400MF-FPN_sdi": {"box_map50": 77.0}}
+    curve = S.data_efficiency(s2r, _cfg(real), trained=trained)
+    per = curve["models"]["RegNetY-400MF-FPN"]
+    assert curve["skipped"] is False and curve["n_train_images"] == 3
+    assert set(curve["subsets"]["1"]) < set(curve["subsets"]["2"])
+    assert per["renders_only"]["0"]["box_map50"] == 5.0
+    assert {n: v["box_map50"] for n, v in per["scratch"].items()} == {"1": 1.0, "2": 2.0, "all": 99.0}
+    assert {n: v["box_map50"] for n, v in per["from_renders"].items()} == {"1": 1.0, "2": 2.0, "all": 77.0}
+    assert [(init, its) for init, _, its, _ in calls] == [("scratch", 4), ("scratch", 6), ("scratch", 8),
+                                                          ("dataset2", 4), ("dataset2", 6)]
+    assert calls[0][1] == curve["subsets"]["1"] and calls[3][1] == curve["subsets"]["1"] and calls[2][1] is None
+    assert not any(b for *_, b in calls)  # the curve's trainings are not benchmarked
+    assert list(S.curve_table(curve).columns) == list(S.CURVE_METRICS)
+    assert S.transfer_table(curve)["box_map50"].tolist() == [5.0, 77.0, 99.0]
+    assert "N = 1: -4.0, N = 2: -3.0, N = all: +72.0" in S.realism_text(curve)

@@ -323,6 +323,7 @@ def realism_text(curve: dict) -> str:
     lines.append(f"\nWhat the curve says ({b}, box mAP@0.5 on real {curve['eval_split']} pictures): renders only "
                  f"{r0}; fine-tuned from the renders, gain over renders only per N: "
                  + ", ".join(f"N = {n}: {g:+.1f}" if g is not None else f"N = {n}: n/a" for n, g in gains.items())
-                 + ". The gain at the smallest N is an upper bound on what the renderer's missing structure costs.")
+                 + ". The gain at the smallest N is what a few real pictures (their canopy, peduncles and mulch included) "
+                 "add to the renders: the most that closing these differences in the renderer could be worth at that N.")
     return "\n".join(lines)
 
