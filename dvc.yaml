@@ -319,6 +319,7 @@ stages:
       - weight.features
       - weight.revolution
       - weight.sweep
+      - weight.end_to_end
       - weight.occluded_below
       - weight.seeds
       - weight.test_size
@@ -530,7 +531,7 @@ plots:
       x_label: "tolerance |predicted - true| / true"
       y_label: "PCW (%)"
       y:
-        reports/plots/04_weight_ablation/pcw_curves.csv: [rf_p1_pca, rf_p1, svr_p1_pca, svr_p1, rf_p1_pca_dist_volume, pointnet, cnn, oracle]
+        reports/plots/04_weight_ablation/pcw_curves.csv: [revolution, revolution_rf, rf_p1_pca, rf_p1, svr_p1_pca, svr_p1, rf_p1_pca_dist_volume, pointnet, cnn, oracle]
   - localization_vs_distance:
       title: "Localization error against working distance (P2 Table 2 setting)"
       template: linear

@@ -345,6 +345,7 @@ weight:
     rim_quantile: 0.95
     hist_range: [200, 700]       # 12-bin depth histogram over a fixed metric range, mm ("berry": the berry's own min..max)
     hist_points: all             # histogram of all the gated mask depths ("all") or of the cleaned <= max_points cloud ("cloud")
+    occlusion_step_mm: 10.0      # occluded_border: share of the mask border with a surface this much nearer just outside (a leaf / berry in front)
     pn_points: 256               # points per cloud for PointNet
     crop_px: 96                  # fixed pixel window for the two-stream CNN (keeps apparent size)
     cnn_px: 48
@@ -358,6 +359,18 @@ weight:
     keypoint_px: [0, 2, 5, 10]   # key-point noise, sd per axis, px
     axis_refit: 1                # with noisy key-points the axis is re-fitted to the mask (exact ones: revolution.axis_refit)
     mask_px: [-2, -1, 1, 2]      # mask erosion (< 0) / dilation (> 0), px
+  end_to_end:                    # camera-only (detector mask + key-points + depth + intrinsics), lab.weight.camera_only
+    refine: true                 # the 28x28 mask cut / grown to the berry's depth blob
+    grow_px: 2
+    depth_front: 0.7             # depth range about the core's median, in apparent radii (front / back) ...
+    depth_back: 1.0
+    noise_mm: 4.0                # ... widened by the depth noise
+    hole_px: 1                   # depth holes of the coarse mask next to the blob (the berry's rim) join it
+    keypoints: true              # the predicted top / bottom key-points when they agree with the mask, else the mask's axis
+    kp_max_angle_deg: 20.0
+    kp_min_span: 0.7
+    kp_max_out_px: 3.0
+    axis_refit: 1                # re-fits of a trusted key-point axis to the mask (a predicted axis off the midline inflates the wider side)
   occluded_below: 0.95           # report split by the true visible fraction
   seeds: [0, 1, 2, 3, 4]
   test_size: 0.3

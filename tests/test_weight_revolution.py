@@ -192,7 +192,13 @@ def test_volume_methods_sweep_and_splits():
     t["rev_kp0_volume_cm3"] = vol  # exact: every weight right
     t["rev_kp5_volume_cm3"] = vol * np.where(np.arange(n) % 2, 1.3, 1.0)  # half the berries 30 % off
     t["rev_mask+1_volume_cm3"] = vol * 1.1  # a constant factor: the density absorbs it
+    for c in W.feature_columns("revolution_cues"):
+        if c not in t:
+            t[c] = 0.0
+    cfg = dataclasses.replace(cfg, rf=dataclasses.replace(CFG.rf, n_estimators=10))
     sw = W.noise_sweep(t, cfg)
+    assert sw["revolution_rf"]["keypoint_px"]["0"]["pcw@0.05"]["mean"] == 100.0  # nothing to correct
+    assert set(sw["revolution_rf"]["mask_px"]) == {"+1"}
     assert sw["keypoint_px"]["0"]["pcw@0.05"]["mean"] == 100.0
     assert sw["mask_px"]["+1"]["pcw@0.05"]["mean"] == 100.0
     assert 30 < sw["keypoint_px"]["5"]["pcw@0.20"]["mean"] < 100
@@ -235,7 +241,9 @@ def test_end_to_end_on_a_tiny_fixture(tmp_path):
     r = W.end_to_end(e2e, table)
     assert r["fallback"] and r["threshold"] == 0.3  # nothing reaches 0.5
     assert r["n_images"] == 1 and r["n_truth"] == 4 and r["n_matched"] == 2 and r["detection_rate"] == 50.0
-    assert r["pcw@0.20"] == 100.0 and r["truth_masks"]["n"] == 2
+    assert r["methods"] == ["revolution"] and r["best"] == "revolution"
+    assert r["revolution"]["pcw@0.20"] == 100.0 and r["truth_masks"]["n"] == 2
+    assert r["revolution"]["inputs"] == list(W.CAMERA_ONLY_INPUTS) and r["trained_on"] == W.TRAINED_ON
     assert len(r["berries"]) == 2 and set(r["berries"]["stem"]) == {"s003"}
     rho = W.fit_density(table.loc[table["stem"] != "s003", "weight_g"], table.loc[table["stem"] != "s003", "revolution_volume_cm3"])
     assert r["density_g_cm3"] == pytest.approx(rho)

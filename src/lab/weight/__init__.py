@@ -14,18 +14,21 @@ berries with ``|pred - true| / true <= t``.
 - :mod:`.punnets` -- punnet sorting with estimated weights;
 - :mod:`.ablation` -- every method on every split, summaries, the paired PCA effect, curves;
 - :mod:`.benchmark` -- feature-extraction speed;
+- :mod:`.camera_only` -- what a camera + the detector give: depth-refined masks, the trusted axis, the occlusion cue, each method's inputs;
 - :mod:`.endtoend` -- the weight of the detected berries (predicted masks and key-points);
 - :mod:`.tables` -- the report's small tables.
 """
 
 from .ablation import (CAMERA_ONLY_EXCLUDED, DEEP_METHODS, VOLUME_METHODS, best_camera_only, noise_sweep, p1_comparison,
-                       pca_effect, pcw_curves, residual_predict, run_ablation, split_summary, summarise, volume_predict,
+                       pca_effect, pcw_curves, predict_method, residual_predict, run_ablation, split_summary, summarise, volume_predict,
                        write_pcw_curves)
 from .benchmark import benchmark_features
-from .config import (CNNConfig, FeaturesConfig, PointNetConfig, PunnetConfig, RevolutionConfig, RFConfig, SVRConfig,
+from .config import (CNNConfig, EndToEndConfig, FeaturesConfig, PointNetConfig, PunnetConfig, RevolutionConfig, RFConfig, SVRConfig,
                      SweepConfig, WeightConfig)
 from .data import WeightData, berry_instances, berry_masks, extract_dataset, load_predictions, sweep_columns
-from .endtoend import coco_stems, end_to_end
+from .camera_only import (ANNOTATED_INPUTS, CAMERA_ONLY_INPUTS, border_occlusion, detector_berry, keypoint_axis,
+                          method_inputs, refine_mask_depth)
+from .endtoend import TRAINED_ON, camera_only_berries, coco_stems, end_to_end
 from .tables import TABLE_KEYS, end_to_end_note, end_to_end_table, split_table, sweep_table
 from .revolution import REVOLUTION_COLUMNS, fit_density, perturb_mask, rectifying_rotation, revolution_volume
 from .deep import train_predict_cnn, train_predict_pointnet
@@ -39,7 +42,7 @@ from .report import (ERROR_BIN_METHODS, check_weight_stage, figure2_examples, me
 __all__ = [
     # config
     "WeightConfig", "FeaturesConfig", "RFConfig", "SVRConfig", "PointNetConfig", "CNNConfig",
-    "PunnetConfig", "RevolutionConfig", "SweepConfig",
+    "PunnetConfig", "RevolutionConfig", "SweepConfig", "EndToEndConfig",
     # solid of revolution
     "REVOLUTION_COLUMNS", "rectifying_rotation", "revolution_volume", "perturb_mask", "fit_density",
     # features
@@ -54,11 +57,14 @@ __all__ = [
     # punnets
     "sort_punnets", "punnet_comparison", "compare_punnets",
     # ablation
-    "DEEP_METHODS", "VOLUME_METHODS", "CAMERA_ONLY_EXCLUDED", "run_ablation", "volume_predict", "residual_predict",
+    "DEEP_METHODS", "VOLUME_METHODS", "CAMERA_ONLY_EXCLUDED", "run_ablation", "predict_method", "volume_predict", "residual_predict",
     "summarise",
     "best_camera_only", "noise_sweep", "split_summary", "pca_effect", "pcw_curves", "write_pcw_curves", "p1_comparison",
     # end to end
-    "coco_stems", "end_to_end",
+    "coco_stems", "end_to_end", "camera_only_berries", "TRAINED_ON",
+    # camera-only inputs
+    "CAMERA_ONLY_INPUTS", "ANNOTATED_INPUTS", "method_inputs", "refine_mask_depth", "border_occlusion",
+    "keypoint_axis", "detector_berry",
     # report tables
     "TABLE_KEYS", "sweep_table", "split_table", "end_to_end_note", "end_to_end_table",
     # benchmark

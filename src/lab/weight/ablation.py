@@ -19,7 +19,7 @@ from .data import sweep_columns
 from .evaluation import fit_predict_tabular, image_splits, mae, oracle_predict, pcw
 from .revolution import fit_density
 
-__all__ = ["DEEP_METHODS", "VOLUME_METHODS", "CAMERA_ONLY_EXCLUDED", "run_ablation", "volume_predict",
+__all__ = ["DEEP_METHODS", "VOLUME_METHODS", "CAMERA_ONLY_EXCLUDED", "run_ablation", "predict_method", "volume_predict",
            "residual_predict", "summarise",
            "best_camera_only", "noise_sweep", "split_summary", "pca_effect", "pcw_curves", "write_pcw_curves",
            "p1_comparison"]
@@ -61,31 +61,45 @@ def run_ablation(data: WeightData, cfg: WeightConfig, *, progress: bool) -> dict
             if m in DEEP_METHODS and i >= n_deep:
                 continue
             t0 = time.perf_counter()
-            if m == "oracle":
-                pred = oracle_predict(df["volume_cm3"].to_numpy(float)[te], df["density_g_cm3"].to_numpy(float)[tr])
-            elif m in VOLUME_METHODS:
-                pred = volume_predict(df[VOLUME_METHODS[m]].to_numpy(float), y, tr, te)
-            elif m == "revolution_rf":
-                X = np.nan_to_num(df[feature_columns("revolution_cues")].to_numpy(float))
-                pred = residual_predict(df["revolution_volume_cm3"].to_numpy(float), X, y, tr, te, hp=cfg.rf, seed=seed)
-            elif m == "pointnet":
-                pred = train_predict_pointnet(data.clouds[tr], y[tr], data.clouds[te], hp=cfg.pointnet, seed=seed)
-            elif m == "cnn":
-                if data.crops is None:
-                    raise ValueError("method 'cnn' needs crops (extracted when 'cnn' is in weight.methods)")
-                pred = train_predict_cnn(data.crops[tr], y[tr], data.crops[te], hp=cfg.cnn, seed=seed)
-            else:
-                kind, _, fset = m.partition("_")
-                if kind not in ("rf", "svr") or fset not in FEATURE_SETS:
-                    raise ValueError(f"unknown method {m!r}")
-                cols = feature_columns(fset)
-                X = df[cols].to_numpy(float)
-                pred, model = fit_predict_tabular(kind, X[tr], y[tr], X[te], hp=getattr(cfg, kind), seed=seed)
-                if m == "rf_p1_pca":
-                    imps += [{"seed": seed, "feature": c, "importance": v} for c, v in zip(cols, model.feature_importances_)]
+            pred, model = predict_method(m, df, tr, te, cfg, seed=seed, clouds=data.clouds, crops=data.crops)
+            if m == "rf_p1_pca":
+                cols = feature_columns("p1_pca")
+                imps += [{"seed": seed, "feature": c, "importance": v} for c, v in zip(cols, model.feature_importances_)]
             secs[m] = secs.get(m, 0.0) + time.perf_counter() - t0
             recs.append(pd.DataFrame({"seed": seed, "method": m, "row": te, "pred": pred, "true": y[te]}))
     return {"predictions": pd.concat(recs, ignore_index=True), "importances": pd.DataFrame(imps), "seconds": secs}
+
+
+def predict_method(m: str, df, tr: np.ndarray, te: np.ndarray, cfg: WeightConfig, *, seed: int, clouds=None,
+                   crops=None):
+    """One method of ``cfg.methods`` trained on rows ``tr`` of the per-berry table ``df`` and
+    applied to rows ``te`` -> (predictions (len(te),) g, the fitted tabular model or None).
+
+    clouds / crops : (N, P, 3) / (N, 4, s, s) arrays over ``df``'s rows, for ``pointnet`` /
+    ``cnn``. The rows may come from different inputs (end to end: training rows from annotated
+    masks, test rows from the detector's): the method reads only the columns it names.
+    """
+    y = df["weight_g"].to_numpy(float)
+    if m == "oracle":
+        return oracle_predict(df["volume_cm3"].to_numpy(float)[te], df["density_g_cm3"].to_numpy(float)[tr]), None
+    if m in VOLUME_METHODS:
+        return volume_predict(df[VOLUME_METHODS[m]].to_numpy(float), y, tr, te), None
+    if m == "revolution_rf":
+        X = np.nan_to_num(df[feature_columns("revolution_cues")].to_numpy(float))
+        return residual_predict(df["revolution_volume_cm3"].to_numpy(float), X, y, tr, te, hp=cfg.rf, seed=seed), None
+    if m == "pointnet":
+        if clouds is None:
+            raise ValueError("method 'pointnet' needs the berries' clouds")
+        return train_predict_pointnet(clouds[tr], y[tr], clouds[te], hp=cfg.pointnet, seed=seed), None
+    if m == "cnn":
+        if crops is None:
+            raise ValueError("method 'cnn' needs crops (extracted when 'cnn' is in weight.methods)")
+        return train_predict_cnn(crops[tr], y[tr], crops[te], hp=cfg.cnn, seed=seed), None
+    kind, _, fset = m.partition("_")
+    if kind not in ("rf", "svr") or fset not in FEATURE_SETS:
+        raise ValueError(f"unknown method {m!r}")
+    X = df[feature_columns(fset)].to_numpy(float)
+    return fit_predict_tabular(kind, X[tr], y[tr], X[te], hp=getattr(cfg, kind), seed=seed)
 
 
 def volume_predict(volume_cm3: np.ndarray, weight_g: np.ndarray, tr: np.ndarray, te: np.ndarray) -> np.ndarray:
@@ -127,8 +141,12 @@ def best_camera_only(summary: dict[str, dict], *, tolerance: float = 0.20) -> st
 def noise_sweep(table, cfg: WeightConfig, tolerances: Iterable[float] = P1_PCW_TOLERANCES) -> dict:
     """The solid of revolution (x density fitted per training split) under each sweep setting
     (the ``rev_*`` columns of :func:`~.data.sweep_columns`), on ``cfg.seeds``' image splits
-    -> {"keypoint_px": {"<px>": summary}, "mask_px": {"<px>": summary}}, a summary as in
-    :func:`summarise`."""
+    -> {"keypoint_px": {"<px>": summary}, "mask_px": {"<px>": summary}, "revolution_rf":
+    {"keypoint_px": {...}, "mask_px": {...}}}, a summary as in :func:`summarise`.
+
+    ``revolution_rf`` under noise: the Random Forest correction (trained per split) of the noisy
+    volume, its cues those of the clean inputs but the volume (the other cues are not re-computed
+    under noise)."""
     import pandas as pd
 
     y = table["weight_g"].to_numpy(float)
@@ -136,12 +154,21 @@ def noise_sweep(table, cfg: WeightConfig, tolerances: Iterable[float] = P1_PCW_T
     cols = sweep_columns(cfg)
     keys = ([("keypoint_px", f"{p:g}") for p in cfg.sweep.keypoint_px]
             + [("mask_px", f"{p:+d}") for p in cfg.sweep.mask_px])
-    out: dict[str, dict] = {"keypoint_px": {}, "mask_px": {}}
+    out: dict[str, dict] = {"keypoint_px": {}, "mask_px": {}, "revolution_rf": {"keypoint_px": {}, "mask_px": {}}}
+    cue_cols = feature_columns("revolution_cues")
+    X0 = np.nan_to_num(table[cue_cols].to_numpy(float))
+    vcol = cue_cols.index("revolution_volume_cm3")
     for (group, key), col in zip(keys, cols):
         v = table[col].to_numpy(float)
         recs = [pd.DataFrame({"seed": seed, "method": col, "pred": volume_predict(v, y, tr, te), "true": y[te]})
                 for seed, (tr, te) in zip(cfg.seeds, splits)]
         out[group][key] = summarise(pd.concat(recs, ignore_index=True), tolerances)[col]
+        X = X0.copy()
+        X[:, vcol] = np.nan_to_num(v)
+        recs = [pd.DataFrame({"seed": seed, "method": col, "true": y[te],
+                              "pred": residual_predict(v, X, y, tr, te, hp=cfg.rf, seed=seed)})
+                for seed, (tr, te) in zip(cfg.seeds, splits)]
+        out["revolution_rf"][group][key] = summarise(pd.concat(recs, ignore_index=True), tolerances)[col]
     return out
 
 

@@ -27,6 +27,7 @@ __all__ = [
     "PunnetConfig",
     "RevolutionConfig",
     "SweepConfig",
+    "EndToEndConfig",
     "WeightConfig",
 ]
 
@@ -46,6 +47,7 @@ class FeaturesConfig:
     hist_range: Any = MISSING        # [lo_mm, hi_mm] (fixed, metric) or "berry" (the berry's own min..max)
     hist_points: str = MISSING       # the histogram's depths: "all" gated mask pixels or the cleaned "cloud" subsample
     pn_points: int = MISSING         # points per cloud for PointNet
+    occlusion_step_mm: float = MISSING  # border_occlusion: a surface this much nearer just outside the mask hides the berry
     crop_px: int = MISSING           # CNN window, pixels
     cnn_px: int = MISSING            # CNN input side after resizing
 
@@ -63,6 +65,23 @@ class RevolutionConfig:
     def __post_init__(self):
         if self.radius not in ("max", "mean", "hull"):
             raise ValueError(f"radius must be 'max', 'mean' or 'hull', got {self.radius!r}")
+
+
+@dataclass
+class EndToEndConfig:
+    """The camera-only path (:mod:`.camera_only`): depth-refined masks and the key-point axis check."""
+
+    refine: bool = MISSING           # refine the detector's mask with the depth (refine_mask_depth)
+    grow_px: int = MISSING           # the refined mask may grow this far past the coarse one
+    depth_front: float = MISSING     # depth range: median - depth_front x apparent radius ...
+    depth_back: float = MISSING      # ... to median + depth_back x apparent radius
+    noise_mm: float = MISSING        # ... widened by the depth noise on either side
+    hole_px: int = MISSING           # depth holes of the coarse mask within this of the blob join it
+    keypoints: bool = MISSING        # use the predicted top / bottom key-points when they agree with the mask
+    kp_max_angle_deg: float = MISSING  # agreement: key-point axis vs the mask's principal axis
+    kp_min_span: float = MISSING     # agreement: the key-points span this share of the mask along their axis
+    kp_max_out_px: float = MISSING   # agreement: each key-point this close to the mask
+    axis_refit: int = MISSING        # re-fits of a trusted key-point axis to the mask
 
 
 @dataclass
@@ -139,6 +158,7 @@ class WeightConfig:
     features: FeaturesConfig = MISSING
     revolution: RevolutionConfig = MISSING
     sweep: SweepConfig = MISSING
+    end_to_end: EndToEndConfig = MISSING
     occluded_below: float = MISSING            # report split: a berry with a true visible fraction below is "occluded"
     seeds: list[int] = MISSING
     test_size: float = MISSING

@@ -57,7 +57,7 @@ FEATURE_GROUPS: dict[str, list[str]] = {
     "pca": ["pc1_x", "pc1_y", "pc1_z", "pc1_sd_mm"],
     "dist": ["distance_m"],
     "volume": ["hull_volume_cm3"],
-    "revolution": ["revolution_volume_cm3", "revolution_fill", "frame_cut", "kp_hidden", "asymmetric"],
+    "revolution": ["revolution_volume_cm3", "revolution_fill", "frame_cut", "kp_hidden", "asymmetric", "occluded_border"],
 }
 
 #: named feature sets: P1's vector with/without the PCA feature, and the additions
@@ -253,6 +253,8 @@ def berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *,
     if hi <= lo:
         hi = lo + 1.0
     hist, _ = np.histogram(zmm, bins=N_BINS, range=(lo, hi))
+    from .camera_only import border_occlusion
+
     t4 = time.perf_counter()
     feats = {
         "bbox_area_px": bbox_area,
@@ -267,6 +269,7 @@ def berry_core(depth_mm, mask, camera: CameraModel, cfg: FeaturesConfig, rng, *,
         "hull_volume_cm3": vol * 1e6,
         "n_points": float(len(pts)),
         **sor,
+        "occluded_border": border_occlusion(depth_mm, mask, step_mm=cfg.occlusion_step_mm),
     }
     timing = {"revolution": tr - t0, "cloud": t1 - tr, "hull": t2 - t1, "pca": t3 - t2, "other": t4 - t3}
     return feats, pts, (verts, tris), timing
