@@ -142,10 +142,47 @@ def served_errors(candidates: list, berry_ids: list, truth: dict, *, T_base_cam)
     return out
 
 
-def dry_run_errors(coco_file, *, image_root, robot_cfg, picking=None, detector=None) -> dict:
+def berry_ids_of(instances: list, annotations: list, *, min_iou: float) -> list:
+    """The annotated berry of each detector instance: its own ``extra["berry_id"]`` (the
+    annotations detector), else the annotation whose box overlaps the instance's ``extra["box"]``
+    most (box IoU >= ``min_iou``, each annotation used once, greedy by IoU); None where none.
+
+    instances : :class:`~lab.robot.detectors.Instance` list; annotations : Detectron-2 dicts
+    (``bbox`` with ``bbox_mode`` 0 XYXY or 1 XYWH, ``berry_id``).
+
+    >>> from lab.robot.detectors import Instance
+    >>> anns = [{"bbox": [0, 0, 10, 10], "bbox_mode": 0, "berry_id": 4}, {"bbox": [20, 0, 10, 10], "bbox_mode": 1, "berry_id": 5}]
+    >>> berry_ids_of([Instance((5, 5), extra={"box": [21, 0, 30, 10]}), Instance((1, 1), extra={"box": [50, 50, 60, 60]}),
+    ...               Instance((2, 2), extra={"berry_id": 9})], anns, min_iou=0.5)
+    [5, None, 9]
+    """
+    def xyxy(a):
+        x0, y0, u, v = (float(t) for t in a["bbox"])
+        return (x0, y0, u, v) if int(a.get("bbox_mode", 0)) == 0 else (x0, y0, x0 + u, y0 + v)
+
+    def iou(p, q):
+        w = max(0.0, min(p[2], q[2]) - max(p[0], q[0]))
+        h = max(0.0, min(p[3], q[3]) - max(p[1], q[1]))
+        union = (p[2] - p[0]) * (p[3] - p[1]) + (q[2] - q[0]) * (q[3] - q[1]) - w * h
+        return w * h / union if union > 0 else 0.0
+
+    out = [i.extra.get("berry_id") for i in instances]
+    boxes = [xyxy(a) for a in annotations]
+    pairs = sorted(((iou(tuple(i.extra["box"]), b), k, j) for k, i in enumerate(instances)
+                    if out[k] is None and i.extra.get("box") is not None for j, b in enumerate(boxes)), reverse=True)
+    used: set = set()
+    for v, k, j in pairs:
+        if v >= min_iou and out[k] is None and j not in used and "berry_id" in annotations[j]:
+            out[k] = annotations[j]["berry_id"]
+            used.add(j)
+    return out
+
+
+def dry_run_errors(coco_file, *, image_root, robot_cfg, picking=None, detector=None, min_iou: float = 0.5) -> dict:
     """The robot's dry run (:func:`lab.robot.frame_targets`, the annotations detector unless
     ``detector``) on the Dataset-1 frames of a COCO split, each served target's distance to its
-    berry's annotated 3-D picking point (``<stem>_truth.json``; :func:`served_errors`).
+    berry's annotated 3-D picking point (``<stem>_truth.json``; :func:`served_errors`; a model's
+    instances are matched to berries by :func:`berry_ids_of`, box IoU >= ``min_iou``).
 
     Returns {"n_frames", "n_targets", "rows", and the distribution of
     :func:`lab.detection.evaluate.pick_err_distribution` (``pick_err_mm_p50`` ... ``_max``,
@@ -169,7 +206,7 @@ def dry_run_errors(coco_file, *, image_root, robot_cfg, picking=None, detector=N
 
         def det(frame, _seen=seen):
             found = detector(frame)
-            _seen.extend(i.extra.get("berry_id") for i in found)
+            _seen.extend(berry_ids_of(found, frame.annotations or [], min_iou=min_iou))
             return found
 
         cands = frame_targets(s.rgb, s.depth, s.camera, detector=det, T_base_cam=T, cfg=robot_cfg, stem=s.stem,
