@@ -312,8 +312,9 @@ sim2real:
     sizes: [10, 30, 100]           # nested seeded subsets of the real train split (10 in 30 in 100), then all of it
     seed: 2022
     # iterations per N (N = all: as many as R50-FPN_sdi, 300 x 0.8); with 100 real training pictures N = 100
-    # is "all": 2 x (60 + 120 + 240) = 840 iterations in all (~1.5 s each on 2 cores at 533 x 400) + 7 evaluations
-    iterations: {"10": 60, "30": 120, "100": 240, "all": 240}
+    # is "all": 2 x (40 + 80 + 240) = 720 R50-FPN steps (2.33 s each at 533 x 400 on the 2-core EPYC, Dataset-2's
+    # measured step) ~ 28 min + 7 evaluations of 200 test pictures (~0.8 s each) ~ 19 min: within the 60 min budget
+    iterations: {"10": 40, "30": 80, "100": 240, "all": 240}
     eval_split: test
     eval_max_images: 0             # 0 = the whole real test split
 

@@ -147,7 +147,7 @@ def test_without_pictures_everything_real_is_skipped(tmp_path):
                                                "results_dir": str(tmp_path / "s2r")}, section="sim2real")
     curve = S.data_efficiency(s2r, cfg)
     assert curve["skipped"] is True and "convert.sdi_root" in curve["how_to_enable"]
-    assert curve["iterations"] == {"10": 60, "30": 120, "100": 240, "all": 240}
+    assert curve["iterations"] == {"10": 40, "30": 80, "100": 240, "all": 240}
     stats = S.real_photo_statistics(s2r, split="test")
     assert stats["measured"] is False and "recorded figures" in stats["source"]
     assert "not measured here" in S.realism_text(curve)
