@@ -180,3 +180,13 @@ def test_berry_depth_range_is_robust_to_mask_edges_on_the_background():
     r = P.berry_depth_range(depth, camera=CAM, mask=spill, quantiles=(0.25, 0.75))
     assert r["near"] == pytest.approx(0.4) and r["far"] == pytest.approx(0.4) and r["region"] == "mask"
     assert P.berry_depth_range(depth, camera=CAM, quantiles=(0.25, 0.75)) is None
+
+
+def test_picking_geometry_with_the_depth_rule_moves_a_mulch_window_to_the_berry():
+    depth, mask = _peduncle_over_mulch(peduncle_mm=0)
+    rule = {k: RULE[k] for k in ("margin_ratio", "quantiles", "axis_offset_ratio")}
+    old = _geo(_kps(), mask=mask, depth=depth, camera=CAM)
+    assert old["depth_source"] == "picking_point" and old["picking_xyz"][2] == pytest.approx(1.2)   # the mulch
+    g = _geo(_kps(), mask=mask, depth=depth, camera=CAM, depth_rule=rule)
+    assert g["depth_source"] == "mask" and g["picking_xyz"][2] == pytest.approx(0.4 + 0.3 * 0.032)
+    assert g["axis_xyz"] == old["axis_xyz"] and g["grasp_xyz"] == old["grasp_xyz"]   # the rest unchanged

@@ -205,6 +205,7 @@ def picking_geometry(
     score_thresh: float,
     half_window: int,
     offset_ratio: float,
+    depth_rule: dict | None = None,
 ) -> dict:
     """Picking point, approach axis and grasp points of one instance.
 
@@ -215,7 +216,10 @@ def picking_geometry(
     :class:`~lab.camera.CameraModel`. Without depth/camera only the 2-D part is filled and the
     3-D fields are None. half_window : depth of a key-point is the median of a
     (2 half_window + 1)^2 window (:func:`lab.camera.depth_at`); offset_ratio : see
-    :func:`estimate_picking_pixel`.
+    :func:`estimate_picking_pixel`. depth_rule : ``{"margin_ratio", "quantiles",
+    "axis_offset_ratio"}`` (``detection.picking``): the picking point's depth by
+    :func:`picking_point_3d` (the window only where it lies on the berry); None: the window, else
+    the mask median, else the top key-point.
 
     Returns a dict of plain values:
     ``picking_px`` [u, v]; ``picking_visible`` (bool); ``picking_estimated`` (bool: the
@@ -285,6 +289,13 @@ def picking_geometry(
     z = z_at(picking_px) if picking_visible else float("nan")
     source = "picking_point" if np.isfinite(z) else None
     cloud = backproject_mask(camera, depth, mask) if mask is not None else None
+    if depth_rule is not None:
+        r = picking_point_3d(picking_px, depth=depth, camera=camera, mask=mask, top_px=xy[_TOP] if seen[_TOP] else None,
+                             length_px=length_px, half_window=half_window, **depth_rule)
+        z = r["xyz"][2] if r["xyz"] is not None else float("nan")
+        source = r["depth_source"]
+        if not picking_visible and source == "picking_point":  # an estimated pixel: its window is the berry's
+            source = "estimated"
     if not np.isfinite(z) and cloud is not None and len(cloud):
         z, source = float(np.median(cloud[:, 2])), "mask"
     if not np.isfinite(z) and seen[_TOP]:
