@@ -169,3 +169,85 @@ def test_model_folders_a_stage_reads_are_trained_by_the_pipeline():
                     assert "/".join(path.split("/")[:3]) in trained, f"plot reads {path}, which no stage trains"
     for bb in PARAMS["sim2real"]["backbones"]:
         assert f"{bb}_{PARAMS['sim2real']['renders_dataset']}" in PARAMS["detection"]["models"]
+
+
+_CONVERT_STUB = """\
+import yaml
+from lab.conversion import ConvertConfig, convert_sources, sources_from_config
+from lab.params import load_config
+from pathlib import Path
+cfg = load_config(ConvertConfig, yaml.safe_load(open("params.yaml"))["convert"], section="convert")
+convert_sources(sources_from_config(cfg), out_dir=cfg.out_dir, fractions=cfg.splits, seed=cfg.seed,
+                margin=cfg.box_margin_px, skip_bad=cfg.skip_bad, label_min_iou=cfg.label_min_iou,
+                label_disagreement=cfg.label_disagreement, root=Path.cwd())
+for out in (cfg.metrics, "reports/02_dataset_conversion.html"):
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text("stub")
+"""
+
+
+@pytest.mark.skipif(__import__("importlib").util.find_spec("dvc") is None, reason="dvc not installed")
+def test_setting_the_real_root_reruns_no_render_trained_stage(tmp_path, monkeypatch):
+    """Issue 20: ``dvc status`` in a scratch DVC project made of the real dvc.yaml (every command but
+    the conversion's stubbed, deps, outs and params as they are; the stages that name no COCO path
+    left out, as they can only go stale through one kept) and params.yaml. The conversion runs
+    the lab's code on tiny fixtures; after ``convert.sdi_root`` moves to a real StrawDI root and the
+    conversion reruns, no stage trained on the renders is stale (their COCO folders are byte-identical),
+    while a stage that reads the real ``sdi`` folder is. DVC's Python API (``dvc.repo.Repo``: init,
+    reproduce, commit, status) as its command line runs it, in-process for speed."""
+    import json
+    import sys
+
+    from _datasets_fixtures import make_dataset2, make_dyson, make_strawdi_root
+    from dvc.repo import Repo
+
+    monkeypatch.setenv("DVC_NO_ANALYTICS", "1")
+    monkeypatch.chdir(tmp_path)
+    stages = {}
+    for name, st in DVC["stages"].items():
+        if "coco" not in json.dumps(st) and name != "convert":
+            continue  # no dep on the conversion's output: stale only through a stage kept here
+        st = dict(st)
+        if "foreach" in st:
+            st["do"] = dict(st["do"], cmd="echo stub")
+        else:
+            st["cmd"] = f"{sys.executable} convert_stub.py" if name == "convert" else "echo stub"
+        stages[name] = st
+    (tmp_path / "dvc.yaml").write_text(yaml.safe_dump({**DVC, "stages": stages}, sort_keys=False))
+    params_text = (ROOT / "params.yaml").read_text()
+    (tmp_path / "params.yaml").write_text(params_text)
+    (tmp_path / "convert_stub.py").write_text(_CONVERT_STUB)
+    conv = PARAMS["convert"]
+    make_dyson(tmp_path / conv["dataset1_root"], n=2)
+    make_dataset2(tmp_path / conv["dataset2_root"], n=2)
+    make_strawdi_root(tmp_path / conv["sdi_root"], per_split={"test": 2}, pictures=False)  # as the default: test.zip
+    Repo.init(str(tmp_path), no_scm=True).close()
+    with Repo(str(tmp_path)) as repo:
+        for s in repo.index.stages:  # every dep and out a placeholder, but what the conversion writes
+            for entry in (*s.deps, *s.outs):
+                p = tmp_path / entry.def_path
+                if p.exists() or (entry.def_path + "/").startswith(conv["out_dir"] + "/"):
+                    continue
+                if p.suffix:
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    p.write_text(f"placeholder {entry.def_path}")
+                else:
+                    p.mkdir(parents=True)
+                    (p / "placeholder").write_text(entry.def_path)
+        repo.reproduce("convert", single_item=True)
+        repo.commit(force=True)
+    coco = tmp_path / conv["out_dir"]
+    before = {p.relative_to(coco): p.read_bytes() for p in coco.rglob("*.json") if p.parts[-2] != "sdi"}
+    real = make_strawdi_root(tmp_path / "StrawDI_Db1", per_split={"val": 1, "test": 1})
+    line = f"sdi_root: {conv['sdi_root']}"
+    assert params_text.count(line) == 1
+    (tmp_path / "params.yaml").write_text(params_text.replace(line, f"sdi_root: {real}"))
+    with Repo(str(tmp_path)) as repo:
+        assert set(repo.status()) == {"convert"}  # before it reruns: only the conversion's param changed
+        repo.reproduce("convert", single_item=True)
+        stale = set(repo.status())
+    assert {p.relative_to(coco): p.read_bytes() for p in coco.rglob("*.json") if p.parts[-2] != "sdi"} == before
+    render_trained = {f"detection@{n}" for n, m in PARAMS["detection"]["models"].items() if m["dataset"] != "sdi"}
+    assert render_trained and not stale & render_trained, f"render-trained stages rerun: {sorted(stale & render_trained)}"
+    assert "sim_to_real" in stale, stale  # the real-picture stage does see the new real data set
+    assert "convert" not in stale and "detection_summary" not in stale and "synthesize_dataset1" not in stale
