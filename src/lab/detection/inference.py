@@ -44,14 +44,17 @@ def read_strawberry_config(model_dir: str | os.PathLike):
     return read_model_config(model_dir).STRAWBERRY
 
 
-def load_predictor(model_dir: str | os.PathLike, *, exported: str = "auto"):
+def load_predictor(model_dir: str | os.PathLike, *, exported: str = "auto", opts: dict | None = None):
     """A Detectron-2 ``DefaultPredictor`` for a trained lab model directory
     (config.yaml + model_final.pth). Raises FileNotFoundError / ValueError naming the
     file when the directory is missing or corrupt.
 
     exported : ``auto`` runs the OpenVINO export of the backbone (:mod:`lab.detection.export`,
     ``<model_dir>/exported/backbone.xml``) when it exists and openvino imports; ``always`` requires
-    it; ``never`` is the PyTorch model. ``predictor.exported`` says which ran."""
+    it; ``never`` is the PyTorch model. ``predictor.exported`` says which ran. opts : Detectron-2
+    ``{KEY: value}`` merged into the model's config before the predictor is built (e.g. the test-time
+    size ``INPUT.MIN_SIZE_TEST`` / ``INPUT.MAX_SIZE_TEST`` of the data set it runs on); a key the
+    config lacks is a ValueError naming it."""
     if exported not in ("auto", "always", "never"):
         raise ValueError(f"exported must be auto, always or never, got '{exported}'")
     import torch
@@ -69,6 +72,11 @@ def load_predictor(model_dir: str | os.PathLike, *, exported: str = "auto"):
     cfg.MODEL.WEIGHTS = str(weights)
     cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
     cfg.DATASETS.TEST = ()
+    if opts:
+        try:
+            cfg.merge_from_list([v for k, val in opts.items() for v in (k, val)])
+        except Exception as exc:
+            raise ValueError(f"{model_dir}: cannot apply {opts} to config.yaml ({exc})") from exc
     cfg.freeze()
     try:
         with open(weights, "rb") as fh:

@@ -39,6 +39,8 @@ from ..schema import CLASSES, KEYPOINT_NAMES
 __all__ = [
     "SimToRealConfig",
     "check_model_matches",
+    "INPUT_SIZE_TEST_KEYS",
+    "input_size_opts",
     "predictions_to_coco",
     "evaluate_model",
     "headline",
@@ -91,6 +93,28 @@ class SimToRealConfig:
 
 
 # ----------------------------------------------------------------------------- one model, one split
+
+#: the Detectron-2 keys of the test-time input size (:func:`input_size_opts`)
+INPUT_SIZE_TEST_KEYS = ("INPUT.MIN_SIZE_TEST", "INPUT.MAX_SIZE_TEST")
+
+
+def input_size_opts(cfg, dataset: str | None) -> dict:
+    """The test-time input size for pictures of ``dataset``: ``INPUT.MIN_SIZE_TEST`` /
+    ``INPUT.MAX_SIZE_TEST`` of the profile's ``dataset_opts[dataset]`` (cfg : the ``detection``
+    section), so that a model scored on another data set's pictures (renders on the real 1008 x 756
+    StrawDI ones) sees them at that data set's stated size, not its training set's; ``{}`` where
+    the profile states none (the model's own size then).
+
+    >>> from types import SimpleNamespace as NS
+    >>> cfg = NS(profile="cpu", profiles={"cpu": NS(dataset_opts={"sdi": {"INPUT.MIN_SIZE_TEST": 400,
+    ...          "INPUT.MAX_SIZE_TEST": 544, "INPUT.MIN_SIZE_TRAIN": [400]}})})
+    >>> input_size_opts(cfg, "sdi"), input_size_opts(cfg, "dataset1"), input_size_opts(cfg, None)
+    ({'INPUT.MIN_SIZE_TEST': 400, 'INPUT.MAX_SIZE_TEST': 544}, {}, {})
+    """
+    profile = getattr(cfg, "profiles", {}).get(getattr(cfg, "profile", None))
+    opts = (getattr(profile, "dataset_opts", None) or {}).get(dataset) or {} if dataset else {}
+    return {k: opts[k] for k in INPUT_SIZE_TEST_KEYS if k in opts}
+
 
 def check_model_matches(d2cfg, coco: dict, *, model_dir: str | os.PathLike, coco_json: str | os.PathLike) -> None:
     """ValueError naming both files when the model (its ``config.yaml``) cannot be scored on ``coco``:
@@ -146,7 +170,11 @@ def evaluate_model(model_dir: str | os.PathLike, coco_json: str | os.PathLike, *
     ``info.image_root``); max_images : the first N images by id (0 = all). ``metrics`` holds
     :func:`~lab.detection.runner.evaluation_metrics` (``table3``, ``coco``, ``p2``, ``picking``, ...;
     ``picking_rows`` left out) plus the model's metadata (backbone, training data set, profile),
-    the split and the inference time; ``results`` the COCO results. Raises FileNotFoundError /
+    the split, the test-time size (:func:`input_size_opts` of the split's data set, else the
+    model's: ``input_size_test`` [short edge, long edge cap], ``input_size_from``) and the time
+    (``infer_ms_per_image``: the model's median; ``seconds_per_image`` / ``cpu_seconds_per_image``:
+    wall and process CPU time of reading, inference, COCO results and scoring per picture, model
+    loading left out); ``results`` the COCO results. Raises FileNotFoundError /
     ValueError naming the file: model folder or split missing, model/metadata mismatch
     (:func:`check_model_matches`), a picture that cannot be read.
     """
@@ -170,8 +198,11 @@ def evaluate_model(model_dir: str | os.PathLike, coco_json: str | os.PathLike, *
     if missing:
         raise FileNotFoundError(f"{coco_json}: {len(missing)} of {len(paths)} images not found under {root} "
                                 f"(e.g. {missing[0]}); give --images or convert with the pictures")
-    predictor = load_predictor(model_dir)
+    dataset = coco.get("info", {}).get("dataset")
+    size_opts = input_size_opts(cfg, dataset)
+    predictor = load_predictor(model_dir, opts=size_opts)
     check_model_matches(predictor.cfg, coco, model_dir=model_dir, coco_json=coco_json)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     cat_ids = [c["id"] for c in sorted(coco["categories"], key=lambda c: c["id"])]
     results, ms = [], []
     bar = None
@@ -194,12 +225,17 @@ def evaluate_model(model_dir: str | os.PathLike, coco_json: str | os.PathLike, *
     scores = evaluation_metrics(gt, results, cfg, image_root=root,
                                 oks_sigmas=list(predictor.cfg.TEST.KEYPOINT_OKS_SIGMAS))
     scores.pop("picking_rows", None)
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     st = predictor.cfg.STRAWBERRY
     metrics = {
         "model": str(model_dir), "backbone": st.BACKBONE, "trained_on": st.DATASET, "profile": st.PROFILE,
         "coco": str(coco_json), "dataset": coco.get("info", {}).get("dataset"),
         "split": coco.get("info", {}).get("split"), "n_eval_images": len(images),
+        "input_size_test": [int(predictor.cfg.INPUT.MIN_SIZE_TEST), int(predictor.cfg.INPUT.MAX_SIZE_TEST)],
+        "input_size_from": f"detection.profiles.{cfg.profile}.dataset_opts.{dataset}" if size_opts else "the model's config.yaml",
         "infer_ms_per_image": float(np.median(ms)) if ms else float("nan"),
+        "seconds_per_image": wall / max(len(images), 1),
+        "cpu_seconds_per_image": cpu / max(len(images), 1),
         "scores": scores,
     }
     return metrics, results
@@ -360,4 +396,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"{name}: {'-' if v is None else f'{v:.2f}'}")
     print(f"{metrics['backbone']} trained on {metrics['trained_on']}, {metrics['n_eval_images']} images of "
           f"{args.coco}: wrote {args.out}")
+    print(f"test-time size {metrics['input_size_test'][0]} px short edge (max {metrics['input_size_test'][1]}, from "
+          f"{metrics['input_size_from']}): {metrics['seconds_per_image']:.2f} s per picture "
+          f"({metrics['cpu_seconds_per_image']:.2f} CPU s; the model {metrics['infer_ms_per_image']:.0f} ms median)")
     return 0
