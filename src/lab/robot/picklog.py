@@ -30,6 +30,7 @@ read line by line at start, never whole.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -144,6 +145,7 @@ class PickLog:
                 fh.truncate(self.previous.torn_at)
         self.run = self.previous.last_run + 1
         self._lock = threading.Lock()
+        self._deferred = 0
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fd: Optional[int] = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
@@ -164,8 +166,22 @@ class PickLog:
             done = os.write(self._fd, line)
             while done < len(line):      # a short write (a full disk): the rest, still appended
                 done += os.write(self._fd, line[done:])
-            if self.fsync == "every":
+            if self.fsync == "every" and not self._deferred:
                 os.fsync(self._fd)
+
+    @contextlib.contextmanager
+    def deferred_fsync(self):
+        """Records appended inside are fsynced once, on leaving (under ``every``): for a batch
+        no client waits on, such as the requeues of a restart before the server answers."""
+        with self._lock:
+            self._deferred += 1
+        try:
+            yield self
+        finally:
+            with self._lock:
+                self._deferred -= 1
+                if self._fd is not None and self.fsync == "every" and not self._deferred:
+                    os.fsync(self._fd)
 
     def close(self) -> None:
         with self._lock:

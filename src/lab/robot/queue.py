@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -192,7 +193,8 @@ class TargetQueue:
         reported targets stay done, pending ones are queued again under new ids, claimed ones
         stay held (served to nobody) until their lease runs out, then are queued again under
         new ids; every old id -- held ones included -- is refused as stale."""
-        with self._lock:
+        batch = self._log.deferred_fsync() if self._log is not None else contextlib.nullcontext()
+        with self._lock, batch:   # one fsync for the whole replay: nobody is answered before it ends
             self._next_id = max(self._next_id, state.max_id + 1)
             for tid in sorted(state.targets):
                 ev = state.targets[tid]
