@@ -89,8 +89,12 @@ def test_fine_tuning_loads_the_render_weights(real, trained, tmp_path):
     shutil.copytree(D.model_dir(cfg), renders, dirs_exist_ok=True)
     ft = dataclasses.replace(cfg, init="dataset2")
     out = tmp_path / "ft"
-    m = D.train_and_evaluate(ft, out_dir=out, metrics_file=tmp_path / "ft.json", overrides={"SOLVER.BASE_LR": 0.0})
-    assert m["init"] == "dataset2"
+    train = real / "coco" / "sdi" / "train.json"  # on a curve subset: 2 of the 3 real train pictures
+    ids = S.nested_subsets([im["id"] for im in json.loads(train.read_text())["images"]], [2], seed=1)[2]
+    sub = S._subset_file(json.loads(train.read_text()), ids, tmp_path / "curve" / "train_2.json", source=train)
+    m = D.train_and_evaluate(ft, out_dir=out, metrics_file=tmp_path / "ft.json", train_json=sub,
+                             overrides={"SOLVER.BASE_LR": 0.0})
+    assert m["init"] == "dataset2" and m["n_train_images"] == 2
     start = torch.load(renders / "model_final.pth", map_location="cpu", weights_only=False)["model"]
     final = torch.load(out / "model_final.pth", map_location="cpu", weights_only=False)["model"]
     # learning rate 0: the fine-tuned weights are the render model's, tensor for tensor

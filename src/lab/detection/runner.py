@@ -210,8 +210,10 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     lab_sets = str(coco_root) if (coco_root / dataset / "meta.json").is_file() else None
     regs = [] if lab_sets else [(dataset_name(dataset, s), str(jsons[s]), str(image_root))
                                 for s in splits if s != cfg.eval_split]
-    if train_json:
-        regs.append((overrides["DATASETS.TRAIN"][0], str(train_file), str(image_root)))
+    if train_json:  # its file_name relative to its own info.image_root (lab.datasets.coco_image_root)
+        from ..datasets import coco_image_root
+
+        regs.append((overrides["DATASETS.TRAIN"][0], str(train_file), str(coco_image_root(train_file))))
     if cfg.eval_max_images or not lab_sets:
         regs.append((eval_name, str(eval_json), str(image_root)))
     d2cfg = build_config(backbone, cfg, dataset=dataset, overrides=overrides, output_dir=out_dir)

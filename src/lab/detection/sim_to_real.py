@@ -134,9 +134,15 @@ def train_real_models(cfg: SimToRealStageConfig, dcfg: DetectionConfig) -> dict:
     return {name: train_and_evaluate(real_config(dcfg, spec)) for name, spec in cfg.models.items()}
 
 
-def _subset_file(coco: dict, ids: list[int], out: Path) -> Path:
+def _subset_file(coco: dict, ids: list[int], out: Path, *, source: Path) -> Path:
+    import os
+
+    from ..datasets import coco_image_root
+
     keep = set(ids)
-    write_json(out, dict(coco, images=[im for im in coco["images"] if im["id"] in keep],
+    info = dict(coco.get("info", {}), image_root=os.path.relpath(coco_image_root(source, coco), out.parent))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_json(out, dict(coco, info=info, images=[im for im in coco["images"] if im["id"] in keep],
                          annotations=[a for a in coco["annotations"] if a["image_id"] in keep]), indent=None)
     return out
 
@@ -174,14 +180,16 @@ def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained
             spec = ModelSpec(backbone=backbone, dataset=real, init=init)
             reuse = [n for n, s in cfg.models.items() if (s.backbone, s.dataset, s.init) == (backbone, real, init)]
             for n in points:
-                if n == "all" and reuse and trained and not trained[reuse[0]].get("skipped"):
+                same_eval = (dcfg.eval_split, int(dcfg.eval_max_images)) == (curve.eval_split, int(curve.eval_max_images))
+                if n == "all" and reuse and same_eval and trained and not trained[reuse[0]].get("skipped"):
                     per[start][n] = curve_entry(trained[reuse[0]])
                     continue
                 name = f"{backbone}_{start}_{n}"
                 it = int(curve.iterations[n])
                 dc = dataclasses.replace(real_config(dcfg, spec), eval_split=curve.eval_split,
                                          eval_max_images=int(curve.eval_max_images))
-                sub = None if n == "all" else _subset_file(coco, subsets[int(n)], work / f"train_{n}.json")
+                sub = None if n == "all" else _subset_file(coco, subsets[int(n)], work / f"train_{n}.json",
+                                                            source=train_file)
                 steps = tuple(s for s in (int(round(f * it)) for f in dcfg.profiles[dcfg.profile].steps) if 0 < s < it)
                 mm = train_and_evaluate(dc, train_json=sub, out_dir=work / name, metrics_file=work / f"{name}.json",
                                         benchmark=False, overrides={"SOLVER.MAX_ITER": it, "SOLVER.STEPS": steps,
