@@ -33,6 +33,7 @@ __all__ = [
     "FAULT_NOT_OWNER",
     "BadRequest",
     "short",
+    "clip",
     "parse_request",
     "dump_response",
 ]
@@ -57,6 +58,17 @@ _ADDRESS = re.compile(r"\s+at 0x[0-9a-fA-F]+")
 _OBJECT = re.compile(r"<(?:[\w]+\.)*(\w+) object>")
 
 
+def clip(text: str, limit: int = ECHO_CHARS) -> str:
+    """``text`` cut to ``limit`` characters (the last three ``...``): every echo of a client's
+    input (faults, the pick log, the server log) goes through here.
+
+    >>> clip("abcdefghij", 8)
+    'abcde...'
+    """
+    text = str(text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def short(value: Any, limit: int = ECHO_CHARS) -> str:
     """``repr(value)`` without memory addresses (`` at 0x...``), cut to ``limit``
     characters: what a fault may echo of the input.
@@ -70,7 +82,7 @@ def short(value: Any, limit: int = ECHO_CHARS) -> str:
         text = _OBJECT.sub(r"<\1>", _ADDRESS.sub("", repr(value)))
     except RecursionError:
         text = f"<{type(value).__name__} nested too deeply>"
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    return clip(text, limit)
 
 
 def parse_request(data: bytes) -> tuple[tuple, str]:

@@ -17,6 +17,7 @@ from ..schema import CLASSES
 from .config import RobotConfig
 from .poses import Envelope, pose_struct, pose_vector
 from .picklog import LogState, PickLog
+from .protocol import clip
 
 __all__ = ["RESULT_STATUSES", "P2_STATUS", "Target", "Rejection", "TargetRefused", "TargetQueue", "owns"]
 
@@ -64,13 +65,12 @@ class Rejection:
     position: Optional[tuple[float, ...]] = None
 
 
-#: longest piece of an id or string echoed into the pick log or a refusal
+#: longest piece of a client identity echoed into the pick log or a refusal
 _ECHO = 40
 
 
 def _echo(value) -> str:
-    text = str(value)
-    return text if len(text) <= _ECHO else text[: _ECHO - 3] + "..."
+    return clip(value, _ECHO)
 
 
 def owns(owner: str, caller: Optional[str]) -> bool:
