@@ -420,6 +420,7 @@ stages:
       - ${detection.models_dir}/RegNetY-400MF-FPN_${sim2real.renders_dataset}
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_${sim2real.renders_dataset}.json
       - ${detection.metrics_dir}/03_detectron2_RegNetY-400MF-FPN_${sim2real.renders_dataset}.json
+      - ${sim2real.renders_metrics}
       - src/lab/__init__.py
       - src/lab/__main__.py
       - src/lab/camera.py
@@ -451,6 +452,7 @@ stages:
       - sim2real.metrics
       - sim2real.models
       - sim2real.curve
+      - sim2real.renders_metrics
       - detection.seed
       - detection.num_threads
       - detection.init

@@ -73,7 +73,7 @@ synth2:
   seed: 2022
   annotations: &sdi_test data/raw/sdi_keypoints/test.zip
   out_dir: &dataset2 data/synthetic/dataset2
-  metrics: reports/metrics/00_synthesize_dataset2.json
+  metrics: &synth2_metrics reports/metrics/00_synthesize_dataset2.json
   limit: null                      # number of source images (null = all 200)
   illuminations: [normal, low, high]
   workers: 2                       # processes
@@ -317,6 +317,7 @@ sim2real:
     iterations: {"10": 40, "30": 80, "100": 240, "all": 240}
     eval_split: test
     eval_max_images: 0             # 0 = the whole real test split
+  renders_metrics: *synth2_metrics  # stage 00's Dataset-2 metrics: the renders' photo statistics (domain-gap table)
 
 weight:
   seed: 2022

@@ -192,3 +192,16 @@ def test_curve_trains_each_start_on_the_nested_subsets_for_its_iterations(real, 
     assert list(S.curve_table(curve).columns) == list(S.CURVE_METRICS)
     assert S.transfer_table(curve)["box_map50"].tolist() == [5.0, 77.0, 99.0]
     assert "N = 1: -4.0, N = 2: -3.0, N = all: +72.0" in S.realism_text(curve)
+
+
+def test_domain_gap_uses_the_statistics_it_is_given(tmp_path):
+    """The domain-gap table compares the renders with whatever real statistics come in (measured from
+    the root when it holds pictures), not with the recorded figures."""
+    from lab.synth.dataset2 import REAL_STRAWDI_PHOTOS
+
+    pooled = {"luma": 100.0, "saturation": 50.0, "laplacian_var": 1000.0, "n_pictures": 2,
+              "berry_rgb": {"pluckable": [200.0, 100.0, 70.0], "unpluckable": [180.0, 170.0, 70.0]}}
+    (tmp_path / "m.json").write_text(json.dumps({"domain_gap": {"reference": REAL_STRAWDI_PHOTOS, "normal": pooled}}))
+    measured = dict(pooled, luma=200.0, source="measured now")
+    table = S.domain_gap(tmp_path / "m.json", measured)
+    assert table.loc["mean luma", "real photos"] == "200" and table.loc["mean luma", "gap (normal)"] == "-50.0 %"

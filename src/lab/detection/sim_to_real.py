@@ -21,6 +21,7 @@ Without real training pictures every part is skipped and says so (``skipped``, `
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +35,7 @@ from .runner import HOW_TO_ENABLE_REAL, train_and_evaluate, train_pictures
 
 __all__ = ["CurveConfig", "SimToRealStageConfig", "CURVE_METRICS", "STARTS", "nested_subsets", "curve_points",
            "curve_iterations", "real_config", "curve_entry", "train_real_models", "data_efficiency",
-           "curve_table", "plot_curve", "published_anchors", "transfer_table", "sdi_table3", "real_photo_statistics", "REALISM_NOTES", "realism_text"]
+           "curve_table", "plot_curve", "published_anchors", "transfer_table", "sdi_table3", "real_photo_statistics", "domain_gap", "REALISM_NOTES", "realism_text"]
 
 #: the curve's scores: name -> path in :func:`~lab.detection.runner.evaluation_metrics`
 CURVE_METRICS: dict[str, str] = {
@@ -74,6 +75,7 @@ class SimToRealStageConfig(SimToRealConfig):
 
     models: dict[str, ModelSpec] = MISSING   # {<backbone>_<dataset>: backbone, real data set, init}
     curve: CurveConfig = MISSING
+    renders_metrics: str = MISSING           # stage 00's Dataset-2 metrics: the renders' photo statistics
 
 
 def nested_subsets(image_ids, sizes, *, seed: int) -> dict[int, list[int]]:
@@ -135,8 +137,6 @@ def train_real_models(cfg: SimToRealStageConfig, dcfg: DetectionConfig) -> dict:
 
 
 def _subset_file(coco: dict, ids: list[int], out: Path, *, source: Path) -> Path:
-    import os
-
     from ..datasets import coco_image_root
 
     keep = set(ids)
@@ -299,6 +299,16 @@ def real_photo_statistics(cfg: SimToRealConfig, *, split: str, max_pictures: int
              for im in ims[:max_pictures]]
     return {**pool_statistics(stats), "measured": True, "n_pictures": len(stats),
             "source": f"measured now on {len(stats)} real {split} pictures of {js}"}
+
+
+def domain_gap(renders_metrics: str | os.PathLike, real: dict):
+    """The domain-gap table (:func:`lab.synth.dataset2.domain_gap_table`) of the renders' pooled photo
+    statistics per light (``domain_gap`` of stage 00's Dataset-2 metrics file) against ``real``
+    (:func:`real_photo_statistics`: measured from the root when it holds pictures)."""
+    from ..synth.dataset2 import domain_gap_table
+
+    gap = read_json(renders_metrics)["domain_gap"]
+    return domain_gap_table({k: v for k, v in gap.items() if k != "reference"}, reference=real)
 
 
 #: what the Dataset-2 renderer does about the photos' structure (issue 20, item 6)
