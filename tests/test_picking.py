@@ -180,6 +180,11 @@ def test_berry_depth_range_is_robust_to_mask_edges_on_the_background():
     r = P.berry_depth_range(depth, camera=CAM, mask=spill, quantiles=(0.25, 0.75))
     assert r["near"] == pytest.approx(0.4) and r["far"] == pytest.approx(0.4) and r["region"] == "mask"
     assert P.berry_depth_range(depth, camera=CAM, quantiles=(0.25, 0.75)) is None
+    wide = mask.copy()
+    wide[30:70, 30:40] = True      # a mask a third on the mulch: its 75 % quantile would lie on the mulch
+    assert np.quantile(depth[wide], 0.75) > 1.0
+    r = P.berry_depth_range(depth, camera=CAM, mask=wide, quantiles=(0.25, 0.75))
+    assert r["far"] == pytest.approx(0.4) and r["n"] == np.count_nonzero(mask)
 
 
 def test_picking_geometry_with_the_depth_rule_moves_a_mulch_window_to_the_berry():

@@ -91,8 +91,8 @@ def berry_depth_range(depth, *, camera: CameraModel, mask=None, box=None, quanti
     """A berry's own depth range from its pixels: ``{"near", "far", "length_m", "n", "region"}``.
 
     depth : (H, W) uint16 mm (0 = hole); mask : (H, W) bool (the berry's pixels; preferred), else
-    box : [x0, y0, x1, y1] pixels (the box holds background too: only the depths within one berry
-    length of the box's median are kept). quantiles : (lo, hi) in [0, 1], the robust near / far
+    box : [x0, y0, x1, y1] pixels. Either way only the depths within one berry length of the
+    region's median are kept (a box always holds background, a predicted mask often spills onto it). quantiles : (lo, hi) in [0, 1], the robust near / far
     ends of the valid depths (m). length_px : the berry's length in the image (top -> bottom),
     NaN: the mask's / box's longer side; ``length_m`` = length_px x median depth / fx. None without
     a region or without valid depth in it.
@@ -126,8 +126,9 @@ def berry_depth_range(depth, *, camera: CameraModel, mask=None, box=None, quanti
         return None
     length_px = float(length_px) if np.isfinite(length_px) and length_px > 0 else side
     length_m = length_px * float(np.median(z)) / camera.fx
-    if region == "box":  # the berry is the blob around the box's median depth
-        z = z[np.abs(z - np.median(z)) <= length_m]
+    # the berry is the compact depth blob around the region's median: a box always holds background,
+    # and a predicted mask often spills onto the mulch or a leaf behind (or in front of) the berry
+    z = z[np.abs(z - np.median(z)) <= length_m]
     lo, hi = np.quantile(z, [float(quantiles[0]), float(quantiles[1])])
     return {"near": float(lo), "far": float(hi), "length_m": float(length_m), "n": int(z.size), "region": region}
 
