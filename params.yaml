@@ -372,6 +372,8 @@ weight:
     kp_max_angle_deg: 20.0
     kp_min_span: 0.7
     kp_max_out_px: 3.0
+    occluded_border_min: 0.05    # occluded_border at least this: something in front hides part of the berry (camera cue) ...
+    kp_occluded_out_px: 3.0      # ... and its key-points may lie this far outside the visible mask (a hidden end; 25 px measured: PCW@0.05 -1.4 points, @0.2 +0)
     axis_refit: 1                # re-fits of a trusted key-point axis to the mask (a predicted axis off the midline inflates the wider side)
   occluded_below: 0.95           # report split by the true visible fraction
   seeds: [0, 1, 2, 3, 4]

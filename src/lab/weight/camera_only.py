@@ -101,7 +101,19 @@ def refine_mask_depth(depth_mm: np.ndarray, mask: np.ndarray, *, focal_px: float
     z = d[core & (d > 0)]
     if len(z) < 10:
         return m.copy()
-    med = fast_median(z)
+    out, _, _ = _depth_blob(d, sub, core, fast_median(z), focal_px, grow_px, front, back, noise_mm, hole_px)
+    if out is None:
+        return m.copy()
+    full = np.zeros(m.shape, bool)
+    full[ya:yb, xa:xb] = out
+    return full
+
+
+def _depth_blob(d, sub, core, med, focal_px, grow_px, front, back, noise_mm, hole_px):
+    """The component of the in-range pixels near ``sub`` that holds most of ``core`` -> (mask or
+    None, the range's far end mm, the apparent radius mm)."""
+    from scipy import ndimage as ndi
+
     r_mm = np.sqrt(sub.sum() / np.pi) * med / float(focal_px)
     lo, hi = med - front * r_mm - noise_mm, med + back * r_mm + noise_mm
     band = ndi.binary_dilation(sub, iterations=int(grow_px)) if grow_px else sub
@@ -109,19 +121,17 @@ def refine_mask_depth(depth_mm: np.ndarray, mask: np.ndarray, *, focal_px: float
     ok = ndi.binary_opening(ok, iterations=1)
     lab, n = ndi.label(ok)
     if n == 0:
-        return m.copy()
+        return None, hi, r_mm
     cnt = np.bincount(lab[core], minlength=n + 1)
     cnt[0] = 0
     if cnt.max() == 0:
-        return m.copy()
+        return None, hi, r_mm
     out = lab == cnt.argmax()
     holes = d == 0
     if hole_px:
         out |= ndi.binary_dilation(out, iterations=int(hole_px)) & holes & sub
     out |= ndi.binary_fill_holes(out) & holes
-    full = np.zeros(m.shape, bool)
-    full[ya:yb, xa:xb] = out
-    return full
+    return out, hi, r_mm
 
 
 def border_occlusion(depth_mm: np.ndarray, mask: np.ndarray, *, step_mm: float, ring_px: int = 2) -> float:
@@ -214,8 +224,10 @@ def keypoint_axis(keypoints: Optional[np.ndarray], mask: np.ndarray, *, max_angl
     lo, hi = float(proj.min()), float(proj.max())
     if n < min_span * (hi - lo):
         return None
-    # the direction from the key-points, the extent from the mask: a key-point short of the
-    # berry's end would cut the solid
+    # the direction from the key-points, the extent from the mask and the key-points: a
+    # key-point short of the berry's end would cut the solid, one past the visible mask (an
+    # end hidden by a leaf, where max_out_px allows it) extends it
+    lo, hi = min(lo, 0.0), max(hi, n)
     out = kp.copy()
     out[_TOP, :2], out[_BOTTOM, :2] = t + lo * ax, t + hi * ax
     return out
@@ -229,7 +241,11 @@ def detector_berry(depth_mm: np.ndarray, camera: CameraModel, instance_mask: np.
     bool mask; instance_keypoints : its (5, 3) key-points (x, y, score) or None; cfg : the
     :class:`~.config.WeightConfig` (``end_to_end`` refinement and axis settings, ``features``,
     ``revolution``). The key-points' third column is a detector score, not a visibility flag:
-    ``kp_hidden`` is 1 when the key-point axis is not trusted (the mask's axis is used).
+    ``kp_hidden`` is 1 when the key-point axis is not trusted (the mask's axis is used). Where
+    the occlusion cue (:func:`border_occlusion` >= ``occluded_border_min``) says something in
+    front hides part of the berry, a key-point may lie up to ``kp_occluded_out_px`` outside the
+    visible mask (the detector places hidden key-points where the end would be), and the solid
+    runs to it (hidden slices bridged by :mod:`.revolution`'s concave envelope).
     Raises :class:`~.features.SkipBerry` as :func:`~.features.berry_core`.
     """
     from .features import berry_core
@@ -239,8 +255,9 @@ def detector_berry(depth_mm: np.ndarray, camera: CameraModel, instance_mask: np.
     if e.refine:
         mask = refine_mask_depth(depth_mm, mask, focal_px=0.5 * (camera.fx + camera.fy), grow_px=e.grow_px,
                                  front=e.depth_front, back=e.depth_back, noise_mm=e.noise_mm, hole_px=e.hole_px)
+    occluded = border_occlusion(depth_mm, mask, step_mm=cfg.features.occlusion_step_mm) >= e.occluded_border_min
     kp = keypoint_axis(instance_keypoints, mask, max_angle_deg=e.kp_max_angle_deg, min_span=e.kp_min_span,
-                       max_out_px=e.kp_max_out_px) if e.keypoints else None
+                       max_out_px=e.kp_occluded_out_px if occluded else e.kp_max_out_px) if e.keypoints else None
     rev = dataclasses.replace(cfg.revolution, axis_refit=e.axis_refit)
     feats, pts, _, _ = berry_core(depth_mm, mask, camera, cfg.features, rng, rev=rev,
                                   keypoints=None if kp is None else _as_visible(kp))

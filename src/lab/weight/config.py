@@ -81,6 +81,8 @@ class EndToEndConfig:
     kp_max_angle_deg: float = MISSING  # agreement: key-point axis vs the mask's principal axis
     kp_min_span: float = MISSING     # agreement: the key-points span this share of the mask along their axis
     kp_max_out_px: float = MISSING   # agreement: each key-point this close to the mask
+    occluded_border_min: float = MISSING  # border_occlusion at least this: the berry is occluded (camera cue)
+    kp_occluded_out_px: float = MISSING  # an occluded berry's key-points may lie this far outside its visible mask
     axis_refit: int = MISSING        # re-fits of a trusted key-point axis to the mask
 
 
