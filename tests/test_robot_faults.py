@@ -944,7 +944,7 @@ def test_refused_calls_grow_the_log_by_at_most_300_bytes(tmp_path):
 
 
 def test_200_idle_keepalive_sockets_do_not_delay_a_robot_call():
-    cfg = _cfg(connection_timeout_s=2.0, max_connections=100)
+    cfg = _cfg(connection_timeout_s=2.0, request_timeout_s=0.5, max_connections=100)
     with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg) as srv:
         idle = []
         try:
@@ -962,9 +962,17 @@ def test_200_idle_keepalive_sockets_do_not_delay_a_robot_call():
         finally:
             for s, _ in idle:
                 s.close()
+    evicted = srv.evictions
+    with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg) as srv2:
+        with socket.create_connection((srv2.host, srv2.port), timeout=5) as s:   # connects, never sends
+            t0 = time.perf_counter()
+            assert s.recv(1) == b""
+            silent = time.perf_counter() - t0
+    assert silent < cfg.request_timeout_s + 0.5       # its slot is back after request_timeout_s, not 2 s idle
     print(f"\na robot call with 200 idle keep-alive sockets open: {waited * 1000:.0f} ms "
-          f"(connection_timeout_s / 10 = {cfg.connection_timeout_s * 100:.0f} ms), {srv.evictions} evicted")
-    assert waited < cfg.connection_timeout_s / 10 and srv.evictions >= 1
+          f"(connection_timeout_s / 10 = {cfg.connection_timeout_s * 100:.0f} ms), {evicted} evicted; "
+          f"a silent socket closed after {silent:.2f} s (request_timeout_s {cfg.request_timeout_s})")
+    assert waited < cfg.connection_timeout_s / 10 and evicted >= 1
 
 
 def _deep_and_duplicate_lengths(server):

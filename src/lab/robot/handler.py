@@ -26,7 +26,9 @@ class _Handler(SimpleXMLRPCRequestHandler):
         self.close_connection = False
         served = False
         while not self.close_connection:
-            self.connection.settimeout(self.server.connection_timeout_s)
+            # a fresh connection that sends nothing holds its slot no longer than a request may take
+            self.connection.settimeout(self.server.connection_timeout_s if served else
+                                       min(self.server.connection_timeout_s, self.server.request_timeout_s))
             if served:
                 self.server._idle(self.connection, True)
             try:
