@@ -963,10 +963,12 @@ def test_200_idle_keepalive_sockets_do_not_delay_a_robot_call():
             for s, _ in idle:
                 s.close()
     evicted = srv.evictions
-    with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg), cfg) as srv2:
-        with socket.create_connection((srv2.host, srv2.port), timeout=5) as s:   # connects, never sends
+    cfg2 = _cfg(connection_timeout_s=2.0, request_timeout_s=0.5, max_connections=2)
+    with robot.TargetServer.from_config(robot.TargetQueue.from_config(cfg2), cfg2) as srv2:
+        with socket.create_connection((srv2.host, srv2.port), timeout=5) as s1, \
+                socket.create_connection((srv2.host, srv2.port), timeout=5) as s:   # connect, never send
             t0 = time.perf_counter()
-            assert s.recv(1) == b""
+            assert s.recv(1) == b""                    # the pool is full: the silent one goes
             silent = time.perf_counter() - t0
     assert silent < cfg.request_timeout_s + 0.5       # its slot is back after request_timeout_s, not 2 s idle
     print(f"\na robot call with 200 idle keep-alive sockets open: {waited * 1000:.0f} ms "

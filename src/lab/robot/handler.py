@@ -26,9 +26,11 @@ class _Handler(SimpleXMLRPCRequestHandler):
         self.close_connection = False
         served = False
         while not self.close_connection:
-            # a fresh connection that sends nothing holds its slot no longer than a request may take
-            self.connection.settimeout(self.server.connection_timeout_s if served else
-                                       min(self.server.connection_timeout_s, self.server.request_timeout_s))
+            # with the pool over half full, a fresh connection that sends nothing holds its slot
+            # no longer than a request may take
+            crowded = not served and self.server._active > self.server.max_connections // 2
+            self.connection.settimeout(min(self.server.connection_timeout_s, self.server.request_timeout_s)
+                                       if crowded else self.server.connection_timeout_s)
             if served:
                 self.server._idle(self.connection, True)
             try:

@@ -8,8 +8,9 @@ whose request does not *arrive* (first byte to last) within ``request_timeout_s`
 client dripping one byte a second holds nothing; the handler's work and the answer are not
 cut (cutting them made the stdlib client retry a call already executed). At the cap, a
 keep-alive connection idle for ``connection_timeout_s / 20`` or longer is closed to make room
-(the oldest first), so idle sockets left by earlier robot cycles cannot lock a robot out; a
-new connection that sends nothing is closed after ``request_timeout_s``.
+(the oldest first), so idle sockets left by earlier robot cycles cannot lock a robot out;
+with the pool over half full, a new connection that sends nothing is closed after
+``request_timeout_s``.
 Listen backlog :data:`LISTEN_BACKLOG`; IPv4 or IPv6 (``host`` "::1" / "::").
 
 Exactly once: the answer of a call that changes the queue (:data:`IDEMPOTENT`) is kept until
