@@ -95,7 +95,9 @@ def test_evaluate_errors_name_the_file_and_write_nothing(model, real_coco, tmp_p
 def test_sim_to_real_skipped_without_pictures_and_run_with(model, real_coco, tmp_path):
     from lab import conversion as cv
 
-    cfg = load_config(offline.SimToRealConfig, None, section="sim2real")
+    from lab.detection.sim_to_real import SimToRealStageConfig  # the sim2real section, issue 20's keys included
+
+    cfg = load_config(SimToRealStageConfig, None, section="sim2real")
     cfg.coco_root, cfg.backbones, cfg.max_images = str(tmp_path / "coco"), ["R50-FPN"], 1
     cfg.results_dir = str(tmp_path / "sim2real")
     dcfg = load_config(D.DetectionConfig, None, section="detection")
