@@ -876,6 +876,17 @@ def test_two_p2_clients_on_one_host_and_a_p2_restart_pick_each_berry_once():
     picked = [p for k in ("b", "a2") for p in got[k] if p != empty]    # a's one pose was never picked
     assert len(picked) == len(set(picked)) == 8                         # each berry once, none lost
     assert got["a"][0] in picked and q.pending() == 0 and q.in_flight() == 0
+    # a P2 program naming itself: its id is its session, so it may report its own target
+    q2 = robot.TargetQueue.from_config(cfg)
+    _offer_grid(q2, 2)
+    with robot.TargetServer.from_config(q2, cfg) as srv, _plain_proxy(srv) as c, _plain_proxy(srv) as other:
+        c.get_next_pose("arm-1")
+        tid = c.get_last_target_id("arm-1")
+        assert tid > 0 and other.get_last_target_id() == -1
+        with pytest.raises(xmlrpc.client.Fault) as exc:
+            other.report_result(tid, "picked", "arm-2")
+        assert exc.value.faultCode == robot.FAULT_NOT_OWNER
+        assert other.report_result(tid, "picked", "arm-1") and q2.results == {tid: "picked"}
 
 
 def test_targets_belong_to_their_claimant(tmp_path):

@@ -77,10 +77,10 @@ def owns(owner: str, caller: Optional[str]) -> bool:
     """Whether ``caller`` may report or release a target claimed by ``owner``.
 
     Identities are ``"<ip>"`` (a call without a session), ``"<ip>|s:<session>"`` (a
-    session of ``hello()``), ``"<ip>|p2:<id>"`` (P2 with an explicit id) or
-    ``"<ip>|conn:<port>"`` (P2 without one: its connection). A call naming a session must
-    name the owner's; one without may act on the targets of its host's session-less and
-    connection identities. ``caller`` None: the server itself (no check).
+    session of ``hello()``, or P2's explicit ``client_id``) or ``"<ip>|conn:<port>"`` (P2
+    without one: its connection). A call naming a session must name the owner's; one
+    without may act on the targets of its host's session-less and connection identities.
+    ``caller`` None: the server itself (no check).
 
     >>> owns("10.0.0.5", "10.0.0.5"), owns("10.0.0.5|conn:4242", "10.0.0.5"), owns("10.0.0.5|s:a", "10.0.0.5")
     (True, True, False)
@@ -92,7 +92,7 @@ def owns(owner: str, caller: Optional[str]) -> bool:
     o_ip, _, o_key = owner.partition("|")
     c_ip, _, c_key = caller.partition("|")
     if c_key:
-        return c_key.startswith(("s:", "p2:")) and c_key == o_key
+        return c_key.startswith("s:") and c_key == o_key
     return c_ip == o_ip and (not o_key or o_key.startswith("conn:"))
 
 

@@ -405,7 +405,7 @@ class TargetServer(SimpleXMLRPCServer):
     def _p2_identity(self, client_id) -> str:
         if client_id == "":
             return f"{self._client}|conn:{getattr(self._tls, 'port', 0)}"
-        return f"{self._client}|p2:{self._check_session(client_id)}"
+        return f"{self._client}|s:{self._check_session(client_id)}"   # an id is a session: it may report
 
     @staticmethod
     def _check_session(session) -> str:
