@@ -35,7 +35,7 @@ __all__ = [
 
 #: z of the empty-queue sentinel, metres: 1 km below the robot base. No arm reaches it (movel
 #: fails before any motion, is_within_safety_limits() is False), no envelope contains it, and
-#: it stays out of reach when a P2 program divides P2's millimetres by 1000 (-1 km -> -1 m).
+#: it stays out of reach when a P2 program divides P2's millimetres by 1000 (-1e6 mm -> -1000 m).
 _EMPTY_Z_M = -1000.0
 
 #: pose struct served when no target is queued (never a target: far outside every envelope)
