@@ -26,7 +26,7 @@ from ..datasets import Dataset1Sample, read_dataset1_sample, sample_stem
 from ..io import read_json
 from ..masks import greedy_match, mask_iou, segmentation_to_mask
 from ..papers import P1_PCW_TOLERANCES
-from .ablation import CAMERA_ONLY_EXCLUDED, DEEP_METHODS, predict_method
+from .ablation import CAMERA_ONLY_EXCLUDED, predict_method
 from .camera_only import detector_berry, method_inputs
 from .config import WeightConfig
 from .data import _keypoints, load_predictions
