@@ -247,5 +247,9 @@ def test_end_to_end_on_a_tiny_fixture(tmp_path):
     assert len(r["berries"]) == 2 and set(r["berries"]["stem"]) == {"s003"}
     rho = W.fit_density(table.loc[table["stem"] != "s003", "weight_g"], table.loc[table["stem"] != "s003", "revolution_volume_cm3"])
     assert r["density_g_cm3"] == pytest.approx(rho)
+    p.write_text("[]")   # an untrained detector: no berry found, the same columns for the report's plots
+    r = W.end_to_end(e2e, table)
+    assert r["n_matched"] == 0 and r["detection_rate"] == 0.0 and np.isnan(r["revolution"]["pcw@0.20"])
+    assert len(r["berries"]) == 0 and {"weight_g", "pred_revolution", "truth_mask_g"} <= set(r["berries"].columns)
     with pytest.raises(FileNotFoundError, match="COCO file of the detection test split not found"):
         W.end_to_end(dataclasses.replace(e2e, predictions_images=str(tmp_path / "nope.json")), table)

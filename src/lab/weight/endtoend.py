@@ -144,6 +144,8 @@ def end_to_end(cfg: WeightConfig, table, *, clouds: Optional[np.ndarray] = None,
     if len(got) < cfg.e2e_min_berries:
         threshold, fallback = cfg.score_min_fallback, True
         got, cl, cr, n_truth = _labelled(cfg, stems, preds, threshold, with_crops)
+    if not len(got):  # nothing detected (an untrained model): the same columns, no rows
+        got = pd.DataFrame(columns=["stem", "berry_id", "weight_g", "visible_fraction"])
     tols = list(P1_PCW_TOLERANCES)
     out = {"threshold": float(threshold), "fallback": fallback, "n_images": len(stems), "n_truth": int(n_truth),
            "n_matched": int(len(got)), "detection_rate": 100.0 * len(got) / n_truth if n_truth else float("nan"),
@@ -161,6 +163,7 @@ def end_to_end(cfg: WeightConfig, table, *, clouds: Optional[np.ndarray] = None,
                       "inputs": method_inputs(m, source="detector"), "trained_on": TRAINED_ON}
     else:
         for m in methods:
+            got[f"pred_{m}"] = np.zeros(0)
             out[m] = {**{f"pcw@{t:.2f}": float("nan") for t in tols}, "mae_g": float("nan"),
                       "inputs": method_inputs(m, source="detector"), "trained_on": TRAINED_ON}
     out["best"] = max(methods, key=lambda m: np.nan_to_num(out[m]["pcw@0.20"], nan=-1.0)) if methods else None
