@@ -137,7 +137,12 @@ def test_curve_entry_reads_the_six_scores():
 
 def test_without_pictures_everything_real_is_skipped(tmp_path):
     (tmp_path / "coco" / "sdi").mkdir(parents=True)
-    published = json.loads((Path(__file__).parents[1] / "data" / "coco" / "sdi" / "test.json").read_text())
+    # the published test annotations (data/raw, tracked; no pictures), converted as the stage does
+    one = tmp_path / "published.json"
+    raw = Path(__file__).parents[1] / "data" / "raw" / "sdi_keypoints"
+    assert lab_main(["convert", "--format", "sdi", "--root", str(raw), "--out", str(one)]) == 0
+    published = json.loads(one.read_text())
+    published = dict(published, images=[im for im in published["images"] if im.get("split", "test") == "test"])
     for split in ("train", "val"):
         (tmp_path / "coco" / "sdi" / f"{split}.json").write_text(json.dumps(dict(published, images=[], annotations=[])))
     (tmp_path / "coco" / "sdi" / "test.json").write_text(json.dumps(published))  # annotations, no pictures
