@@ -129,7 +129,11 @@ def test_picture_statistics_known_content():
     img[:, 30:] = (200, 50, 50)              # red: saturation 255 * 150 / 200
     ripe = {"segmentation": [_rect(35, 5, 55, 25)], "category_id": PLUCKABLE}
     grey = {"segmentation": [_rect(5, 5, 15, 15)], "category_id": UNPLUCKABLE}
-    s = dataset2.picture_statistics(img, [ripe, grey])
+    s = dataset2.picture_statistics(img, [ripe, grey], first_id=0)
+    coco_ids = [dict(ripe, category_id=PLUCKABLE + 1), dict(grey, category_id=UNPLUCKABLE + 1)]
+    assert dataset2.picture_statistics(img, coco_ids, first_id=1) == s  # the COCO files' ids, from 1
+    with pytest.raises(ValueError, match="category_id 2 is not a class id under first_id 0"):
+        dataset2.picture_statistics(img, coco_ids, first_id=0)  # 1-based ids read as 0-based: named, no IndexError
     red_luma = 0.299 * 200 + 0.587 * 50 + 0.114 * 50
     assert s["luma"] == pytest.approx((100 + red_luma) / 2, abs=1e-3)
     assert s["saturation"] == pytest.approx(191.0 / 2, abs=0.5)
@@ -138,11 +142,11 @@ def test_picture_statistics_known_content():
     # a checkerboard of +-a around a grey: the 3x3 Laplacian is -+8a everywhere, variance 64 a^2
     board = np.full((32, 32, 3), 120, np.uint8)
     board[(np.add.outer(np.arange(32), np.arange(32)) % 2) == 1] = 130
-    assert dataset2.picture_statistics(board, [])["laplacian_var"] == pytest.approx(64 * 25, rel=1e-4)
-    pooled = dataset2.pool_statistics([s, dataset2.picture_statistics(board, [])])
+    assert dataset2.picture_statistics(board, [], first_id=0)["laplacian_var"] == pytest.approx(64 * 25, rel=1e-4)
+    pooled = dataset2.pool_statistics([s, dataset2.picture_statistics(board, [], first_id=0)])
     assert pooled["berry_rgb"]["pluckable"] == pytest.approx((200, 50, 50)) and pooled["n_pictures"] == 2
     with pytest.raises(ValueError, match="uint8"):
-        dataset2.picture_statistics(img.astype(float), [])
+        dataset2.picture_statistics(img.astype(float), [], first_id=0)
 
 
 def test_domain_gap_table_flags_the_targets():

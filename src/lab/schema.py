@@ -19,6 +19,11 @@ __all__ = [
     "SKELETON",
     "OKS_SIGMAS",
     "coco_categories",
+    "P1_FIRST_ID",
+    "COCO_FIRST_ID",
+    "UNKNOWN_CLASS",
+    "class_index",
+    "coco_unknown_category",
 ]
 
 #: contiguous class ids (Detectron-2 / the published JSON ``category_id``)
@@ -62,3 +67,46 @@ def coco_categories() -> list[dict]:
         }
         for i, name in enumerate(CLASSES)
     ]
+
+
+#: the two category-id conventions: P1's published JSONs (and Detectron-2 dataset dicts) number the
+#: classes from 0, the COCO files the conversion writes (:func:`coco_categories`) from 1
+P1_FIRST_ID, COCO_FIRST_ID = 0, 1
+
+#: the category of a berry whose class nobody annotated (a StrawDI root with label PNGs and no
+#: key-point JSONs): it is not one of :data:`CLASSES`, so no class-wise score can count it
+UNKNOWN_CLASS = "class_unknown"
+
+
+def class_index(category_id, *, first_id: int) -> int:
+    """The class index (into :data:`CLASSES`) of ``category_id`` under the id convention that
+    numbers the first class ``first_id`` (:data:`P1_FIRST_ID` 0 or :data:`COCO_FIRST_ID` 1).
+
+    Raises ValueError naming the id for one outside the classes (e.g. a 1-based COCO id read
+    as 0-based, or :func:`coco_unknown_category`'s id).
+
+    >>> class_index(0, first_id=P1_FIRST_ID), class_index(2, first_id=COCO_FIRST_ID)
+    (0, 1)
+    >>> class_index(2, first_id=P1_FIRST_ID)
+    Traceback (most recent call last):
+    ...
+    ValueError: category_id 2 is not a class id under first_id 0 (0 = pluckable, 1 = unpluckable)
+    """
+    if first_id not in (P1_FIRST_ID, COCO_FIRST_ID):
+        raise ValueError(f"first_id must be {P1_FIRST_ID} (P1's JSONs) or {COCO_FIRST_ID} (COCO files), got {first_id!r}")
+    try:
+        k = int(category_id) - first_id
+        ok = float(category_id) == int(category_id) and 0 <= k < len(CLASSES)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        ids = ", ".join(f"{first_id + i} = {c}" for i, c in enumerate(CLASSES))
+        raise ValueError(f"category_id {category_id!r} is not a class id under first_id {first_id} ({ids})")
+    return k
+
+
+def coco_unknown_category() -> dict:
+    """The COCO ``categories`` entry of berries without a class (:data:`UNKNOWN_CLASS`), id after
+    the classes' (3): written only by a conversion of label PNGs without key-point JSONs."""
+    return {"id": len(CLASSES) + COCO_FIRST_ID, "name": UNKNOWN_CLASS, "supercategory": "strawberry",
+            "keypoints": list(KEYPOINT_NAMES), "skeleton": [list(s) for s in SKELETON]}

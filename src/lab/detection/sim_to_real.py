@@ -277,25 +277,40 @@ def sdi_table3(models: list[dict]):
     return pd.concat(rows).pivot_table(index=["task", "class"], columns="who", values="AP50")
 
 
-def real_photo_statistics(cfg: SimToRealConfig, *, split: str, max_pictures: int = 30) -> dict:
+def real_photo_statistics(cfg: SimToRealConfig, *, split: str, max_pictures: int = 30,
+                          coco_json: str | os.PathLike | None = None) -> dict:
     """The domain-gap statistics of the real pictures (:func:`lab.synth.dataset2.picture_statistics`
-    pooled), measured on the first ``max_pictures`` of the real ``split`` whenever the root holds them;
-    else the recorded :data:`lab.synth.dataset2.REAL_STRAWDI_PHOTOS`, with their provenance (``source``)."""
+    pooled), measured on the first ``max_pictures`` of the real ``split`` (``coco_json``: that split's
+    file instead, e.g. :func:`lab.detection.offline.unseen_split`'s) whenever the root holds them; else
+    the recorded :data:`lab.synth.dataset2.REAL_STRAWDI_PHOTOS`, with their provenance (``source``).
+
+    The converted files number categories from 1 (:func:`lab.schema.coco_categories`): the id
+    convention is read from the file's own categories; berries of no class
+    (:data:`lab.schema.UNKNOWN_CLASS`: label PNGs without JSONs) stay out of the per-class berry colours.
+    """
     from ..datasets import coco_image_root, resolve_image
+    from ..schema import CLASSES
     from ..synth.dataset2 import REAL_STRAWDI_PHOTOS, picture_statistics, pool_statistics
     from .inference import read_rgb
 
-    js = Path(cfg.coco_root) / cfg.real_dataset / f"{split}.json"
+    js = Path(coco_json) if coco_json else Path(cfg.coco_root) / cfg.real_dataset / f"{split}.json"
     if train_pictures(js) == 0:
         return {**REAL_STRAWDI_PHOTOS, "measured": False,
                 "source": f"recorded figures ({REAL_STRAWDI_PHOTOS['source']}): no real pictures in {js}"}
     coco = read_json(js)
     root = coco_image_root(js, coco)
+    cats = sorted(coco["categories"], key=lambda c: c["id"])
+    if [c["name"] for c in cats[: len(CLASSES)]] != list(CLASSES):
+        raise ValueError(f"{js}: categories {[c['name'] for c in cats]} do not start with the lab's {list(CLASSES)}")
+    first_id = int(cats[0]["id"])
+    class_ids = {int(c["id"]) for c in cats[: len(CLASSES)]}
     by_image: dict = {}
     for a in coco["annotations"]:
-        by_image.setdefault(a["image_id"], []).append(a)
+        if int(a["category_id"]) in class_ids:
+            by_image.setdefault(a["image_id"], []).append(a)
     ims = [im for im in sorted(coco["images"], key=lambda im: im["id"]) if im.get("image_available", True)]
-    stats = [picture_statistics(read_rgb(resolve_image(im, image_root=root)), by_image.get(im["id"], []))
+    stats = [picture_statistics(read_rgb(resolve_image(im, image_root=root)), by_image.get(im["id"], []),
+                                first_id=first_id)
              for im in ims[:max_pictures]]
     return {**pool_statistics(stats), "measured": True, "n_pictures": len(stats),
             "source": f"measured now on {len(stats)} real {split} pictures of {js}"}

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from ...masks import segmentation_to_mask
-from ...schema import CLASSES
+from ...schema import CLASSES, class_index
 
 __all__ = ["REAL_STRAWDI_PHOTOS", "GAP_TARGETS", "picture_statistics", "pool_statistics", "domain_gap_table",
            "realism_summary"]
@@ -39,15 +39,19 @@ GAP_TARGETS: dict = {"luma_rel": 0.10, "saturation_rel": 0.15, "berry_rgb_distan
 _LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 
 
-def picture_statistics(image: np.ndarray, annotations: Iterable[dict]) -> dict:
+def picture_statistics(image: np.ndarray, annotations: Iterable[dict], *, first_id: int) -> dict:
     """The domain-gap statistics of one (H, W, 3) uint8 RGB picture and its annotations.
+
+    first_id : the id convention of the annotations' ``category_id``
+    (:func:`lab.schema.class_index`): 0 for P1's published JSONs (the renderer's layouts), 1 for
+    the COCO files the conversion writes. An id outside the classes is a ValueError naming it.
 
     Returns ``{"luma", "saturation", "laplacian_var", "rgb_sum": {class: [R, G, B]},
     "n_px": {class: n}}``: means over the picture, and per class the sums over the pixels
     inside the polygons (pooled by :func:`pool_statistics`).
 
     >>> img = np.zeros((4, 4, 3), np.uint8); img[..., 0] = 200
-    >>> s = picture_statistics(img, [{"segmentation": [[0, 0, 2, 0, 2, 2, 0, 2]], "category_id": 0}])
+    >>> s = picture_statistics(img, [{"segmentation": [[0, 0, 2, 0, 2, 2, 0, 2]], "category_id": 1}], first_id=1)
     >>> round(s["luma"], 1), round(s["saturation"]), s["rgb_sum"]["pluckable"][0] / s["n_px"]["pluckable"]
     (59.8, 255, 200.0)
     """
@@ -60,7 +64,7 @@ def picture_statistics(image: np.ndarray, annotations: Iterable[dict]) -> dict:
     n_px = {c: 0 for c in CLASSES}
     masks = {c: np.zeros((h, w), bool) for c in CLASSES}
     for a in annotations:
-        masks[CLASSES[int(a["category_id"])]] |= segmentation_to_mask(a["segmentation"], h, w).astype(bool)
+        masks[CLASSES[class_index(a["category_id"], first_id=first_id)]] |= segmentation_to_mask(a["segmentation"], h, w).astype(bool)
     for c, m in masks.items():
         n_px[c] = int(m.sum())
         rgb_sum[c] = image[m].astype(np.float64).sum(0).tolist() if n_px[c] else [0.0, 0.0, 0.0]

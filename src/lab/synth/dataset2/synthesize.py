@@ -139,7 +139,7 @@ def _render_one(job: dict) -> list[dict]:
                 "hidden_drawn_visible": shown,
                 "occluded_berries": len(cover),
                 "min_occluder_cover": min((c["covered"] for c in cover), default=1.0),
-                "stats": picture_statistics(img, anns),
+                "stats": picture_statistics(img, anns, first_id=0),  # P1's published JSONs as stored: ids from 0
                 "render_s": t_render,
             }
         )
