@@ -298,7 +298,7 @@ def _meta(images=(2, 1, 1), berries=(3, 1, 2)):
 def test_source_and_metrics_tables():
     t = cv.source_table({"a": {"root": "r/a"}}, {"a": _meta()})
     assert t.loc["a"].to_dict() == {"root": "r/a", "images available": False, "images missing": 4, "label masks": 3,
-                                    "splits from folders": True, "archive junk skipped": 5, "bad files skipped": 1}
+                                    "berries of no class": 0, "splits from folders": True, "archive junk skipped": 5, "bad files skipped": 1}
     m = cv.metrics_table({"machine": "m", "a": {"images": 4, "berries": 6, "seconds": 2.0,
                                                 "seconds_per_1000_berries": 333.0, "junk_skipped": 1}})
     assert list(m.index) == ["a"] and list(m.columns) == ["images", "berries", "seconds", "seconds_per_1000_berries"]

@@ -246,3 +246,41 @@ def test_stage_counts_and_lists_the_disagreeing_labels(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "warning: 1 berries whose label level disagrees with its JSON polygon (IoU < 0.3): dropped" in out
     assert "berries: 5" in out and "val/label/2.png:2: IoU 0.1" in out
+
+
+def test_a_root_as_downloaded_img_and_label_only(tmp_path, capsys):
+    """StrawDI_Db1 as users have it (``<split>/img`` + ``<split>/label``, 1008 x 756, no JSONs): masks and
+    boxes from the label levels, no key-points (num_keypoints 0), no class invented (category 3)."""
+    from lab import schema
+    from lab.datasets import sdi
+
+    root = make_strawdi_root(tmp_path / "S", per_split={"val": 2}, zipped=(), w=1008, h=756)
+    shutil.rmtree(root / "val" / "json")
+    assert ds.sdi_root_splits(root)["val"]["annotations"] is None
+    res = ds.load_sdi_root(root, label_min_iou=0.3)
+    rec = res.records[0]
+    assert [r["split"] for r in res.records] == ["val", "val"] and rec["label_only"]
+    a0 = rec["annotations"][0]
+    x, y, s = REAL_BERRIES[0]
+    assert a0["mask_bbox"] == [x, y, x + s, y + s] and a0["mask_area"] == s * s - 16  # the hole kept
+    assert a0["category_id"] == len(schema.CLASSES) and a0["class_unknown"] and set(a0["keypoints"]) == {0.0}
+    out = tmp_path / "coco"
+    cv.convert_sources({"sdi": {"format": "sdi-root", "root": str(root)}}, out_dir=out, fractions={"train": 1},
+                       seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3, root=root)
+    val = json.loads((out / "sdi" / "val.json").read_text())
+    assert [c["id"] for c in val["categories"]] == [1, 2, 3] and val["categories"][2]["name"] == schema.UNKNOWN_CLASS
+    assert {a["category_id"] for a in val["annotations"]} == {3} and {a["num_keypoints"] for a in val["annotations"]} == {0}
+    assert val["annotations"][1]["bbox"] == [0.0, 30.0, 12.0, 12.0]  # the label's box: no JSON box from -1
+    meta = json.loads((out / "sdi" / "meta.json").read_text())
+    assert meta["label_only_splits"]["val"] and meta["splits"]["val"]["class_unknown"] == 6
+    assert meta["splits"]["val"]["per_class"] == {"pluckable": 0, "unpluckable": 0}
+    assert not cv.output_problems(out, "sdi")
+    assert cv.source_table({"sdi": {"root": str(root)}}, {"sdi": meta}).loc["sdi", "berries of no class"] == 6
+    assert lab_main(["convert", "--format", "sdi", "--root", str(root), "--out", str(tmp_path / "c.json")]) == 0
+    assert "no class (label PNGs without key-point JSONs" in capsys.readouterr().out
+    # a split with pictures but neither JSONs nor label PNGs: an error naming both and where P1 publishes the JSONs
+    shutil.rmtree(root / "val" / "label")
+    with pytest.raises(FileNotFoundError, match=r"val: neither key-point JSONs .*val/json.*val\.zip.*val/label.*"
+                                                r"imanlab/strawberry-pp-w-r-dataset"):
+        ds.sdi_root_splits(root)
+    assert "imanlab" in sdi.SDI_KEYPOINTS_SOURCE

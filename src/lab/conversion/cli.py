@@ -89,6 +89,9 @@ def main(args: argparse.Namespace) -> int:
     print(f"berries: {s['berries']}")
     for name, n in s["per_class"].items():
         print(f"  {name}: {n}")
+    if s["class_unknown"]:
+        print(f"  no class (label PNGs without key-point JSONs: masks and boxes only, key-points 0, category "
+              f"{coco['categories'][-1]['name']}): {s['class_unknown']}")
     print(f"splits: {', '.join(coco['info'].get('splits', [])) or 'none'}")
     print(f"label masks used: {s['label_masks']} of {s['berries']} berries")
     print(f"archive junk skipped: {len(loaded.junk)}")

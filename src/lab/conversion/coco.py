@@ -17,8 +17,8 @@ from ..io import atomic_dir, write_json
 
 #: keys of a record / annotation copied into the COCO entries when present
 _IMAGE_PATH_KEYS = ("source", "depth_file", "label_file", "truth_file", "bgremoved_file", "pc_file")
-_IMAGE_KEYS = ("original_file_name", "group", "illumination", "image_available")
-_ANN_KEYS = ("berry_id", "weight_g", "label_iou", "label_fallback")
+_IMAGE_KEYS = ("original_file_name", "group", "illumination", "image_available", "label_only")
+_ANN_KEYS = ("berry_id", "weight_g", "label_iou", "label_fallback", "class_unknown")
 
 
 __all__ = ["LabelDisagreementWarning", "grow_box", "clip_box", "berry_box", "box_holds_keypoints", "polygon_area",
@@ -185,6 +185,11 @@ def records_to_coco(records: list[dict], *, margin: float, root: str | os.PathLi
     :func:`grow_box` and clipped to the image (:func:`clip_box`); ``bbox_raw`` keeps the
     source XYXY box. Segmentation: the label mask as compressed RLE (``mask_rle``), else
     the polygons; ``area`` from it.
+
+    Berries of no class (``class_unknown``: a StrawDI split with label PNGs and no key-point JSONs,
+    :func:`lab.datasets.sdi.load_label_only`) keep their mask and box under the category
+    :data:`lab.schema.UNKNOWN_CLASS` (id 3), added to ``categories`` only then, with ``class_unknown``
+    true and no key-points (``num_keypoints`` 0): the class is not invented.
     """
     from ..config import project_root
 
@@ -240,7 +245,8 @@ def records_to_coco(records: list[dict], *, margin: float, root: str | os.PathLi
                      **({"splits": splits} if splits and "split" not in (info or {}) else {})),
         "images": images,
         "annotations": anns,
-        "categories": schema.coco_categories(),
+        "categories": schema.coco_categories() + ([schema.coco_unknown_category()]
+                                                   if any(a.get("class_unknown") for a in anns) else []),
     }
 
 
@@ -255,7 +261,8 @@ def coco_summary(coco: dict) -> dict:
     after Detectron-2's +0.5 px shift: ``keypoints_inside_d2``); ``raw_keypoints_inside``
     the same for the source boxes; ``visible_outside``: visible key-points outside;
     ``label_masks``: berries whose mask is a label-mask RLE; ``boxes_clipped``: source boxes
-    reaching outside the image (clipped in the output).
+    reaching outside the image (clipped in the output); ``class_unknown``: berries of no class
+    (label PNGs without JSONs), counted in no ``per_class`` entry.
     """
     names = {c["id"]: c["name"] for c in coco["categories"]}
     sizes = {i["id"]: (i["width"], i["height"]) for i in coco["images"]}
@@ -283,6 +290,7 @@ def coco_summary(coco: dict) -> dict:
         "visible_outside": int(vis_out),
         "label_masks": int(sum(isinstance(a["segmentation"], dict) for a in coco["annotations"])),
         "boxes_clipped": int(sum(_outside(a.get("bbox_raw"), sizes[a["image_id"]]) for a in coco["annotations"])),
+        "class_unknown": int(per_class.get(schema.UNKNOWN_CLASS, 0)),
     }
 
 
@@ -332,7 +340,10 @@ def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike
                                     for sp, rs in split_recs.items()},
         "missing_images": len(loaded.missing_images),
         "label_masks": {sp: sum("mask_rle" in a for r in rs for a in r["annotations"]) for sp, rs in split_recs.items()},
-        "categories": schema.coco_categories(),
+        "categories": schema.coco_categories() + ([schema.coco_unknown_category()] if any(
+            a.get("class_unknown") for r in loaded.records for a in r["annotations"]) else []),
+        # splits read from label PNGs without key-point JSONs: masks and boxes only, no key-points, no class
+        "label_only_splits": {sp: bool(rs) and all(r.get("label_only") for r in rs) for sp, rs in split_recs.items()},
         "thing_classes": list(schema.CLASSES),
         "keypoint_names": list(schema.KEYPOINT_NAMES),
         "skeleton": [list(s) for s in schema.SKELETON],
@@ -349,7 +360,7 @@ def convert_dataset(name: str, loaded: LoadResult, *, out_dir: str | os.PathLike
         "splits": {s: coco_summary(c) for s, c in cocos.items()},
         "total": coco_summary({"images": [i for c in cocos.values() for i in c["images"]],
                                "annotations": [a for c in cocos.values() for a in c["annotations"]],
-                               "categories": schema.coco_categories()}),
+                               "categories": schema.coco_categories() + [schema.coco_unknown_category()]}),
     }
     target = Path(out_dir) / name
     with atomic_dir(target) as tmp:

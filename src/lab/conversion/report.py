@@ -22,7 +22,9 @@ CONTAINMENT_COLUMNS = {"before": "before growing", "after": "after growing",
 
 def source_table(sources: dict, metas: dict):
     """pandas DataFrame, one row per data set: its root, images available and missing, label
-    masks, whether splits came from folders, archive junk and bad files skipped.
+    masks, berries of no class (a split of label PNGs without key-point JSONs: their mask and box
+    are truth, their class is not known and is not guessed), whether splits came from folders,
+    archive junk and bad files skipped.
 
     sources : :func:`lab.conversion.sources_from_config`; metas : each data set's ``meta``.
     """
@@ -31,6 +33,8 @@ def source_table(sources: dict, metas: dict):
     return pd.DataFrame({name: {"root": s["root"], "images available": metas[name]["images_available"],
                                 "images missing": metas[name]["missing_images"],
                                 "label masks": sum(metas[name]["label_masks"].values()),
+                                # label PNGs without key-point JSONs: masks and boxes, no class invented
+                                "berries of no class": metas[name]["total"].get("class_unknown", 0),
                                 "splits from folders": metas[name]["split_from_folders"],
                                 "archive junk skipped": metas[name]["junk_skipped"],
                                 "bad files skipped": len(metas[name]["bad_skipped"])}

@@ -153,6 +153,9 @@ def stage_metrics(results: dict, *, margin: float, machine) -> dict:
             "boxes_holding_keypoints_d2": float(c["after_d2"]),
             "visible_keypoints_outside": t["visible_outside"],
             "boxes_clipped": t["boxes_clipped"],
+            # berries of no class (a split of label PNGs without key-point JSONs): no class was invented
+            "berries_class_unknown": t.get("class_unknown", 0),
+            "label_only_splits": [s for s in SPLITS if meta.get("label_only_splits", {}).get(s)],
             "missing_images": meta["missing_images"],
             **{f"images_available_{s}": meta["images_available_splits"][s] for s in SPLITS},
             **{f"label_masks_{s}": meta["label_masks"][s] for s in SPLITS},

@@ -14,6 +14,7 @@ from .records import (LIGHT_SUFFIX, SPLITS, AnnotationError, LoadResult, parse_j
                       candidate_paths, locate_record, remap_file_name, validate_record)
 
 __all__ = ["SDI_TEST_COUNTS", "SDI_TEST_SHA256", "LABEL_DISAGREEMENT_ACTIONS", "is_published_test_zip", "load_sdi", "load_sdi_root", "sdi_root_splits", "attach_label_masks",
+           "load_label_only", "SDI_KEYPOINTS_SOURCE",
            "read_instance_mask", "instances_from_mask"]
 
 #: what the published StrawDI_Db1 test-split key-point file (imanlab ``test.zip``, see
@@ -178,14 +179,22 @@ def attach_label_masks(rec: dict, label_file: str | os.PathLike, *, min_iou: flo
     return rec
 
 
+#: where P1 publishes the StrawDI key-point JSONs (classes and key-points; see data/raw/sdi_keypoints/README.md)
+SDI_KEYPOINTS_SOURCE = ("the imanlab/strawberry-pp-w-r-dataset repository, annotations/SDI_annotations/<split>.zip "
+                        "(data/raw/sdi_keypoints/README.md)")
+
+
 def sdi_root_splits(root: str | os.PathLike) -> dict[str, dict]:
     """The splits of a real StrawDI_Db1 root, found from the root alone.
 
     For each of ``train``, ``val``, ``test``: annotations in ``<root>/<split>/json/`` or the
-    imanlab ``<root>/<split>.zip``; pictures in ``<root>/<split>/img/`` (None when absent);
-    label masks in ``<root>/<split>/label/`` (None when absent). Returns
-    ``{split: {"annotations", "images", "labels"}}`` for the splits whose annotations exist;
-    FileNotFoundError naming the root when it is missing or holds no split.
+    imanlab ``<root>/<split>.zip`` (None when absent: StrawDI_Db1 as downloaded has only
+    ``img/`` and ``label/``); pictures in ``<root>/<split>/img/`` and label masks in
+    ``<root>/<split>/label/`` (None when absent). Returns ``{split: {"annotations", "images",
+    "labels"}}`` for the splits with annotations or with both pictures and label masks.
+    FileNotFoundError naming the root when it is missing or holds no split, and naming the
+    missing files (and where P1 publishes the key-point JSONs) for a split folder that has
+    neither JSONs nor label PNGs.
     """
     root = Path(root)
     if not root.is_dir():
@@ -194,15 +203,71 @@ def sdi_root_splits(root: str | os.PathLike) -> dict[str, dict]:
     for split in SPLITS:
         ann = root / split / "json"
         ann = ann if ann.is_dir() else root / f"{split}.zip"
-        if not ann.exists():
-            continue
         img, lab = root / split / "img", root / split / "label"
-        out[split] = {"annotations": ann, "images": img if img.is_dir() else None,
-                      "labels": lab if lab.is_dir() else None}
+        img, lab = (img if img.is_dir() else None), (lab if lab.is_dir() else None)
+        if not ann.exists():
+            if img is None and lab is None:
+                continue
+            if lab is None:
+                raise FileNotFoundError(
+                    f"{root / split}: neither key-point JSONs ({root / split / 'json'}/ or {root / f'{split}.zip'}) "
+                    f"nor label PNGs ({root / split / 'label'}/) for the pictures in {img}: no truth to convert. "
+                    f"The label PNGs come with StrawDI_Db1; P1 publishes the key-point JSONs in {SDI_KEYPOINTS_SOURCE}")
+            ann = None
+        out[split] = {"annotations": ann, "images": img, "labels": lab}
     if not out:
-        raise FileNotFoundError(f"{root}: no StrawDI split found (looked for <split>/json/ and <split>.zip, "
-                                f"split in {', '.join(SPLITS)})")
+        raise FileNotFoundError(f"{root}: no StrawDI split found (looked for <split>/json/, <split>.zip and "
+                                f"<split>/img/ + <split>/label/, split in {', '.join(SPLITS)})")
     return out
+
+
+def load_label_only(split_dir: str | os.PathLike, *, split: str | None = None) -> LoadResult:
+    """The records of a StrawDI split folder with pictures and label PNGs but no key-point JSONs.
+
+    Every ``img/N.png`` needs its ``label/N.png`` (an :class:`AnnotationError` naming the missing
+    one). Each grey level k > 0 is one berry (:func:`instances_from_mask`): its mask as truth
+    (``mask_rle``, holes kept; ``mask_area``, ``mask_bbox``), box the mask's box, polygons its outer
+    contours. What only the JSONs hold is not invented: key-points all zero (v = 0, so COCO's
+    ``num_keypoints`` is 0 and key-point scores have no truth to count), and **no class**: the label
+    PNGs do not say whether a berry is pluckable, and a class guessed from its colour would be scored
+    as truth. Each berry gets ``category_id`` ``len(CLASSES)`` (:data:`lab.schema.UNKNOWN_CLASS`,
+    COCO id 3, outside the classes) and ``class_unknown`` true: class-wise scores refuse such a split
+    rather than miscount it. Records are in natural order of N, ``split`` set, ``label_only`` true.
+    """
+    import re
+
+    from .. import schema
+    from ..masks import to_rle
+
+    split_dir = Path(split_dir)
+    result = LoadResult()
+    pics = sorted((split_dir / "img").glob("*.png"),
+                  key=lambda p: tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.stem)))
+    for pic in pics:
+        label = split_dir / "label" / pic.name
+        if not label.is_file():
+            raise AnnotationError(label, f"label PNG missing for {pic} (a split without key-point JSONs takes "
+                                         f"its truth from the label PNGs; P1 publishes the JSONs in "
+                                         f"{SDI_KEYPOINTS_SOURCE})")
+        mask = read_instance_mask(label)
+        h, w = mask.shape
+        anns = []
+        for inst in instances_from_mask(mask):
+            m = mask == inst["instance"]
+            rle = to_rle(m, h, w)
+            x0, y0, x1, y1 = inst["bbox"]
+            anns.append({"bbox": [float(v) for v in inst["bbox"]], "bbox_mode": 0,
+                         "segmentation": inst["segmentation"] or [[x0, y0, x1, y0, x1, y1, x0, y1]],
+                         "category_id": len(schema.CLASSES), "class_unknown": True,
+                         "keypoints": [0.0] * (3 * len(schema.KEYPOINT_NAMES)),
+                         "mask_rle": {"size": [h, w], "counts": rle["counts"].decode("ascii")},
+                         "mask_area": int(m.sum()), "mask_bbox": [x0, y0, x1, y1], "label_level": inst["instance"]})
+        rec = {"file_name": str(pic), "height": int(h), "width": int(w), "annotations": anns, "label_only": True,
+               "label_file": str(label)}
+        locate_record(rec, path=pic, available=True, source=str(label), split=split or split_from(str(pic)),
+                      group=pic.stem)
+        result.records.append(rec)
+    return result
 
 
 def load_sdi_root(root: str | os.PathLike, *, skip_bad: bool = False, label_min_iou: float,
@@ -213,14 +278,19 @@ def load_sdi_root(root: str | os.PathLike, *, skip_bad: bool = False, label_min_
     error); a split without pictures is read as annotations only (each record's
     ``image_available`` false, counted in ``missing_images``). Label masks give the truth where
     they exist (:func:`attach_label_masks`; a level that disagrees with its polygon follows
-    ``label_disagreement``). Records carry their split folder as ``split``.
+    ``label_disagreement``). A split with pictures and label PNGs but no JSONs is read by
+    :func:`load_label_only` (masks and boxes from the labels; no key-points, no class). Records
+    carry their split folder as ``split``.
     """
     root = Path(root)
     result = LoadResult()
     for split, where in sdi_root_splits(root).items():
-        part = load_sdi(where["annotations"], images=root, skip_bad=skip_bad,
-                        check_images=where["images"] is not None, label_min_iou=label_min_iou,
-                        label_disagreement=label_disagreement)
+        if where["annotations"] is None:
+            part = load_label_only(root / split, split=split)
+        else:
+            part = load_sdi(where["annotations"], images=root, skip_bad=skip_bad,
+                            check_images=where["images"] is not None, label_min_iou=label_min_iou,
+                            label_disagreement=label_disagreement)
         for rec in part.records:
             rec["split"] = split
         result.records += part.records
