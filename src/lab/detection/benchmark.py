@@ -262,14 +262,17 @@ def inference_benchmark(model_dir, images: list, *, warmup: int = 1) -> dict:
     """Forward time per image of a trained model, the PyTorch predictor and the exported one
     (:mod:`lab.detection.export`) side by side, interleaved image by image (same machine, same run).
 
-    images : [(H, W, 3) uint8 RGB]. Returns {"forward_ms", "exported_ms" (medians; None without an
-    export), "exported_speedup", "n_images"}.
+    images : [(H, W, 3) uint8 RGB]. Returns {"forward_ms", "exported_ms" (medians; the export at the
+    precision ``exported="always"`` runs, None without an export), "exported_speedup", "n_images",
+    "chosen" (what ``exported="auto"`` runs: ``pytorch`` or ``openvino-<precision>``), "choice_reason",
+    "infer_ms_per_image" (the median of the chosen one)}.
     """
     from .export import exported_backbone_path, openvino_available
     from .inference import load_predictor
 
     if not images:
         raise ValueError("inference_benchmark: no images")
+    auto = load_predictor(model_dir)
     preds = {"forward_ms": load_predictor(model_dir, exported="never")}
     if exported_backbone_path(model_dir).is_file() and openvino_available():
         preds["exported_ms"] = load_predictor(model_dir, exported="always")
@@ -285,6 +288,11 @@ def inference_benchmark(model_dir, images: list, *, warmup: int = 1) -> dict:
     out.setdefault("exported_ms", None)
     out["exported_speedup"] = out["forward_ms"] / out["exported_ms"] if out["exported_ms"] else None
     out["n_images"] = len(images)
+    prec = auto.model.backbone._precision if auto.exported else None
+    out["chosen"] = f"openvino-{prec}" if auto.exported else "pytorch"
+    out["choice_reason"] = auto.export_reason
+    same = auto.exported and prec == preds["exported_ms"].model.backbone._precision
+    out["infer_ms_per_image"] = out["exported_ms"] if same else out["forward_ms"]
     return out
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -15,6 +16,8 @@ from ..schema import CLASSES, KEYPOINT_NAMES
 from .config import add_strawberry_config, check_strawberry_config
 from .backbones import register_backbones
 from .heads import register_heads
+
+log = logging.getLogger(__name__)
 
 __all__ = ["read_rgb", "read_model_config", "read_strawberry_config", "load_predictor", "predict_instances", "drawable_instances", "draw_predictions"]
 
@@ -44,21 +47,34 @@ def read_strawberry_config(model_dir: str | os.PathLike):
     return read_model_config(model_dir).STRAWBERRY
 
 
+def _device() -> str:
+    """The device a predictor runs on: ``cuda`` where torch sees a GPU, else ``cpu``."""
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
 def load_predictor(model_dir: str | os.PathLike, *, exported: str = "auto", opts: dict | None = None):
     """A Detectron-2 ``DefaultPredictor`` for a trained lab model directory
     (config.yaml + model_final.pth). Raises FileNotFoundError / ValueError naming the
     file when the directory is missing or corrupt.
 
     exported : ``auto`` runs the OpenVINO export of the backbone (:mod:`lab.detection.export`,
-    ``<model_dir>/exported/backbone.xml``) when it exists and openvino imports; ``always`` requires
-    it; ``never`` is the PyTorch model. ``predictor.exported`` says which ran. opts : Detectron-2
+    ``<model_dir>/exported/backbone.xml``) only on a CPU, where the same-run benchmark on this CPU
+    (``exported/choice.json``, :func:`lab.detection.export.choose_export`) measured it faster and the IR
+    was exported from the folder's current ``model_final.pth`` (else the PyTorch model, the reason
+    logged); ``always`` (or ``yes``) requires the export (a missing IR: FileNotFoundError; one of other
+    weights: :class:`~lab.detection.export.StaleExportError`; on CUDA: ValueError), at the precision of
+    ``choice.json`` or else ``STRAWBERRY.EXPORT_PRECISION``; ``never`` is the PyTorch model.
+    ``predictor.exported`` says which ran, ``predictor.export_reason`` why. opts : Detectron-2
     ``{KEY: value}`` merged into the model's config before the predictor is built (e.g. the test-time
     size ``INPUT.MIN_SIZE_TEST`` / ``INPUT.MAX_SIZE_TEST`` of the data set it runs on); a key the
     config lacks is a ValueError naming it."""
+    if exported == "yes":
+        exported = "always"
     if exported not in ("auto", "always", "never"):
-        raise ValueError(f"exported must be auto, always or never, got '{exported}'")
+        raise ValueError(f"exported must be auto, always (yes) or never, got '{exported}'")
     import torch
-    from detectron2.config import get_cfg
     from detectron2.engine import DefaultPredictor
 
     model_dir = Path(model_dir)
@@ -68,9 +84,12 @@ def load_predictor(model_dir: str | os.PathLike, *, exported: str = "auto", opts
     for p in (cfg_file, weights):
         if not p.is_file():
             raise FileNotFoundError(f"{p}: missing from the model directory")
+    device = _device()
+    if exported == "always" and device != "cpu":
+        raise ValueError(f"{model_dir}: exported='always' on {device}: the OpenVINO export is for the CPU")
     cfg = read_model_config(model_dir)
     cfg.MODEL.WEIGHTS = str(weights)
-    cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+    cfg.MODEL.DEVICE = device
     cfg.DATASETS.TEST = ()
     if opts:
         try:
@@ -87,14 +106,28 @@ def load_predictor(model_dir: str | os.PathLike, *, exported: str = "auto", opts
         predictor = DefaultPredictor(cfg)
     except Exception as exc:
         raise ValueError(f"{model_dir}: cannot build the model from config.yaml + model_final.pth ({exc})") from exc
-    from .export import exported_backbone_path, openvino_available, use_exported
+    from . import export as X
 
-    ir = exported_backbone_path(model_dir)
-    predictor.exported = False
-    if exported == "always" or (exported == "auto" and ir.is_file() and openvino_available()):
-        use_exported(predictor, model_dir, precision=str(cfg.STRAWBERRY.EXPORT_PRECISION),
-                     num_threads=int(cfg.STRAWBERRY.NUM_THREADS))
-        predictor.exported = True
+    predictor.exported, predictor.export_reason = False, "exported='never'"
+    if exported == "never":
+        return predictor
+    if exported == "always":
+        if not X.exported_backbone_path(model_dir).is_file():
+            raise FileNotFoundError(f"{X.exported_backbone_path(model_dir)}: exported backbone (.xml + .bin) not found")
+        stale = X.export_staleness(model_dir)
+        if stale:
+            raise X.StaleExportError(stale)
+        choice = X.read_choice(model_dir) or {}
+        precision, reason = choice.get("precision") or str(cfg.STRAWBERRY.EXPORT_PRECISION), "exported='always'"
+    else:
+        precision, reason = X.export_choice(model_dir, device=device)
+        if precision is None:
+            if X.exported_backbone_path(model_dir).is_file():
+                log.info("%s: the export is not used: %s", model_dir, reason)
+            predictor.export_reason = reason
+            return predictor
+    X.use_exported(predictor, model_dir, precision=precision, num_threads=int(cfg.STRAWBERRY.NUM_THREADS))
+    predictor.exported, predictor.export_reason = True, f"OpenVINO {precision}: {reason}"
     return predictor
 
 
