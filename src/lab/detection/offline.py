@@ -13,7 +13,7 @@ The sim-to-real stage (:class:`SimToRealConfig`, :func:`sim_to_real`) evaluates 
 Dataset-2 model (trained on the renders) on the real StrawDI pictures and sets its score
 beside the one on the renders (:func:`gap_table`). Dataset-2's renders are laid out from
 StrawDI's test split, so the real split is the first of ``sim2real.splits`` (val) that has
-pictures. Without real pictures the stage is skipped (:func:`skipped_metrics` says how to
+pictures the renders never saw (:func:`unseen_split`: those laid out as renders dropped). Without real pictures the stage is skipped (:func:`skipped_metrics` says how to
 turn it on).
 
 Command line::
@@ -45,10 +45,15 @@ __all__ = [
     "evaluate_model",
     "headline",
     "real_split",
+    "picture_key",
+    "render_layout_keys",
+    "unseen_split",
+    "operating_points",
     "skipped_metrics",
     "results_path",
     "sim_to_real",
     "gap_table",
+    "operating_table",
     "real_examples",
     "add_arguments",
     "main",
@@ -273,6 +278,121 @@ def real_split(meta: dict, *, splits: list[str]) -> str | None:
     return None
 
 
+def picture_key(file_name: str, *, split: str | None = None) -> tuple[str | None, str]:
+    """``(split, stem)`` naming one StrawDI picture: the file stem and the split folder in its path
+    (or ``split`` given), None where the path names none.
+
+    >>> picture_key("/data/picking_point/StrawDI_Db1/test/img/223.png"), picture_key("223.png", split="val")
+    (('test', '223'), ('val', '223'))
+    """
+    from pathlib import PurePosixPath
+
+    from ..datasets.records import split_from
+
+    name = str(file_name).replace("\\", "/")
+    return (split or split_from(name), PurePosixPath(name).stem)
+
+
+def render_layout_keys(annotations: str | os.PathLike) -> set[tuple[str | None, str]]:
+    """The pictures the Dataset-2 renders are laid out from (``synth2.annotations``, read by the renderer's
+    own reader :func:`lab.synth.dataset2.read_sdi_annotations`): a :func:`picture_key` each."""
+    from ..synth.dataset2.synthesize import read_sdi_annotations
+
+    records, _ = read_sdi_annotations(annotations)
+    return {picture_key(r["file_name"]) for r in records}
+
+
+def _overlaps(key, layouts) -> bool:
+    """Same stem, and splits that do not contradict each other (either unknown or equal)."""
+    split, stem = key
+    return any(stem == s and (split is None or sp is None or split == sp) for sp, s in layouts)
+
+
+def unseen_split(cfg: SimToRealConfig, *, render_annotations: str | os.PathLike | None,
+                 splits: list[str] | None = None, meta: dict | None = None) -> dict | None:
+    """The real evaluation split with the pictures the renders were laid out from dropped.
+
+    Tries ``splits`` (default ``cfg.splits``) in order, each with pictures (the conversion's
+    ``meta.json``, as :func:`real_split`); drops every picture whose :func:`picture_key` (the
+    picture's ``original_file_name``, else ``file_name``, and its ``split``) matches a render layout
+    (:func:`render_layout_keys` of ``render_annotations``); a split left empty falls back to the next.
+    Returns ``{"split", "coco" (the file to score on), "n_images", "n_dropped_overlap", "dropped"
+    (file names), "tried" ({split: dropped count} of the splits before it), "overlap_checked"}``, or None
+    when no split has pictures left. With pictures dropped ``coco`` is a filtered copy
+    ``<results_dir>/eval/<real_dataset>_<split>_unseen.json`` (absolute file names); else the
+    conversion's own file. ``render_annotations`` None: nothing is checked (``overlap_checked`` false).
+    """
+    coco_dir = Path(cfg.coco_root) / cfg.real_dataset
+    if meta is None:
+        meta_file = coco_dir / "meta.json"
+        meta = read_json(meta_file) if meta_file.is_file() else {}
+    layouts = render_layout_keys(render_annotations) if render_annotations else set()
+    tried = {}
+    for split in (splits or list(cfg.splits)):
+        if real_split(meta, splits=[split]) is None:
+            continue
+        js = coco_dir / f"{split}.json"
+        coco = read_json(js)
+        drop = [im for im in coco["images"]
+                if _overlaps(picture_key(im.get("original_file_name", im["file_name"]), split=im.get("split")), layouts)]
+        keep = [im for im in coco["images"] if im not in drop]
+        if not keep:
+            tried[split] = len(drop)
+            continue
+        out = {"split": split, "coco": str(js), "n_images": len(keep), "n_dropped_overlap": len(drop),
+               "dropped": sorted(im["file_name"] for im in drop), "tried": tried,
+               "overlap_checked": render_annotations is not None}
+        if drop:
+            from ..datasets import coco_image_root, resolve_image
+
+            root = coco_image_root(js, coco)
+            ids = {im["id"] for im in keep}
+            images = [dict(im, file_name=str(Path(os.path.abspath(resolve_image(im, image_root=root))))) for im in keep]
+            target = Path(cfg.results_dir) / "eval" / f"{cfg.real_dataset}_{split}_unseen.json"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            write_json(target, dict(coco, info=dict(coco.get("info", {}), image_root=str(Path(root).absolute()),
+                                                     unseen_by_renders=str(render_annotations)),
+                                    images=images, annotations=[a for a in coco["annotations"] if a["image_id"] in ids]),
+                       indent=None)
+            out["coco"] = str(target)
+        return out
+    return None
+
+
+def operating_points(gt, results: list, *, threshold: dict, match_iou: float, fixed: float = 0.5) -> dict:
+    """P2's pluckable precision / recall on ``gt`` at the val-chosen ``threshold``
+    (:func:`lab.detection.operating.choose_score_threshold`'s dict, recorded as ``val_threshold``) and at
+    the ``fixed`` threshold: ``{"val_threshold", "at_val_threshold": {precision, recall, f1}, "at_0.5"}``
+    (``at_val_threshold`` None where no threshold was chosen)."""
+    from .evaluate import detector_metrics
+
+    def at(t):
+        a = detector_metrics(gt, results, score_thresh=float(t), match_iou=match_iou)["all"]
+        p, r = a["pluckable_precision"], a["pluckable_recall"]
+        f1 = 2 * p * r / (p + r) if p == p and r == r and p + r > 0 else float("nan")
+        return {"threshold": float(t), "precision": p, "recall": r, "f1": f1}
+
+    t = threshold.get("threshold")
+    return {"val_threshold": threshold, "at_val_threshold": None if t is None else at(t), f"at_{fixed}": at(fixed)}
+
+
+def _renders_val_threshold(mdir: Path, dcfg, cfg: SimToRealConfig, *, progress: bool) -> dict:
+    """The score threshold of one render model chosen on its own data set's val split (the renders:
+    no real picture is looked at to choose it); ``threshold`` None and ``reason`` without val pictures."""
+    from .operating import choose_score_threshold
+    from .runner import train_pictures
+
+    val = Path(cfg.coco_root) / cfg.renders_dataset / f"{dcfg.val_split}.json"
+    if train_pictures(val) == 0:
+        return {"threshold": None, "reason": f"no val pictures in {val}", "chosen_on": str(val)}
+    m, results = evaluate_model(mdir, val, cfg=dcfg, max_images=cfg.max_images, progress=progress)
+    coco = read_json(val)
+    images = sorted(coco["images"], key=lambda im: im["id"])[: int(cfg.max_images) or None]
+    ids = {im["id"] for im in images}
+    gt = _coco_from_dict(dict(coco, images=images, annotations=[a for a in coco["annotations"] if a["image_id"] in ids]))
+    return {**choose_score_threshold(gt, results, match_iou=dcfg.match_iou), "chosen_on": str(val)}
+
+
 def skipped_metrics(reason: str) -> dict:
     """The stage's metrics when it cannot run: ``skipped`` true, why, and how to turn it on."""
     return {"skipped": True, "reason": reason, "how_to_enable": HOW_TO_ENABLE}
@@ -283,48 +403,91 @@ def results_path(cfg: SimToRealConfig, backbone: str, split: str) -> Path:
     return Path(cfg.results_dir) / f"{backbone}_{cfg.renders_dataset}_on_{cfg.real_dataset}_{split}.json"
 
 
-def sim_to_real(cfg: SimToRealConfig, dcfg, *, progress: bool = True) -> dict:
-    """Evaluate every ``<detection.models_dir>/<backbone>_<renders_dataset>`` model on the real split
-    (:func:`real_split`) and read its score on the renders (the detection stage's metrics file).
+def sim_to_real(cfg: SimToRealConfig, dcfg, *, render_annotations: str | os.PathLike | None = None,
+                progress: bool = True) -> dict:
+    """Evaluate every ``<detection.models_dir>/<backbone>_<renders_dataset>`` model on the real split the
+    renders never saw (:func:`unseen_split` with ``render_annotations``, ``synth2.annotations``: the
+    pictures the renders are laid out from dropped, the next split where none is left) and read its score
+    on the renders (the detection stage's metrics file).
 
     dcfg : the ``detection`` section. Returns the stage's metrics: ``skipped`` false, ``split``,
-    ``note`` (why that split), per backbone ``real`` and ``renders`` (:func:`headline`) and
-    ``real_scores`` (the full evaluation); or :func:`skipped_metrics` when there are no real pictures.
-    Writes ``cfg.results_dir`` in one atomic step: each model's COCO results (:func:`results_path`),
-    or ``skipped.json``.
+    ``n_dropped_overlap``, ``dropped``, ``eval_coco``, ``note`` (why that split), per backbone ``real``
+    and ``renders`` (:func:`headline`), ``real_scores`` (the full evaluation) and ``operating``
+    (:func:`operating_points`: P/R at the score threshold chosen on the renders' val split and at 0.5);
+    or :func:`skipped_metrics` when there are no real pictures. Writes ``cfg.results_dir``: each
+    model's COCO results (:func:`results_path`), or ``skipped.json``; earlier top-level files are
+    removed, its ``curve/`` (the curve's cached points) and ``eval/`` folders kept.
     """
-    from ..io import atomic_dir
-
     meta_file = Path(cfg.coco_root) / cfg.real_dataset / "meta.json"
     meta = read_json(meta_file) if meta_file.is_file() else None
-    split = real_split(meta, splits=list(cfg.splits)) if meta else None
-    if split is None:
-        out = skipped_metrics(f"{meta_file} not found: the conversion stage wrote no real data set" if meta is None else
-                              f"no real pictures: {cfg.real_dataset} has none in {', '.join(cfg.splits)} "
-                              f"(convert.sdi_root = {meta.get('source')})")
-        with atomic_dir(cfg.results_dir) as tmp:
-            write_json(tmp / "skipped.json", out)
+    unseen = unseen_split(cfg, render_annotations=render_annotations, meta=meta) if meta else None
+    results_dir = Path(cfg.results_dir)
+    results_dir.mkdir(parents=True, exist_ok=True)
+    for p in results_dir.iterdir():  # the last run's results; the curve's cache and eval files stay
+        if p.is_file():
+            p.unlink()
+    if unseen is None:
+        if meta is None:
+            reason = f"{meta_file} not found: the conversion stage wrote no real data set"
+        elif real_split(meta, splits=list(cfg.splits)) is not None:
+            reason = (f"every real picture of {', '.join(cfg.splits)} is one the renders are laid out from "
+                      f"({render_annotations}): no real split the renders never saw")
+        else:
+            reason = (f"no real pictures: {cfg.real_dataset} has none in {', '.join(cfg.splits)} "
+                      f"(convert.sdi_root = {meta.get('source')})")
+        out = skipped_metrics(reason)
+        write_json(results_dir / "skipped.json", out)
         return out
-    note = (f"real split: {split}" + ("" if split == cfg.splits[0] else
-            f" ({cfg.splits[0]} has no pictures; Dataset-2's renders are laid out from StrawDI's test split, "
-            f"so these real pictures share their layouts)"))
-    out = {"skipped": False, "split": split, "note": note, "real_dataset": cfg.real_dataset,
-           "renders_dataset": cfg.renders_dataset, "models": {}}
-    all_results = {}
+    split = unseen["split"]
+    note = f"real split: {split}"
+    if unseen["tried"]:
+        note += (" (" + ", ".join(f"{s}: all {n} pictures are render layouts" for s, n in unseen["tried"].items())
+                 + ")")
+    elif split != cfg.splits[0]:
+        note += f" ({cfg.splits[0]} has no pictures)"
+    if unseen["n_dropped_overlap"]:
+        note += (f"; {unseen['n_dropped_overlap']} of its pictures dropped: the Dataset-2 renders are laid out "
+                 f"from them")
+    elif not unseen["overlap_checked"]:
+        note += "; not checked against the render layouts (no synth2.annotations given)"
+    out = {"skipped": False, "split": split, "n_dropped_overlap": unseen["n_dropped_overlap"],
+           "dropped": unseen["dropped"], "overlap_checked": unseen["overlap_checked"], "eval_coco": unseen["coco"],
+           "note": note, "real_dataset": cfg.real_dataset, "renders_dataset": cfg.renders_dataset, "models": {}}
+    eval_file = Path(unseen["coco"])
+    coco = read_json(eval_file)
+    images = sorted(coco["images"], key=lambda im: im["id"])[: int(cfg.max_images) or None]
+    ids = {im["id"] for im in images}
+    gt = _coco_from_dict(dict(coco, images=images, annotations=[a for a in coco["annotations"] if a["image_id"] in ids]))
     for backbone in cfg.backbones:
         mdir = Path(dcfg.models_dir) / f"{backbone}_{cfg.renders_dataset}"
         renders_file = Path(dcfg.metrics_dir) / f"03_detectron2_{backbone}_{cfg.renders_dataset}.json"
-        metrics, all_results[backbone] = evaluate_model(mdir, Path(cfg.coco_root) / cfg.real_dataset / f"{split}.json",
-                                                        cfg=dcfg, max_images=cfg.max_images, progress=progress)
+        metrics, results = evaluate_model(mdir, eval_file, cfg=dcfg, max_images=cfg.max_images, progress=progress)
+        write_json(results_dir / results_path(cfg, backbone, split).name, results, indent=None)
         renders = read_json(renders_file) if renders_file.is_file() else {}
+        threshold = _renders_val_threshold(mdir, dcfg, cfg, progress=progress)
         out["models"][backbone] = {"real": headline(metrics["scores"]), "renders": headline(renders),
                                    "n_real_images": metrics["n_eval_images"],
                                    "infer_ms_per_image": metrics["infer_ms_per_image"],
+                                   "operating": operating_points(gt, results, threshold=threshold,
+                                                                 match_iou=dcfg.match_iou),
                                    "real_scores": metrics["scores"]}
-    with atomic_dir(cfg.results_dir) as tmp:
-        for backbone, results in all_results.items():
-            write_json(tmp / results_path(cfg, backbone, split).name, results, indent=None)
     return out
+
+
+def operating_table(metrics: dict):
+    """pandas DataFrame of :func:`sim_to_real`'s ``operating``: per backbone, the threshold chosen on the
+    renders' val split and the real pluckable precision / recall / F1 at it and at 0.5."""
+    import pandas as pd
+
+    rows = []
+    for backbone, m in metrics.get("models", {}).items():
+        op = m.get("operating", {})
+        for label, key in (("val-chosen", "at_val_threshold"), ("fixed 0.5", "at_0.5")):
+            v = op.get(key) or {}
+            rows.append({"backbone": backbone, "threshold from": label, "threshold": v.get("threshold"),
+                         "precision": v.get("precision"), "recall": v.get("recall"), "f1": v.get("f1")})
+    return pd.DataFrame(rows, columns=["backbone", "threshold from", "threshold", "precision", "recall", "f1"]
+                        ).set_index(["backbone", "threshold from"])
 
 
 def gap_table(metrics: dict):
@@ -352,7 +515,7 @@ def real_examples(cfg: SimToRealConfig, dcfg, metrics: dict, *, score_thresh: fl
     if metrics.get("skipped", True):
         return []
     split = metrics["split"]
-    js = Path(cfg.coco_root) / cfg.real_dataset / f"{split}.json"
+    js = Path(metrics.get("eval_coco") or Path(cfg.coco_root) / cfg.real_dataset / f"{split}.json")
     coco = read_json(js)
     root = coco_image_root(js, coco)
     images = sorted(coco["images"], key=lambda im: im["id"])[: int(cfg.n_examples)]

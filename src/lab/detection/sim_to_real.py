@@ -34,7 +34,7 @@ from .offline import SimToRealConfig
 from .runner import HOW_TO_ENABLE_REAL, train_and_evaluate, train_pictures
 
 __all__ = ["CurveConfig", "SimToRealStageConfig", "CURVE_METRICS", "STARTS", "nested_subsets", "curve_points",
-           "curve_iterations", "real_config", "curve_entry", "train_real_models", "data_efficiency",
+           "curve_iterations", "curve_cache_key", "real_config", "curve_entry", "train_real_models", "data_efficiency",
            "curve_table", "plot_curve", "published_anchors", "transfer_table", "sdi_table3", "real_photo_statistics", "domain_gap", "REALISM_NOTES", "realism_text"]
 
 #: the curve's scores: name -> path in :func:`~lab.detection.runner.evaluation_metrics`
@@ -147,30 +147,79 @@ def _subset_file(coco: dict, ids: list[int], out: Path, *, source: Path) -> Path
     return out
 
 
-def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained: dict | None = None) -> dict:
+def curve_cache_key(dc: DetectionConfig, *, iterations: int, train_ids: list[int], eval_ids: list[int],
+                    eval_file: str | os.PathLike, overrides: dict) -> str:
+    """SHA-256 of what one curve point's metrics come from: its ``detection`` config (``dc``), iterations,
+    the training and evaluation picture ids, the evaluation file, the trainer overrides and, when it
+    starts from a render model (``dc.init`` not scratch), that weights file's size and mtime. A rerun
+    reuses a point whose cached metrics carry the same key (:func:`data_efficiency`)."""
+    import hashlib
+    import json
+
+    init = None
+    if dc.init != "scratch":
+        w = Path(dc.models_dir) / f"{dc.backbone}_{dc.init}" / "model_final.pth"
+        init = [str(w), w.stat().st_size, w.stat().st_mtime_ns] if w.is_file() else [str(w), None, None]
+    payload = {"config": dataclasses.asdict(dc), "iterations": int(iterations), "train_ids": sorted(train_ids),
+               "eval_ids": sorted(eval_ids), "eval_file": str(eval_file), "overrides": overrides, "init_weights": init}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _eval_coco_root(unseen: dict, *, real: str, work: Path) -> Path:
+    """A COCO root for the trainer whose ``<real>/<split>.json`` is the filtered evaluation file."""
+    root = work / "eval_coco"
+    (root / real).mkdir(parents=True, exist_ok=True)
+    target = root / real / f"{unseen['split']}.json"
+    target.write_bytes(Path(unseen["coco"]).read_bytes())
+    return root
+
+
+def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained: dict | None = None,
+                    render_annotations: str | os.PathLike | None = None) -> dict:
     """The data-efficiency curve: per ``cfg.curve.backbones`` and start (:data:`STARTS`) and per N,
-    :func:`curve_entry` on the real ``curve.eval_split``. ``renders_only`` is N = 0 (the render model);
+    :func:`curve_entry` on the real evaluation split: ``curve.eval_split`` with the pictures the renders
+    are laid out from dropped (:func:`lab.detection.offline.unseen_split` with ``render_annotations``;
+    when none is left, the next of ``sim2real.splits``; ``eval_split``, ``n_dropped_overlap`` and
+    ``dropped`` say which). ``renders_only`` is N = 0 (the render model);
     ``scratch`` / ``from_renders`` train on the nested subsets (:func:`nested_subsets`) for
     ``curve.iterations[N]`` iterations (``all``: the whole split; the ``from_renders`` point reuses a
-    ``trained`` model of :func:`train_real_models` with that backbone and start). Models under
-    ``<results_dir>/curve/<backbone>_<start>_<N>``. Skipped (the reason, how to enable) without pictures."""
-    from .offline import evaluate_model
+    ``trained`` model of :func:`train_real_models` with that backbone and start when it was scored on the
+    same, unfiltered split). Models under ``<results_dir>/curve/<backbone>_<start>_<N>``, each point's
+    metrics in ``<results_dir>/curve/<name>.json`` as soon as it is evaluated, with its
+    :func:`curve_cache_key`: a rerun reuses a point whose key is unchanged instead of training it again
+    (``cached`` lists them). Skipped (the reason, how to enable) without pictures."""
+    from .offline import evaluate_model, unseen_split
 
     real, curve = cfg.real_dataset, cfg.curve
     coco_dir = Path(cfg.coco_root) / real
-    train_file, eval_file = coco_dir / f"{dcfg.train_split}.json", coco_dir / f"{curve.eval_split}.json"
+    train_file = coco_dir / f"{dcfg.train_split}.json"
     n_train = train_pictures(train_file)
     out = {"iterations": curve_iterations(curve), "seed": int(curve.seed), "eval_split": curve.eval_split}
-    if n_train == 0 or train_pictures(eval_file) == 0:
-        return {**out, **_skipped(f"no real pictures in {train_file if n_train == 0 else eval_file}")}
+    meta_file = coco_dir / "meta.json"
+    order = [curve.eval_split, *[s for s in cfg.splits if s != curve.eval_split]]
+    if meta_file.is_file():
+        unseen = unseen_split(cfg, render_annotations=render_annotations, splits=order, meta=read_json(meta_file))
+    else:  # a hand-made COCO root: the eval split as it is
+        js = coco_dir / f"{curve.eval_split}.json"
+        unseen = ({"split": curve.eval_split, "coco": str(js), "n_dropped_overlap": 0, "dropped": [], "tried": {},
+                   "overlap_checked": False} if train_pictures(js) else None)
+    if n_train == 0 or unseen is None:
+        return {**out, **_skipped(f"no real pictures in {train_file}" if n_train == 0 else
+                                  f"no real pictures the renders never saw in {', '.join(order)} of {coco_dir}")}
+    eval_split, eval_file = unseen["split"], Path(unseen["coco"])
+    out.update(eval_split=eval_split, n_dropped_overlap=unseen["n_dropped_overlap"], dropped=unseen["dropped"],
+               eval_coco=str(eval_file))
     coco = read_json(train_file)
     ids = [im["id"] for im in coco["images"] if im.get("image_available", True)]
+    eval_ids = sorted(im["id"] for im in read_json(eval_file)["images"])
     subsets = nested_subsets(ids, curve.sizes, seed=curve.seed)
     points = curve_points(len(ids), curve.sizes)
     work = Path(cfg.results_dir) / "curve"
     work.mkdir(parents=True, exist_ok=True)
+    filtered = Path(unseen["coco"]) != coco_dir / f"{eval_split}.json"
+    eval_root = _eval_coco_root(unseen, real=real, work=work) if filtered else None
     out.update(skipped=False, n_train_images=len(ids), subsets={str(n): s for n, s in subsets.items()},
-               models={})
+               models={}, cached=[])
     for backbone in curve.backbones:
         render_dir = Path(dcfg.models_dir) / f"{backbone}_{cfg.renders_dataset}"
         m, _ = evaluate_model(render_dir, eval_file, cfg=dcfg, max_images=curve.eval_max_images, progress=False)
@@ -180,20 +229,34 @@ def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained
             spec = ModelSpec(backbone=backbone, dataset=real, init=init)
             reuse = [n for n, s in cfg.models.items() if (s.backbone, s.dataset, s.init) == (backbone, real, init)]
             for n in points:
-                same_eval = (dcfg.eval_split, int(dcfg.eval_max_images)) == (curve.eval_split, int(curve.eval_max_images))
+                same_eval = (not filtered and (dcfg.eval_split, int(dcfg.eval_max_images))
+                             == (eval_split, int(curve.eval_max_images)))
                 if n == "all" and reuse and same_eval and trained and not trained[reuse[0]].get("skipped"):
                     per[start][n] = curve_entry(trained[reuse[0]])
                     continue
                 name = f"{backbone}_{start}_{n}"
                 it = int(curve.iterations[n])
-                dc = dataclasses.replace(real_config(dcfg, spec), eval_split=curve.eval_split,
+                dc = dataclasses.replace(real_config(dcfg, spec), eval_split=eval_split,
                                          eval_max_images=int(curve.eval_max_images))
+                if eval_root is not None:
+                    dc = dataclasses.replace(dc, coco_root=str(eval_root))
                 sub = None if n == "all" else _subset_file(coco, subsets[int(n)], work / f"train_{n}.json",
                                                             source=train_file)
+                if sub is None and eval_root is not None:
+                    sub = train_file  # the trainer's coco_root holds only the filtered eval split
                 steps = tuple(s for s in (int(round(f * it)) for f in dcfg.profiles[dcfg.profile].steps) if 0 < s < it)
-                mm = train_and_evaluate(dc, train_json=sub, out_dir=work / name, metrics_file=work / f"{name}.json",
-                                        benchmark=False, overrides={"SOLVER.MAX_ITER": it, "SOLVER.STEPS": steps,
-                                                                    "TEST.EVAL_PERIOD": 0, "DATASETS.TEST": ()})
+                overrides = {"SOLVER.MAX_ITER": it, "SOLVER.STEPS": steps, "TEST.EVAL_PERIOD": 0, "DATASETS.TEST": ()}
+                key = curve_cache_key(dc, iterations=it, train_ids=ids if n == "all" else subsets[int(n)],
+                                      eval_ids=eval_ids, eval_file=eval_file, overrides=overrides)
+                cached_file = work / f"{name}.json"
+                cached = read_json(cached_file) if cached_file.is_file() else {}
+                if cached.get("curve_cache_key") == key and not cached.get("skipped"):
+                    per[start][n] = curve_entry(cached)
+                    out["cached"].append(name)
+                    continue
+                mm = train_and_evaluate(dc, train_json=sub, out_dir=work / name, metrics_file=cached_file,
+                                        benchmark=False, overrides=overrides)
+                write_json(cached_file, {**mm, "curve_cache_key": key})
                 per[start][n] = curve_entry(mm)
         out["models"][backbone] = per
     return out
