@@ -210,3 +210,91 @@ def test_domain_gap_uses_the_statistics_it_is_given(tmp_path):
     measured = dict(pooled, luma=200.0, source="measured now")
     table = S.domain_gap(tmp_path / "m.json", measured)
     assert table.loc["mean luma", "real photos"] == "200" and table.loc["mean luma", "gap (normal)"] == "-50.0 %"
+
+
+def test_stage06_end_to_end_on_a_converted_real_root(tmp_path, monkeypatch):
+    """A real-layout root (1008 x 756, label PNGs, COCO ids from 1) converted by the lab's own conversion,
+    the renders laid out from its test split: the evaluation drops those pictures (falling back to val),
+    the real photo statistics read the converted ids, every stage-06 table builds, and a rerun of the
+    curve reuses its cached points."""
+    import zipfile
+
+    from lab import conversion as cv
+    from lab.detection import offline
+    from lab.synth.dataset2 import REAL_STRAWDI_PHOTOS
+
+    root = make_strawdi_root(tmp_path / "StrawDI_Db1", per_split={"train": 2, "val": 1, "test": 2}, zipped=("test",),
+                             w=1008, h=756)
+    cv.convert_sources({"sdi": {"format": "sdi-root", "root": str(root)}}, out_dir=tmp_path / "coco",
+                       fractions={"train": 1}, seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3)
+    val = json.loads((tmp_path / "coco" / "sdi" / "val.json").read_text())
+    assert {c["id"] for c in val["categories"]} == {1, 2} and {a["category_id"] for a in val["annotations"]} == {1, 2}
+    layouts = root / "test.zip"  # the renders' synth2.annotations: StrawDI's test JSONs
+    dcfg = dataclasses.replace(load_config(D.DetectionConfig, None, section="detection"),
+                               coco_root=str(tmp_path / "coco"), models_dir=str(tmp_path / "models"),
+                               metrics_dir=str(tmp_path / "metrics"), eval_max_images=0)
+    s2r = load_config(S.SimToRealStageConfig, {
+        **load_params("sim2real"), "coco_root": str(tmp_path / "coco"), "results_dir": str(tmp_path / "s2r"),
+        "backbones": ["R50-FPN"], "max_images": 0, "renders_metrics": str(tmp_path / "renders.json"),
+        "curve": {"backbones": ["R50-FPN"], "sizes": [1], "seed": 3, "eval_split": "test", "eval_max_images": 0,
+                  "iterations": {"1": 4, "all": 8}},
+        "models": {"R50-FPN_sdi": {"backbone": "R50-FPN", "dataset": "sdi", "init": "dataset2"}}}, section="sim2real")
+
+    # the test split is all render layouts: the next split (val) is scored, nothing dropped from it
+    u = offline.unseen_split(s2r, render_annotations=layouts, splits=["test", "val"])
+    assert (u["split"], u["n_dropped_overlap"], u["tried"]) == ("val", 0, {"test": 2})
+    assert u["coco"] == str(tmp_path / "coco" / "sdi" / "val.json")
+    # renders laid out from one of the two test pictures: that one dropped, a filtered file written
+    part = tmp_path / "one.zip"
+    with zipfile.ZipFile(layouts) as src, zipfile.ZipFile(part, "w") as dst:
+        dst.writestr("test/json/4.json", src.read("test/json/4.json"))
+    u = offline.unseen_split(s2r, render_annotations=part, splits=["test"])
+    assert (u["split"], u["n_images"], u["n_dropped_overlap"]) == ("test", 1, 1) and u["dropped"][0].endswith("test/img/4.png")
+    kept = json.loads(Path(u["coco"]).read_text())
+    assert Path(u["coco"]).parent == tmp_path / "s2r" / "eval" and len(kept["images"]) == 1
+    assert kept["images"][0]["file_name"].endswith("test/img/5.png") and Path(kept["images"][0]["file_name"]).is_file()
+    assert {a["image_id"] for a in kept["annotations"]} == {kept["images"][0]["id"]}
+
+    # the render models' scoring stubbed: "predictions" = the truth itself, scored 0.9 and 0.4
+    def fake_evaluate(model_dir, coco_json, *, cfg, max_images=0, progress=True, image_root=None):
+        coco = json.loads(Path(coco_json).read_text())
+        res = [{"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"],
+                "segmentation": a["segmentation"], "keypoints": a["keypoints"], "score": 0.9 if k % 3 == 0 else 0.4}
+               for k, a in enumerate(coco["annotations"])]
+        return {"scores": {"box_map50": 50.0, "coco": {"bbox": {"AP": 30.0}}}, "n_eval_images": len(coco["images"]),
+                "infer_ms_per_image": 1.0}, res
+
+    monkeypatch.setattr(offline, "evaluate_model", fake_evaluate)
+    m = offline.sim_to_real(s2r, dcfg, render_annotations=layouts, progress=False)
+    assert not m["skipped"] and (m["split"], m["n_dropped_overlap"], m["dropped"]) == ("val", 0, [])
+    op = m["models"]["R50-FPN"]["operating"]
+    assert op["val_threshold"]["threshold"] is None and "no val pictures" in op["val_threshold"]["reason"]
+    assert (op["at_0.5"]["precision"], op["at_0.5"]["recall"]) == (1.0, 0.5)  # the pluckable berry at 0.4 left out
+    assert offline.gap_table(m).loc[("R50-FPN", "box AP"), "real"] == 30.0
+    assert list(offline.operating_table(m).columns) == ["threshold", "precision", "recall", "f1"]
+
+    stats = S.real_photo_statistics(s2r, split=m["split"])  # converted ids from 1: no IndexError
+    assert stats["measured"] and stats["n_pictures"] == 1 and stats["berry_rgb"]["pluckable"] is not None
+
+    calls = []
+
+    def fake_train(dc, *, train_json=None, out_dir=None, metrics_file=None, benchmark=None, overrides=None):
+        calls.append((dc.init, dc.eval_split))
+        return {"box_map50": float(overrides["SOLVER.MAX_ITER"])}
+
+    monkeypatch.setattr(S, "train_and_evaluate", fake_train)
+    curve = S.data_efficiency(s2r, dcfg, render_annotations=layouts)
+    assert (curve["eval_split"], curve["n_dropped_overlap"], curve["cached"]) == ("val", 0, [])
+    assert len(calls) == 4 and {e for _, e in calls} == {"val"}
+    again = S.data_efficiency(s2r, dcfg, render_annotations=layouts)  # nothing changed: every point reused
+    assert len(calls) == 4 and sorted(again["cached"]) == sorted(f"R50-FPN_{s}_{n}" for s in ("scratch", "from_renders")
+                                                                 for n in ("1", "all"))
+    assert again["models"] == curve["models"]
+    changed = dataclasses.replace(s2r, curve=dataclasses.replace(s2r.curve, iterations={"1": 5, "all": 8}))
+    S.data_efficiency(changed, dcfg, render_annotations=layouts)  # N = 1 trains again, N = all is reused
+    assert len(calls) == 6
+
+    (tmp_path / "renders.json").write_text(json.dumps({"domain_gap": {"reference": REAL_STRAWDI_PHOTOS, "normal": stats}}))
+    assert "mean luma" in S.domain_gap(s2r.renders_metrics, stats).index
+    assert len(S.curve_table(curve)) == 5 and len(S.transfer_table(curve)) == 3
+    assert "N = 1" in S.realism_text(curve) and len(S.sdi_table3([]))
