@@ -778,3 +778,54 @@ def test_robot_picking_rule_comes_from_detection_picking(tmp_path):
     bad.write_text(yaml.safe_dump({"detection": {"picking": {"depth_margin_ratio": 0.5}}}))
     with pytest.raises(ValueError, match="depth_quantiles"):
         robot.loop.picking_params(bad)
+
+
+# --------------------------------------------------------------------------- issue 29: the lean serve path
+def _untrained_model(folder):
+    """A 128 px RegNetY-400MF-FPN model folder with untrained weights that always detects (score threshold 0)."""
+    import torch
+    from detectron2.checkpoint import DetectionCheckpointer
+    from detectron2.modeling import build_model
+
+    from lab import detection as D
+    from lab.config import load_params
+    from lab.detection.backbones import register_backbones
+
+    register_backbones()
+    D.register_heads()
+    params = load_config(D.DetectionConfig, load_params("detection"), section="detection")
+    cfg = D.build_config("RegNetY-400MF-FPN", params, dataset="dataset1", output_dir=folder, overrides={
+        "INPUT.MIN_SIZE_TEST": 128, "INPUT.MAX_SIZE_TEST": 160, "MODEL.ROI_HEADS.SCORE_THRESH_TEST": 0.0,
+        "TEST.DETECTIONS_PER_IMAGE": 6, "MODEL.RPN.POST_NMS_TOPK_TEST": 16, "MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS": [16]})
+    torch.manual_seed(3)
+    folder.mkdir(parents=True)
+    DetectionCheckpointer(build_model(cfg).eval(), save_dir=str(folder)).save("model_final")
+    (folder / "config.yaml").write_text(cfg.dump())
+    return folder
+
+
+def test_windowed_geometry_serves_the_targets_of_the_full_frame_masks(tmp_path):
+    """The robot's detector computes each berry's picking geometry on its window of the frame: the candidates
+    (picking pixels, 3-D points, skips) are those of the full-frame masks, to float rounding."""
+    model = _untrained_model(tmp_path / "m")
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(40, 90, (120, 160, 3), dtype=np.uint8)
+    cv2.ellipse(rgb, (80, 60), (20, 26), 0, 0, 360, (210, 30, 40), -1)
+    depth = np.full((120, 160), 600, np.uint16)
+    cv2.ellipse(depth, (80, 60), (20, 26), 0, 0, 360, 350, -1)
+    depth[::7, ::5] = 0                                              # holes
+    cam = CameraModel(K=np.array([[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]]), dist=np.zeros(5), image_size=(160, 120))
+    cfg = _cfg(min_score=0.0, classes=["pluckable", "unpluckable"], require_visible=False)
+    lean, full = (robot.ModelDetector(model, camera=cam, exported="never", windowed=w) for w in (True, False))
+    pk = robot.loop.picking_params()
+    a, b = (robot.frame_targets(rgb, depth, cam, detector=d, T_base_cam=_rig(), cfg=cfg, picking=pk) for d in (lean, full))
+    assert len(a) == len(b) == 6 and lean.times["picking_geometry"] > 0
+    assert sum(c.position is not None for c in b) >= 1                 # some reached the 3-D step
+    for x, y in zip(a, b):
+        assert (x.source, x.class_name, x.score, x.skip is None, x.depth_px, x.depth_source) == \
+               (y.source, y.class_name, y.score, y.skip is None, y.depth_px, y.depth_source)
+        assert np.allclose(x.picking_px, y.picking_px, rtol=0, atol=1e-9)
+        assert (x.position is None) == (y.position is None)
+        if x.position is not None:
+            assert np.allclose(x.position, y.position, rtol=0, atol=1e-9)
+            assert np.allclose(x.axis, y.axis, rtol=0, atol=1e-9)

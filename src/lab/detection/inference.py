@@ -139,8 +139,48 @@ def _camera_of(camera, K, size: tuple[int, int]) -> CameraModel | None:
     return None if camera is None else as_camera(camera)
 
 
+def _window(box, kp: np.ndarray, extra, *, pad: int, size: tuple[int, int]) -> tuple[int, int, int, int]:
+    """[x0, y0, x1, y1) integer window of the image (W, H = ``size``) holding ``box``, the finite key-points
+    and the ``extra`` pixels, each ``pad`` pixels around."""
+    xs = [float(box[0]), float(box[2]), *(float(p[0]) for p in extra)]
+    ys = [float(box[1]), float(box[3]), *(float(p[1]) for p in extra)]
+    ok = np.all(np.isfinite(kp[:, :2]), axis=1)
+    xs += kp[ok, 0].tolist()
+    ys += kp[ok, 1].tolist()
+    w, h = size
+    return (min(max(int(np.floor(min(xs))) - pad, 0), w), min(max(int(np.floor(min(ys))) - pad, 0), h),
+            max(min(int(np.ceil(max(xs))) + pad + 1, w), 0), max(min(int(np.ceil(max(ys))) + pad + 1, h), 0))
+
+
+def _geometry_in_window(kp: np.ndarray, mask: np.ndarray | None, box, *, depth, cam, size, **rule) -> dict:
+    """:func:`lab.picking.picking_geometry` of one instance computed on the window of the image that holds its
+    box, key-points and picking pixel (each with the depth window's margin) instead of the whole frame: the
+    same pixels and depths, so the same result (to float rounding of the PCA means), at the cost of the berry's
+    region instead of the frame's. kp : (5, 3) float64, full-image pixels; mask : (H, W) bool or None."""
+    pad = int(rule["half_window"]) + 2    # Detectron-2 pastes a mask at most one pixel outside its box
+    x0, y0, x1, y1 = _window(box, kp, (), pad=pad, size=size)
+    off = np.array([x0, y0, 0.0])
+    if depth is None or cam is None:      # the 2-D part only: the window of the box and key-points holds it
+        g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], **rule)
+        g["picking_px"] = (np.asarray(g["picking_px"], dtype=float) + off[:2]).tolist()
+        return g
+    if not kp[KEYPOINT_NAMES.index("picking_point"), 2] > rule["score_thresh"]:
+        # the picking pixel is estimated (top + axis): the window must hold it and its depth window too
+        g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], **rule)
+        px = np.asarray(g["picking_px"], dtype=float) + off[:2]
+        w = _window(box, kp, [px], pad=pad, size=size)
+        if w != (x0, y0, x1, y1):
+            x0, y0, x1, y1 = w
+            off = np.array([x0, y0, 0.0])
+    g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1],
+                                 depth=depth[y0:y1, x0:x1], camera=cam.crop(x0, y0, x1 - x0, y1 - y0), **rule)
+    g["picking_px"] = (np.asarray(g["picking_px"], dtype=float) + off[:2]).tolist()
+    return g
+
+
 def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = None, camera=None,
-                      K: np.ndarray | None = None, polygons: bool = True) -> list[dict]:
+                      K: np.ndarray | None = None, polygons: bool = True, windowed: bool = False,
+                      times: dict | None = None) -> list[dict]:
     """Run ``predictor`` on one image; one dict per detected berry.
 
     rgb : (H, W, 3) uint8 RGB; depth : (H, W) aligned depth, uint16 mm (optional, same
@@ -150,31 +190,45 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
     and the picking geometry of :func:`lab.picking.picking_geometry` (thresholds, offset and
     depth window from the model's ``cfg.STRAWBERRY``). polygons : False leaves ``mask_polygon``
     empty (the robot's loop needs no outline: tracing it at full resolution costs more than the heads).
+    windowed : the picking geometry on each berry's window of the frame (:func:`_geometry_in_window`: the
+    robot's loop; the same picking points) instead of full-frame masks. times : a dict that accumulates the
+    seconds of ``predictor`` (resize + model + Detectron-2's post-processing) and ``picking_geometry``.
     """
+    import time
+
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"rgb must be (H, W, 3), got shape {rgb.shape}")
     if depth is not None and depth.shape[:2] != rgb.shape[:2]:
         raise ValueError(f"depth size {depth.shape[1]}x{depth.shape[0]} differs from image size {rgb.shape[1]}x{rgb.shape[0]}")
     cam = _camera_of(camera, K, (rgb.shape[1], rgb.shape[0]))
+    t0 = time.perf_counter()
     out = predictor(np.ascontiguousarray(rgb[:, :, ::-1]))["instances"].to("cpu")
+    t1 = time.perf_counter()
     st = predictor.cfg.STRAWBERRY
+    rule = dict(score_thresh=float(st.KEYPOINT_VISIBLE_THRESH), half_window=int(st.DEPTH_HALF_WINDOW),
+                offset_ratio=float(st.PICKING_OFFSET_RATIO))
     res = []
     for i in range(len(out)):
         cid = int(out.pred_classes[i])
         mask = out.pred_masks[i].numpy() if out.has("pred_masks") else None
         kp = out.pred_keypoints[i].numpy() if out.has("pred_keypoints") else np.zeros((len(KEYPOINT_NAMES), 3))
-        geo = picking.picking_geometry(kp, mask=mask, depth=depth, camera=cam,
-                                       score_thresh=float(st.KEYPOINT_VISIBLE_THRESH),
-                                       half_window=int(st.DEPTH_HALF_WINDOW),
-                                       offset_ratio=float(st.PICKING_OFFSET_RATIO))
+        box = out.pred_boxes.tensor[i].tolist()
+        if windowed:
+            geo = _geometry_in_window(np.asarray(kp, dtype=float), mask, box, depth=depth, cam=cam,
+                                      size=(rgb.shape[1], rgb.shape[0]), **rule)
+        else:
+            geo = picking.picking_geometry(kp, mask=mask, depth=depth, camera=cam, **rule)
         res.append({
             "class": CLASSES[cid], "class_id": cid, "score": float(out.scores[i]),
-            "bbox": out.pred_boxes.tensor[i].tolist(),
+            "bbox": box,
             "mask_polygon": mask_to_polygons(mask) if mask is not None and polygons else [],
             "keypoints": {n: kp[j].tolist() for j, n in enumerate(KEYPOINT_NAMES)},
             **geo,
         })
+    if times is not None:
+        times["predictor"] = times.get("predictor", 0.0) + t1 - t0
+        times["picking_geometry"] = times.get("picking_geometry", 0.0) + time.perf_counter() - t1
     return res
 
 

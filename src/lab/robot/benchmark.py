@@ -17,49 +17,108 @@ from .detectors import ModelDetector
 from .loop import frame_targets
 from .poses import camera_pose
 
-__all__ = ["serve_benchmark", "eval_frames", "serve_summary", "served_errors", "dry_run_errors",
+__all__ = ["SERVE_PARTS", "serve_benchmark", "serve_table", "eval_frames", "serve_summary", "served_errors", "dry_run_errors",
            "pick_log_benchmark"]
 
 
-def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1, exported: str = "auto") -> dict:
-    """Frame -> robot targets with a trained model, as ``python -m lab serve`` runs it
-    (:func:`lab.robot.frame_targets` with :class:`lab.robot.detectors.ModelDetector`), per frame:
-    the whole (detector + picking geometry + depth + base frame + envelope) and the model's
-    forward pass alone (a hook on the Detectron-2 model).
+#: the parts of a served frame (:func:`serve_benchmark`): the network, then what lies outside it
+SERVE_PARTS = ("backbone", "heads", "resize, normalize, mask paste", "picking geometry", "robot: depth, base frame, envelope")
 
-    frames : [(rgb, depth uint16 mm, CameraModel)]; robot_cfg : the typed ``robot`` section;
-    exported : :func:`lab.detection.load_predictor`'s switch (``auto``: the OpenVINO export when present).
-    Returns {"n_frames", "total_ms", "forward_ms" (medians), "outside_forward_fraction"
-    (1 - sum forward / sum total), "n_targets", "exported"}.
+
+def _serve_paths(model_dir) -> tuple[dict, str]:
+    """{path: (exported, windowed)} timed by :func:`serve_benchmark`, and the one ``exported="auto"`` serves."""
+    from ..detection.export import export_choice, export_staleness, exported_backbone_path, openvino_available
+
+    paths = {"pytorch": ("never", True), "pytorch, full-frame masks": ("never", False)}
+    if exported_backbone_path(model_dir).is_file() and openvino_available() and export_staleness(model_dir) is None:
+        paths["exported"] = ("always", True)
+    return paths, "exported" if export_choice(model_dir)[0] is not None else "pytorch"
+
+
+def serve_benchmark(model_dir, frames: list, *, robot_cfg, warmup: int = 1, progress: bool = False) -> dict:
+    """Frame -> robot targets with a trained model, as ``python -m lab serve`` runs it
+    (:func:`lab.robot.frame_targets` with :class:`lab.robot.detectors.ModelDetector`), on every path side by
+    side, frame by frame interleaved: ``pytorch`` (the PyTorch model, picking geometry on each berry's window),
+    ``exported`` (the OpenVINO backbone, where the folder has a current export) and ``pytorch, full-frame
+    masks`` (the geometry on full-frame masks: the loop before issue 29, for the ratio).
+
+    frames : [(rgb, depth uint16 mm, CameraModel)] (in memory: reading is not timed); robot_cfg : the typed
+    ``robot`` section. Per path: ``total_ms`` and ``forward_ms`` (medians per frame; forward = the network:
+    backbone + proposals + ROI heads, by module hooks), ``outside_forward_fraction`` (1 - sum forward /
+    sum total), ``parts`` {:data:`SERVE_PARTS`: mean ms per frame, adding up to ``mean_total_ms``},
+    ``n_targets``. Returns {"paths": {...}, "chosen" (what ``exported="auto"`` serves), "n_frames", and the
+    chosen path's ``total_ms``, ``forward_ms``, ``outside_forward_fraction``, ``n_targets``, ``exported``}.
     """
+    from .loop import picking_params
+
     if not frames:
         raise ValueError("serve_benchmark: no frames")
-    det = ModelDetector(model_dir, camera=frames[0][2], exported=exported)
-    model = det.predictor.model
-    fwd: list[float] = []
-    start: list[float] = []
-    h1 = model.register_forward_pre_hook(lambda *_: start.append(time.perf_counter()))
-    h2 = model.register_forward_hook(lambda *_: fwd.append(time.perf_counter() - start.pop()))
+    paths, chosen = _serve_paths(model_dir)
+    dets = {k: ModelDetector(model_dir, camera=frames[0][2], exported=e, windowed=w) for k, (e, w) in paths.items()}
     T = camera_pose(robot_cfg.extrinsics_spec())
-    total, forward, n_targets = [], [], 0
+    picking = picking_params()    # once, as lab serve's build_loop reads it (not a params.yaml parse per frame)
+    acc = {k: {"total": [], "forward": [], **{p: 0.0 for p in SERVE_PARTS}, "n_targets": 0} for k in dets}
+    handles = []
+    for k, det in dets.items():
+        m = det.predictor.model
+        for name, mods in (("backbone", [m.backbone]), ("heads", [m.proposal_generator, m.roi_heads])):
+            for mod in mods:
+                st: list = []
+                handles.append(mod.register_forward_pre_hook(lambda *_, st=st: st.append(time.perf_counter())))
+                handles.append(mod.register_forward_hook(
+                    lambda *_, st=st, k=k, name=name: det_times[k].__setitem__(name, det_times[k][name] + time.perf_counter() - st.pop())))
+    det_times = {k: {"backbone": 0.0, "heads": 0.0} for k in dets}
+    n = 0
     try:
         for i, (rgb, depth, cam) in enumerate([frames[0]] * warmup + list(frames)):
-            det.camera = cam
-            fwd.clear()
-            t = time.perf_counter()
-            cands = frame_targets(rgb, depth, cam, detector=det, T_base_cam=T, cfg=robot_cfg, stem=f"frame{i}")
-            dt = time.perf_counter() - t
-            if i >= warmup:
-                total.append(dt)
-                forward.append(sum(fwd))
-                n_targets += sum(c.skip is None for c in cands)
+            for k, det in dets.items():
+                det.camera = cam
+                det.times.clear()
+                det_times[k].update(backbone=0.0, heads=0.0)
+                t = time.perf_counter()
+                cands = frame_targets(rgb, depth, cam, detector=det, T_base_cam=T, cfg=robot_cfg, stem=f"frame{i}",
+                                      picking=picking)
+                dt = time.perf_counter() - t
+                if i < warmup:
+                    continue
+                a, net = acc[k], det_times[k]
+                fwd = net["backbone"] + net["heads"]
+                a["total"].append(dt)
+                a["forward"].append(fwd)
+                a["backbone"] += net["backbone"]
+                a["heads"] += net["heads"]
+                a["resize, normalize, mask paste"] += det.times.get("predictor", 0.0) - fwd
+                a["picking geometry"] += det.times.get("picking_geometry", 0.0)
+                a["robot: depth, base frame, envelope"] += dt - det.times.get("predictor", 0.0) - det.times.get("picking_geometry", 0.0)
+                a["n_targets"] += sum(c.skip is None for c in cands)
+            n += i >= warmup
     finally:
-        h1.remove()
-        h2.remove()
-    return {"n_frames": len(total), "total_ms": float(np.median(total)) * 1000,
-            "forward_ms": float(np.median(forward)) * 1000,
-            "outside_forward_fraction": float(1 - sum(forward) / sum(total)), "n_targets": int(n_targets),
-            "exported": bool(det.predictor.exported)}
+        for h in handles:
+            h.remove()
+    out_paths = {}
+    for k, a in acc.items():
+        out_paths[k] = {"total_ms": float(np.median(a["total"])) * 1000, "forward_ms": float(np.median(a["forward"])) * 1000,
+                        "mean_total_ms": float(np.mean(a["total"])) * 1000,
+                        "outside_forward_fraction": float(1 - sum(a["forward"]) / sum(a["total"])),
+                        "parts": {p: a[p] / n * 1000 for p in SERVE_PARTS}, "n_targets": int(a["n_targets"]),
+                        "exported": bool(dets[k].predictor.exported)}
+    c = out_paths[chosen]
+    return {"paths": out_paths, "chosen": chosen, "n_frames": n,
+            **{k: c[k] for k in ("total_ms", "forward_ms", "outside_forward_fraction", "n_targets", "exported")}}
+
+
+def serve_table(result: dict) -> str:
+    """The split of a served frame per path of :func:`serve_benchmark`, as text: ms per part and each path's
+    total relative to the chosen one's (measured side by side)."""
+    paths, chosen = result["paths"], result["chosen"]
+    ref = paths[chosen]["mean_total_ms"]
+    rows = [f"{'part (mean ms / frame)':38s}" + "".join(f"{k:>28s}" for k in paths)]
+    for p in SERVE_PARTS:
+        rows.append(f"{p:38s}" + "".join(f"{v['parts'][p]:28.1f}" for v in paths.values()))
+    rows.append(f"{'total':38s}" + "".join(f"{v['mean_total_ms']:28.1f}" for v in paths.values()))
+    rows.append(f"{'network share':38s}" + "".join(f"{1 - v['outside_forward_fraction']:28.1%}" for v in paths.values()))
+    rows.append(f"{'total / chosen (' + chosen + ')':38s}" + "".join(f"{v['mean_total_ms'] / ref:28.2f}" for v in paths.values()))
+    return "\n".join(rows)
 
 
 def pick_log_benchmark(folder: str | os.PathLike, *, n: int = 200) -> dict:
@@ -118,7 +177,7 @@ def serve_summary(det_cfg, robot_cfg, *, image_root: str | os.PathLike | None = 
     frames = eval_frames(Path(det_cfg.coco_root) / st.DATASET / f"{det_cfg.eval_split}.json", image_root=image_root,
                          n=max(int(det_cfg.bench_images), 1))
     served = serve_benchmark(model_dir, frames, robot_cfg=robot_cfg)
-    pytorch = serve_benchmark(model_dir, frames, robot_cfg=robot_cfg, exported="never")
+    pytorch = served["paths"]["pytorch"]
     return {"model": model_dir.name, "backbone": st.BACKBONE, "dataset": st.DATASET, **served,
             "pytorch": {k: pytorch[k] for k in ("total_ms", "forward_ms", "outside_forward_fraction")}}
 

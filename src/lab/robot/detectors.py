@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -106,7 +107,8 @@ class ModelDetector:
     depth against (:func:`lab.picking.picking_point_3d`).
     """
 
-    def __init__(self, model_dir: str | os.PathLike, *, camera: Optional[CameraModel] = None, exported: str = "auto"):
+    def __init__(self, model_dir: str | os.PathLike, *, camera: Optional[CameraModel] = None, exported: str = "auto",
+                 windowed: bool = True):
         try:
             detection = importlib.import_module("lab.detection")
         except ImportError as exc:
@@ -118,15 +120,23 @@ class ModelDetector:
                                    "use --model annotations for a dry run")
         self._detection = detection
         self.camera = camera
-        # exported: the OpenVINO export of the backbone when the model folder has one (lab.detection.export)
+        # windowed: each berry's picking geometry on its own window of the frame, not on full-frame masks
+        self.windowed = bool(windowed)
+        #: seconds of the predictor and of the picking geometry, accumulated (lab.robot.benchmark reads them)
+        self.times: dict = {}
+        # exported: the OpenVINO export of the backbone where it measured faster (lab.detection.export)
         self.predictor = detection.load_predictor(model_dir, exported=exported)
+        # a lab.detection without the windowed geometry / timings (an older one, a stand-in) gets neither
+        takes = inspect.signature(detection.predict_instances).parameters
+        self._kw = {"polygons": False, **({"windowed": self.windowed} if "windowed" in takes else {}),
+                    **({"times": self.times} if "times" in takes else {})}
 
     def __call__(self, frame: Frame) -> list[Instance]:
+        kw = self._kw
         if frame.depth is not None and self.camera is not None:
-            found = self._detection.predict_instances(self.predictor, frame.rgb, depth=frame.depth, K=self.camera.K,
-                                                      polygons=False)
+            found = self._detection.predict_instances(self.predictor, frame.rgb, depth=frame.depth, K=self.camera.K, **kw)
         else:
-            found = self._detection.predict_instances(self.predictor, frame.rgb, polygons=False)
+            found = self._detection.predict_instances(self.predictor, frame.rgb, **kw)
         return [_as_instance(obj) for obj in found]
 
 
