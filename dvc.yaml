@@ -170,7 +170,7 @@ stages:
           cache: false
 
   detection:
-    # one stage per trained model: detection.models in params.yaml says which backbone trains on which data set
+    # one stage per model trained from scratch: detection.models in params.yaml says which backbone trains on which data set
     foreach: ${detection.models}
     do:
       cmd: >-
@@ -182,6 +182,72 @@ stages:
         - configs
         - ${detection.coco_root}/${item.dataset}
         - data/synthetic/${item.dataset}
+        - src/lab/__init__.py
+        - src/lab/__main__.py
+        - src/lab/camera.py
+        - src/lab/config.py
+        - src/lab/datasets
+        - src/lab/detection
+        - src/lab/draw.py
+        - src/lab/geometry.py
+        - src/lab/io.py
+        - src/lab/masks.py
+        - src/lab/papers.py
+        - src/lab/params.py
+        - src/lab/picking.py
+        - src/lab/pipeline.py
+        - src/lab/report.py
+        - src/lab/schema.py
+        - src/lab/templates
+      params:
+        - detection.seed
+        - detection.num_threads
+        - detection.backbone
+        - detection.dataset
+        - detection.init
+        - detection.part
+        - detection.profile
+        - detection.num_gpus
+        - detection.coco_root
+        - detection.models_dir
+        - detection.metrics_dir
+        - detection.train_split
+        - detection.val_split
+        - detection.eval_split
+        - detection.eval_max_images
+        - detection.bench_images
+        - detection.export_precision
+        - detection.benchmark
+        - detection.score_thresh
+        - detection.match_iou
+        - detection.iou_thrs
+        - detection.kpt_sigmas_avg
+        - detection.augment
+        - detection.picking
+        - detection.targets
+        - detection.profiles.${detection.profile}
+      outs:
+        - ${detection.models_dir}/${item.backbone}_${item.dataset}
+        - reports/03_detectron2_${item.backbone}_${item.dataset}.html
+      metrics:
+        - ${detection.metrics_dir}/03_detectron2_${item.backbone}_${item.dataset}.json:
+            cache: false
+
+  detection_chain:
+    # the pretraining chain: one stage per detection.chain model, started from its backbone's model on the data
+    # set it names (init), so it runs after that model's stage
+    foreach: ${detection.chain}
+    do:
+      cmd: >-
+        python -m lab run-notebook notebooks/03_train_detector.ipynb
+        reports/03_detectron2_${item.backbone}_${item.dataset}.html --section detection
+        -p part train -p backbone ${item.backbone} -p dataset ${item.dataset} -p init ${item.init}
+      deps:
+        - notebooks/03_train_detector.ipynb
+        - configs
+        - ${detection.coco_root}/${item.dataset}
+        - data/synthetic/${item.dataset}
+        - ${detection.models_dir}/${item.backbone}_${item.init}   # the model it starts from
         - src/lab/__init__.py
         - src/lab/__main__.py
         - src/lab/camera.py
@@ -258,7 +324,6 @@ stages:
       - src/lab/schema.py
       - src/lab/templates
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_dataset1.json
-      - ${detection.metrics_dir}/03_detectron2_X101_dataset1.json
       - ${detection.metrics_dir}/03_detectron2_X101-FPN_dataset1.json
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_dataset2.json
       - ${detection.metrics_dir}/03_detectron2_RegNetY-400MF-FPN_dataset1.json
@@ -480,10 +545,13 @@ stages:
       - ${sim2real.results_dir}
       - reports/06_sim_to_real.html
       - ${detection.models_dir}/R50-FPN_sdi         # sim2real.models (skipped.json without real pictures)
+      - ${detection.models_dir}/RegNetY-400MF-FPN_sdi
     metrics:
       - ${sim2real.metrics}:
           cache: false
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_sdi.json:
+          cache: false
+      - ${detection.metrics_dir}/03_detectron2_RegNetY-400MF-FPN_sdi.json:
           cache: false
 
   report:
@@ -521,7 +589,6 @@ plots:
       y_label: "total loss"
       y:
         data/models/R50-FPN_dataset1/losses.csv: total_loss
-        data/models/X101_dataset1/losses.csv: total_loss
         data/models/X101-FPN_dataset1/losses.csv: total_loss
         data/models/RegNetY-400MF-FPN_dataset1/losses.csv: total_loss
         data/models/R50-FPN_dataset2/losses.csv: total_loss

@@ -32,8 +32,10 @@ detection:
   benchmark: {steps: 1, warmup: 0}
   profiles:
     cpu:
-      max_iter: {dataset1: 2, dataset2: 2}
-      eval_period: 0
+      max_iter: {dataset1: 2, dataset2: 2}   # fixed iterations instead of the time budget
+      iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0, RegNetY-400MF-FPN: 1.0}
+      budget_s: {dataset1: null, dataset2: null}
+      eval_points: 0
       dataset_opts: {dataset2: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 160, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 160}}
       opts: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 160, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 160,
              MODEL.RPN.POST_NMS_TOPK_TRAIN: 64, MODEL.RPN.POST_NMS_TOPK_TEST: 16, MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE: 16,

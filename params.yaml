@@ -168,36 +168,39 @@ detection:
   num_threads: 2             # torch intra-op threads (0: torch's default); fixed, so two runs match
   backbone: R50-FPN          # a key of lab.detection.BACKBONES (dvc's foreach sets it per stage)
   dataset: dataset1          # dataset1 (synthetic RGB-D), dataset2 (semi-synthetic, 3 lights) or sdi (real StrawDI_Db1)
-  init: scratch              # scratch, or a render data set: start from <models_dir>/<backbone>_<init> (fine-tuning)
+  init: scratch              # scratch, or the data set of an earlier model of the same backbone (the chain): start from <models_dir>/<backbone>_<init>
   part: train                # train: one model; summary: Table III etc. across all models
-  # the models the pipeline trains (one dvc stage each: detection@<name>): P1's three backbones on
-  # Dataset-1 (Table III) and the robot's RegNetY-400MF-FPN on both data sets; on Dataset-2 R50-FPN and the
-  # robot backbone only -- the X101s reached box mAP@0.5 0.0 / 0.1 there in the time the cpu budget allows
+  # the models the pipeline trains from scratch (one dvc stage each: detection@<name>): P1's R50-FPN and X101-FPN
+  # and the robot's RegNetY-400MF-FPN on Dataset-1 (Table III), at the same training time each (profiles.cpu.budget_s).
+  # P1's X101 (C4) is left to the paper profile: at ~7 s a step on 2 cores it reached box mAP@0.5 0.0 in the time
+  # the cpu profile gives a model (issue 29); add `X101_dataset1: {backbone: X101, dataset: dataset1}` to train it
   models:
     R50-FPN_dataset1: {backbone: R50-FPN, dataset: dataset1}
-    X101_dataset1: {backbone: X101, dataset: dataset1}
     X101-FPN_dataset1: {backbone: X101-FPN, dataset: dataset1}
     RegNetY-400MF-FPN_dataset1: {backbone: RegNetY-400MF-FPN, dataset: dataset1}
-    R50-FPN_dataset2: {backbone: R50-FPN, dataset: dataset2}
-    RegNetY-400MF-FPN_dataset2: {backbone: RegNetY-400MF-FPN, dataset: dataset2}
+  # the pretraining chain (dvc stage detection_chain@<name>, after the model it starts from): each Dataset-2 model
+  # starts from its backbone's Dataset-1 model; the real-picture models (sim2real.models) from these
+  chain:
+    R50-FPN_dataset2: {backbone: R50-FPN, dataset: dataset2, init: dataset1}
+    RegNetY-400MF-FPN_dataset2: {backbone: RegNetY-400MF-FPN, dataset: dataset2, init: dataset1}
   profile: cpu               # a key of `profiles`
   num_gpus: 1                # > 1: Detectron-2's launch (torch.distributed)
   coco_root: *coco
   models_dir: data/models            # -> data/models/<backbone>_<dataset>/
   metrics_dir: reports/metrics       # -> 03_detectron2_<backbone>_<dataset>.json
   train_split: train
-  val_split: val             # learning curve: evaluated every profiles.<p>.eval_period iterations
+  val_split: val             # the learning curve (profiles.<p>.eval_points), the best checkpoint, the score threshold (held out of train when empty)
   eval_split: test
   eval_max_images: 0         # 0 = the whole eval split
   bench_images: 3            # inference ms/image measured on this many images
-  export_precision: f32      # OpenVINO precision of the exported backbone (bf16: faster, outputs move ~5 %)
+  export_precision: f32      # OpenVINO precision of exported: always when no same-run choice was made (auto measures f32 and bf16: exported/choice.json)
   benchmark:                 # training step timed three ways side by side (lab.detection.benchmark)
     steps: 2                 # timed steps per variant (after warmup), interleaved
     warmup: 1
     baseline_opts:           # the cpu profile before it was profiled (run in fp32, NCHW)
       MODEL.FPN.OUT_CHANNELS: 256
       MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS: [128, 128, 128, 128]
-  score_thresh: 0.5          # P2's precision/recall confidence threshold
+  score_thresh: 0.5          # P1 / P2's confidence threshold (p2); p2_operating and the robot use the val-chosen one (operating_point.json)
   match_iou: 0.5             # mask IoU for a prediction to match a berry (P2's view, picking errors)
   iou_thrs: [0.5, 0.7, 0.9]  # P1 Table III
   kpt_sigmas_avg: [0.5, 0.3, 0.1]   # key-point AP averaged over OKS with these sigmas (P1)
@@ -232,14 +235,15 @@ detection:
     all_models_box_map50: 50.0   # every model: box mAP@0.5 at least this
     train_total_s: 1800.0        # all the trainings + evaluations within this many seconds
   profiles:
-    cpu:                     # every model + evaluations on the 2-core lab machines (issue 21: budgets per CPU)
-      # iterations by measured step cost (this profile, Dataset-1, 320 px; AMD EPYC Zen 4 AVX-512-BF16: R50-FPN
-      # 1.39 s, RegNetY-400MF-FPN 0.91 s; Intel Xeon AMX: R50-FPN 0.96 s, X101-FPN 1.9 s, X101 2.6 s): the robot's
-      # backbone gets the most, R50-FPN the Table III reference, the X101s what their step cost allows
-      # sdi (real pictures, stage 06 only): 300 x 0.8 = 240 fine-tuning iterations of R50-FPN
-      # iter_factor is per backbone for every data set (R50-FPN: 0.8 x dataset2's 200 = 160 iterations)
-      max_iter: {dataset1: 500, dataset2: 200, sdi: 300}
-      iter_factor: {R50-FPN: 0.8, X101: 0.12, X101-FPN: 0.25, RegNetY-400MF-FPN: 1.2}
+    cpu:                     # every model + evaluations on the 2-core lab machines (issue 29: equal training time)
+      # Table III compares backbones at the same training time per data set: iterations = budget_s / the step
+      # measured on this machine at the start of each training (lab.detection.runner.probe_step_s), so the
+      # comparison holds on every CPU; the real pictures (sdi) by epochs over however many there are
+      max_iter: {}
+      iter_factor: {}
+      budget_s: {dataset1: 240, dataset2: 150}   # seconds of training per model (4.0 / 2.5 min)
+      epochs: {sdi: 8}         # passes over the real train split (100 pictures, batch 2: 400 iterations) ...
+      min_iter: 60             # ... at least this many iterations (N = 10 real pictures: 60)
       steps: [0.8]
       base_lr: {R50-FPN: 0.0025, X101: 0.0005, X101-FPN: 0.0025, RegNetY-400MF-FPN: 0.0025}   # X101 (C4) diverged at 1e-3
       opts:
@@ -275,10 +279,15 @@ detection:
               INPUT.MASK_FORMAT: bitmask}
       precision: auto          # bf16 autocast where the CPU has AVX-512-BF16 / AMX, else fp32
       memory_format: auto      # channels_last where it measured faster (with bf16), else NCHW (issue 21)
-      eval_period: 200         # val-split AP every 200 iterations (and after the last)
+      eval_points: 5           # val box / mask / key-point AP at 5 points of the schedule (the last at its end): the learning curve
+      patience: 2              # stop after 2 val evaluations without a better val box AP50; the best checkpoint is the one kept
+      val_max_images: 20       # those evaluations on the first 20 val pictures
     paper:                   # P1's schedule, full heads, for a GPU
       max_iter: {dataset1: 2200, dataset2: 20000, sdi: 20000}
       iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0, RegNetY-400MF-FPN: 1.0}
+      budget_s: {}
+      epochs: {}
+      min_iter: 1
       steps: [0.75, 0.9]
       base_lr: {R50-FPN: 0.0025, X101: 0.0025, X101-FPN: 0.0025, RegNetY-400MF-FPN: 0.0025}
       opts:
@@ -290,7 +299,9 @@ detection:
         sdi: {INPUT.MASK_FORMAT: bitmask}   # label-mask RLE truth
       precision: auto          # CUDA AMP on a GPU (bf16 autocast on a CPU that has it)
       memory_format: auto
-      eval_period: 500
+      eval_points: 5
+      patience: 0              # P1's whole schedule; the best val checkpoint is still the one kept
+      val_max_images: 0
 
 sim2real:
   # every Dataset-2 model (trained on the renders) scored on the real StrawDI pictures of
@@ -306,17 +317,19 @@ sim2real:
   metrics: reports/metrics/06_sim_to_real.json
   # issue 20: trainings on the real pictures (only when convert.sdi_root holds a train split with pictures)
   models:                          # trained here, metrics as the detection stage's: <metrics_dir>/03_detectron2_<name>.json
-    R50-FPN_sdi: {backbone: R50-FPN, dataset: sdi, init: dataset2}   # fine-tuned from the renders
-  curve:                           # the data-efficiency curve on the real test split (lab.detection.sim_to_real)
-    backbones: [R50-FPN]
+    # the end of the pretraining chain: each backbone's Dataset-2 model (itself started from Dataset-1), fine-tuned
+    # on the real train split by epochs (profiles.<p>.epochs.sdi), best val checkpoint, val-chosen threshold
+    R50-FPN_sdi: {backbone: R50-FPN, dataset: sdi, init: dataset2}                       # P1's backbone
+    RegNetY-400MF-FPN_sdi: {backbone: RegNetY-400MF-FPN, dataset: sdi, init: dataset2}   # the robot's (robot.model can name it)
+  curve:                           # the data-efficiency curve on the real pictures the renders never saw (lab.detection.sim_to_real)
+    backbones: [R50-FPN, RegNetY-400MF-FPN]
     sizes: [10, 30, 100]           # nested seeded subsets of the real train split (10 in 30 in 100), then all of it
     seed: 2022
-    # iterations per N (N = all: as many as R50-FPN_sdi, 300 x 0.8); with 100 real training pictures N = 100
-    # is "all": 2 x (40 + 80 + 240) = 720 R50-FPN steps (2.33 s each at 533 x 400 on the 2-core EPYC, Dataset-2's
-    # measured step) ~ 28 min + 7 evaluations of 200 test pictures (~0.8 s each) ~ 19 min: within the 60 min budget
-    iterations: {"10": 40, "30": 80, "100": 240, "all": 240}
+    # each point on detection.profiles.<p>'s real-picture schedule (epochs.sdi over its N pictures, min_iter at least,
+    # early stopping on val, the best val checkpoint): with 100 real training pictures (N = 10 / 30 / all) the cpu
+    # profile gives 60 / 120 / 400 iterations per start and backbone, and N = all from the renders is the sdi model
     eval_split: test
-    eval_max_images: 0             # 0 = the whole real test split
+    eval_max_images: 0             # 0 = the whole real test split (its render layouts dropped)
   renders_metrics: *synth2_metrics  # stage 00's Dataset-2 metrics: the renders' photo statistics (domain-gap table)
 
 weight:

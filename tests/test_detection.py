@@ -27,7 +27,12 @@ TINY = {
     "dataset_opts": {},
     "precision": "auto",
     "memory_format": "auto",
-    "eval_period": 2,
+    "budget_s": {},
+    "epochs": {},
+    "min_iter": 1,
+    "eval_points": 1,
+    "patience": 0,
+    "val_max_images": 0,
     "base_lr": {"R50-FPN": 1e-3, "X101": 2.5e-4, "X101-FPN": 2.5e-4, "RegNetY-400MF-FPN": 1e-3},
     "opts": {
         "INPUT.MIN_SIZE_TRAIN": [128], "INPUT.MAX_SIZE_TRAIN": 160,
@@ -134,7 +139,10 @@ def test_params_profiles_build(profile):
     for bb in D.BACKBONES:
         for ds in D.DATASETS:
             cfg = D.build_config(bb, cfg_p, dataset=ds)
-            assert cfg.SOLVER.MAX_ITER == round(prof["max_iter"][ds] * prof["iter_factor"][bb])
+            if ds in prof["budget_s"] or ds in prof["epochs"]:  # the runner sets it from the step / the pictures
+                assert cfg.SOLVER.MAX_ITER == prof["min_iter"]
+            else:
+                assert cfg.SOLVER.MAX_ITER == round(prof["max_iter"][ds] * prof["iter_factor"][bb])
             assert cfg.STRAWBERRY.PROFILE == profile
     # the real StrawDI pictures: label-mask RLE truth read as bitmasks
     assert D.build_config("R50-FPN", cfg_p, dataset="sdi").INPUT.MASK_FORMAT == "bitmask"
@@ -154,8 +162,8 @@ def test_config_schema_names_missing_unknown_and_mistyped_keys():
     with pytest.raises(ConfigError, match="unknown key 'scor_thresh'"):
         _load({**PARAMS, "scor_thresh": 0.5})
     p = copy.deepcopy(PARAMS)
-    del p["profiles"]["cpu"]["iter_factor"]
-    with pytest.raises(ConfigError, match="iter_factor"):
+    del p["profiles"]["cpu"]["budget_s"]
+    with pytest.raises(ConfigError, match="budget_s"):
         _load(p)
     with pytest.raises(ConfigError, match="num_gpus"):
         _load({**PARAMS, "num_gpus": "two"})
@@ -254,8 +262,14 @@ def test_stage_runner_trains_evaluates_and_writes(trained, tiny):
     comp = b["components"]["this profile"]  # the parts of the trainer's own step add up to the step
     assert comp["data loading"] + comp["optimizer step"] + comp["backward (+ bookkeeping)"] + comp[
         "whole model (forward + losses)"] == pytest.approx(comp["step"])
-    # the learning curve: the val split evaluated at iteration 2 (eval_period 2)
+    # the learning curve: the val split evaluated once, at the end (eval_points 1), with its training time
     assert [r["iteration"] for r in saved["learning_curve"]] == [2] and "bbox/AP50" in saved["learning_curve"][0]
+    assert saved["learning_curve"][0]["train_s"] == pytest.approx(2 * b["train_s_per_iter"])
+    assert saved["schedule"]["source"] == "iterations" and saved["schedule"]["iterations_trained"] == 2
+    assert saved["schedule"]["kept"] in ("best", "last") and saved["val"]["source"] == "val split"
+    # the operating point: chosen on val, applied to the eval split; p2 stays at score_thresh
+    op = json.loads((out / "operating_point.json").read_text())
+    assert saved["operating_point"] == op and saved["p2_operating"]["threshold"] == op["threshold"]
     assert "pluckable" in saved["coco_sigmas"]["keypoints"] and saved["camera"]["width"] == 128
     assert {"pick_err_px_rms", "box_centre_err_px_median"} <= set(saved["picking"]["all"])
     hist = json.loads((out / "loss_history.json").read_text())
@@ -389,8 +403,16 @@ def test_summary_metrics_and_tables():
          "picking": {"all": {"n": 2, "pick_err_px_median": 4.0}, "pluckable": {"n": 1, "pick_err_px_median": 3.0}},
          "coco_sigmas": {"keypoints": {"pluckable": {"AP50": 7.0}}}, "box_map50": 3.0,
          "benchmark": {"train_s_per_iter": 2.0, "infer_ms_per_image": 100.0, "device": "cpu", "train_wall_s": 60.0,
-                       "speedup_vs_fp32": 2.5, "components": {"fp32": {"trunk": 1.0}, "this profile": {"trunk": 0.5}}}}
+                       "speedup_vs_fp32": 2.5, "components": {"fp32": {"trunk": 1.0}, "this profile": {"trunk": 0.5}}},
+         "schedule": {"budget_s": 240.0}, "init": "scratch", "p2_operating": {"threshold": 0.3},
+         "learning_curve": [{"iteration": 10, "train_s": 20.0, "bbox/AP50": 20.0},
+                            {"iteration": 20, "train_s": 40.0, "bbox/AP50": 80.0}]}
     s = D.summary_metrics([m], serve={"outside_forward_fraction": 0.2})
+    row = s["models"]["X101_dataset1"]
+    # the budget, the curve and when it passed box AP50 50 (interpolated: 20 + 20 x 30 / 60 s)
+    assert row.pop("budget_s") == 240.0 and row.pop("schedule") == {"budget_s": 240.0} and row.pop("init") == "scratch"
+    assert row.pop("learning_curve") == m["learning_curve"] and row.pop("time_to_box50_s") == pytest.approx(30.0)
+    assert row.pop("p2_operating") == {"threshold": 0.3}
     assert s == {"models": {"X101_dataset1": {
         "profile": "cpu", "table3": t3, "map50": 3.0, "box_map50": 3.0, "pluckable_kpt_AP50": 20.0,
         "coco_sigmas": {"keypoints": {"pluckable": {"AP50": 7.0}}}, "p2": {"precision": 0.5, "recall": 0.25},
@@ -419,8 +441,14 @@ def test_paths_follow_params(tmp_path):
     assert D.summary_path(cfg).name == "03_detectron2_backbones.json"
     (tmp_path / "metrics").mkdir()
     (tmp_path / "metrics" / "03_detectron2_backbones.json").write_text("{}")
-    (tmp_path / "metrics" / "03_detectron2_X101_dataset1.json").write_text('{"backbone": "X101"}')
-    assert D.collect_models(cfg) == [{"backbone": "X101"}]
+    names = [*cfg.models, *cfg.chain]
+    with pytest.raises(FileNotFoundError, match=f"03_detectron2_{names[0]}.json.*dvc repro detection@{names[0]}"):
+        D.collect_models(cfg)
+    for n in names:
+        (tmp_path / "metrics" / f"03_detectron2_{n}.json").write_text(json.dumps({"backbone": n}))
+    # a metrics file no detection stage declares (stage 06's real-picture model) is left out
+    (tmp_path / "metrics" / "03_detectron2_R50-FPN_sdi.json").write_text('{"backbone": "sdi"}')
+    assert D.collect_models(cfg) == [{"backbone": n} for n in names]
 
 
 def test_write_loss_csv(tmp_path):
@@ -431,7 +459,7 @@ def test_write_loss_csv(tmp_path):
 def _profile(**kw) -> D.Profile:
     base = {"max_iter": {"dataset1": 2}, "iter_factor": {"R50-FPN": 1.0, "X101": 1.0}, "steps": [0.8], "base_lr": {},
             "opts": {}, "backbone_opts": {}, "dataset_opts": {}, "precision": "auto", "memory_format": "auto",
-            "eval_period": 0}
+            "budget_s": {}, "epochs": {}, "min_iter": 1, "eval_points": 0, "patience": 0, "val_max_images": 0}
     return D.Profile(**{**base, **kw})
 
 
@@ -448,7 +476,7 @@ def test_profile_iter_factor_and_backbone_opts():
     p = _profile(max_iter={"dataset1": 90, "dataset2": 40}, iter_factor={"X101": 0.3}, steps=[],
                  backbone_opts={"X101": {"MODEL.RPN.POST_NMS_TOPK_TEST": 50}}, opts={"INPUT.MIN_SIZE_TRAIN": [320]})
     opts = D.profile_opts(p, backbone="X101", dataset="dataset2")
-    assert opts == ["SOLVER.MAX_ITER", 12, "SOLVER.STEPS", (), "INPUT.MIN_SIZE_TRAIN", (320,),
+    assert opts == ["SOLVER.MAX_ITER", 12, "SOLVER.STEPS", (), "TEST.EVAL_PERIOD", 0, "INPUT.MIN_SIZE_TRAIN", (320,),
                     "MODEL.RPN.POST_NMS_TOPK_TEST", 50]
     assert D.profile_opts(p, backbone="X101", dataset=None)[1] == 27  # no data set: the longest schedule
     with pytest.raises(ValueError, match="iter_factor has no entry for backbone 'R50-FPN'"):
@@ -562,8 +590,9 @@ def test_cpu_schedule_builds_for_every_backbone(dataset):
         assert cfg.STRAWBERRY.PRECISION in ("bf16", "fp32")
         assert cfg.STRAWBERRY.CHANNELS_LAST == D.resolve_memory_format(prof["memory_format"], precision=cfg.STRAWBERRY.PRECISION)
         assert cfg.MODEL.ROI_KEYPOINT_HEAD.NAME == "StrawberryKRCNNHead"
-        assert cfg.TEST.EVAL_PERIOD == prof["eval_period"]
-        assert cfg.DATASETS.TEST == ((f"strawberry_{dataset}_{PARAMS['val_split']}",) if prof["eval_period"] else ())
+        sch = D.schedule(D.Profile(**prof), backbone=bb, dataset=dataset, n_train=100, ims_per_batch=2, step_s=1.0)
+        assert sch["max_iter"] >= prof["min_iter"] and len(sch["steps"]) == len(prof["steps"])
+        assert cfg.DATASETS.TEST == ((f"strawberry_{dataset}_{PARAMS['val_split']}",) if prof["eval_points"] else ())
         for k, v in prof["dataset_opts"].get(dataset, {}).items():
             node = cfg
             for part in k.split("."):
@@ -630,8 +659,9 @@ def test_export_matches_the_pytorch_outputs(trained, tiny):
         D.load_predictor(model_dir, exported="always")
     ir = export_for_inference(model_dir, rgb)
     assert ir.is_file() and ir.with_suffix(".bin").is_file()
-    torch_p, ov_p = D.load_predictor(model_dir, exported="never"), D.load_predictor(model_dir)
-    assert (torch_p.exported, ov_p.exported) == (False, True)
+    torch_p = D.load_predictor(model_dir, exported="never")
+    ov_p = D.use_exported(D.load_predictor(model_dir, exported="never"), model_dir, precision="f32")
+    assert torch_p.exported is False and type(ov_p.model.backbone).__name__ == "OpenVINOBackbone"
     a = torch_p(rgb[:, :, ::-1].copy())["instances"]
     b = ov_p(rgb[:, :, ::-1].copy())["instances"]
     assert len(a) == len(b) > 0

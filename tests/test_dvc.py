@@ -137,8 +137,8 @@ def test_every_key_a_notebook_receives_is_tracked(name):
         full = f"{section}.{key}"
         if full in listed:
             continue
-        if full == "detection.models" and "foreach" in DVC["stages"][name]:
-            continue  # the list the stages are made from: each stage gets its own model through -p
+        if full in ("detection.models", "detection.chain") and "foreach" in DVC["stages"][name]:
+            continue  # the lists the stages are made from: each stage gets its own model through -p
         if isinstance(value, dict):  # listed key by key below it, e.g. detection.profiles.cpu
             chosen = PARAMS[section].get("profile") if key == "profiles" else None
             assert f"{full}.{chosen}" in listed, f"stage {name}: {full} (or the part it reads) is not in its params"
@@ -149,7 +149,8 @@ def test_every_key_a_notebook_receives_is_tracked(name):
 def test_model_folders_a_stage_reads_are_trained_by_the_pipeline():
     """A stage that depends on a model folder (sim-to-real, the summary's serve benchmark) names one
     that ``detection.models`` trains: a folder no stage writes would stop ``dvc repro``."""
-    trained = {f"{PARAMS['detection']['models_dir']}/{name}" for name in PARAMS["detection"]["models"]}
+    models = {**PARAMS["detection"]["models"], **PARAMS["detection"]["chain"]}
+    trained = {f"{PARAMS['detection']['models_dir']}/{name}" for name in models}
     for name, stage in STAGES.items():
         if "foreach" in DVC["stages"][name]:
             continue
@@ -160,7 +161,7 @@ def test_model_folders_a_stage_reads_are_trained_by_the_pipeline():
             stem = Path(path).stem
             if Path(path).parent.as_posix() == PARAMS["detection"]["metrics_dir"] and stem.startswith("03_detectron2_"):
                 model = stem.removeprefix("03_detectron2_")
-                assert model == "backbones" or model in PARAMS["detection"]["models"], (
+                assert model == "backbones" or model in models or model in PARAMS["sim2real"]["models"], (
                     f"stage {name}: depends on {path}, which no stage writes")
     for entry in DVC.get("plots", []):
         for spec in (entry.values() if isinstance(entry, dict) else []):
@@ -168,7 +169,22 @@ def test_model_folders_a_stage_reads_are_trained_by_the_pipeline():
                 if path.startswith(PARAMS["detection"]["models_dir"] + "/"):
                     assert "/".join(path.split("/")[:3]) in trained, f"plot reads {path}, which no stage trains"
     for bb in PARAMS["sim2real"]["backbones"]:
-        assert f"{bb}_{PARAMS['sim2real']['renders_dataset']}" in PARAMS["detection"]["models"]
+        assert f"{bb}_{PARAMS['sim2real']['renders_dataset']}" in models
+
+
+def test_the_chain_runs_after_the_model_it_starts_from():
+    """Each detection_chain stage depends on the folder of the model it starts from, which an earlier
+    stage trains (issue 28: Dataset-1 -> Dataset-2 -> real)."""
+    stage = DVC["stages"]["detection_chain"]
+    assert stage["foreach"] == "${detection.chain}"
+    assert "${detection.models_dir}/${item.backbone}_${item.init}" in stage["do"]["deps"]
+    assert "-p init ${item.init}" in " ".join(stage["do"]["cmd"].split())
+    known = set(PARAMS["detection"]["models"])
+    for name, m in PARAMS["detection"]["chain"].items():
+        assert f"{m['backbone']}_{m['init']}" in known, name
+        known.add(name)
+    for name, m in PARAMS["sim2real"]["models"].items():
+        assert f"{m['backbone']}_{m['init']}" in known, name
 
 
 _CONVERT_STUB = """\
@@ -247,7 +263,8 @@ def test_setting_the_real_root_reruns_no_render_trained_stage(tmp_path, monkeypa
         repo.reproduce("convert", single_item=True)
         stale = set(repo.status())
     assert {p.relative_to(coco): p.read_bytes() for p in coco.rglob("*.json") if p.parts[-2] != "sdi"} == before
-    render_trained = {f"detection@{n}" for n, m in PARAMS["detection"]["models"].items() if m["dataset"] != "sdi"}
+    render_trained = ({f"detection@{n}" for n in PARAMS["detection"]["models"]}
+                      | {f"detection_chain@{n}" for n in PARAMS["detection"]["chain"]})
     assert render_trained and not stale & render_trained, f"render-trained stages rerun: {sorted(stale & render_trained)}"
     assert "sim_to_real" in stale, stale  # the real-picture stage does see the new real data set
     assert "convert" not in stale and "detection_summary" not in stale and "synthesize_dataset1" not in stale

@@ -21,8 +21,9 @@ from lab.params import load_config
 #: 128 px, a handful of ROIs, narrow heads, 2 iterations at a constant learning rate, no periodic evaluation
 TINY = {
     "max_iter": {"sdi": 2}, "iter_factor": {b: 1.0 for b in D.BACKBONES}, "steps": [], "backbone_opts": {},
+    "budget_s": {}, "epochs": {}, "min_iter": 1, "patience": 0, "val_max_images": 0,
     "dataset_opts": {"sdi": {"INPUT.MASK_FORMAT": "bitmask"}}, "precision": "fp32", "memory_format": "auto",
-    "eval_period": 0, "base_lr": {b: 1e-3 for b in D.BACKBONES},
+    "eval_points": 0, "base_lr": {b: 1e-3 for b in D.BACKBONES},
     "opts": {"INPUT.MIN_SIZE_TRAIN": [96], "INPUT.MAX_SIZE_TRAIN": 128, "INPUT.MIN_SIZE_TEST": 96,
              "INPUT.MAX_SIZE_TEST": 128, "MODEL.RPN.PRE_NMS_TOPK_TRAIN": 128, "MODEL.RPN.POST_NMS_TOPK_TRAIN": 32,
              "MODEL.RPN.PRE_NMS_TOPK_TEST": 64, "MODEL.RPN.POST_NMS_TOPK_TEST": 16,
@@ -132,7 +133,11 @@ def test_curve_entry_reads_the_six_scores():
               "p2": {"all": {"pluckable_precision": 0.5, "pluckable_recall": float("nan")}},
               "picking": {"pluckable": {"pick_err_px_median": 7.0}}}
     assert S.curve_entry(scores) == {"box_map50": 40.0, "segm.pluckable.AP50": 30.0, "keypoints.pluckable.AP50": 20.0,
-                                     "p2.precision": 0.5, "p2.recall": None, "picking.median_px": 7.0}
+                                     "p2.precision": None, "p2.recall": None, "p2.threshold": None,
+                                     "p2.precision@0.5": 0.5, "p2.recall@0.5": None, "picking.median_px": 7.0}
+    # P2's precision / recall at the val-chosen threshold, beside the fixed 0.5
+    op = S.curve_entry({**scores, "p2_operating": {"threshold": 0.3, "precision": 0.8, "recall": 0.7}})
+    assert (op["p2.threshold"], op["p2.precision"], op["p2.recall"]) == (0.3, 0.8, 0.7)
 
 
 def test_without_pictures_everything_real_is_skipped(tmp_path):
@@ -151,12 +156,18 @@ def test_without_pictures_everything_real_is_skipped(tmp_path):
     saved = json.loads(D.metrics_path(cfg).read_text())
     assert m == saved and saved["skipped"] is True and "no training pictures" in saved["reason"]
     assert "convert.sdi_root" in saved["how_to_enable"] and (D.model_dir(cfg) / "skipped.json").is_file()
-    assert D.collect_models(cfg) == []  # the summary leaves a skipped model out
+    # the summary reads only the models the detection stages declare, and leaves a skipped one out
+    for name in [*cfg.models, *cfg.chain]:
+        (Path(cfg.metrics_dir) / f"03_detectron2_{name}.json").write_text(json.dumps(saved))
+    assert D.collect_models(cfg) == []
     s2r = load_config(S.SimToRealStageConfig, {**load_params("sim2real"), "coco_root": str(tmp_path / "coco"),
                                                "results_dir": str(tmp_path / "s2r")}, section="sim2real")
     curve = S.data_efficiency(s2r, cfg)
     assert curve["skipped"] is True and "convert.sdi_root" in curve["how_to_enable"]
-    assert curve["iterations"] == {"10": 40, "30": 80, "100": 240, "all": 240}
+    # the cpu profile's real-picture schedule: 8 epochs at 2 pictures a step, at least 60 iterations
+    cpu = load_config(D.DetectionConfig, None, section="detection")
+    assert S.curve_iterations(cpu, backbone="R50-FPN", dataset="sdi", sizes={"10": 10, "30": 30, "all": 100}) == {
+        "10": 60, "30": 120, "all": 400}
     stats = S.real_photo_statistics(s2r, split="test")
     assert stats["measured"] is False and "recorded figures" in stats["source"]
     assert "not measured here" in S.realism_text(curve)
@@ -169,31 +180,38 @@ def test_curve_trains_each_start_on_the_nested_subsets_for_its_iterations(real, 
 
     calls = []
 
-    def fake_train(dc, *, train_json=None, out_dir=None, metrics_file=None, benchmark=None, overrides=None):
-        ids = [im["id"] for im in json.loads(Path(train_json).read_text())["images"]] if train_json else None
-        calls.append((dc.init, ids, overrides["SOLVER.MAX_ITER"], benchmark))
-        return {"box_map50": float(len(ids) if ids else 99)}
+    def fake_train(dc, *, train_json=None, eval_json=None, out_dir=None, metrics_file=None, benchmark=None,
+                   timing=True, overrides=None):
+        ids = [im["id"] for im in json.loads(Path(train_json).read_text())["images"]]
+        its = D.schedule(dc.profiles[dc.profile], backbone=dc.backbone, dataset=dc.dataset, n_train=len(ids),
+                         ims_per_batch=2)["max_iter"]
+        calls.append((dc.init, ids, its, benchmark or timing))
+        return {"box_map50": float(len(ids) if len(ids) < 3 else 99)}
 
     monkeypatch.setattr(S, "train_and_evaluate", fake_train)
     monkeypatch.setattr(offline, "evaluate_model", lambda *a, **k: ({"scores": {"box_map50": 5.0}}, []))
     s2r = load_config(S.SimToRealStageConfig, {
         **load_params("sim2real"), "coco_root": str(real / "coco"), "results_dir": str(tmp_path / "s2r"),
         "curve": {"backbones": ["RegNetY-400MF-FPN"], "sizes": [1, 2], "seed": 3, "eval_split": "test",
-                  "eval_max_images": 0, "iterations": {"1": 4, "2": 6, "all": 8}},
+                  "eval_max_images": 0},
         "models": {"RegNetY-400MF-FPN_sdi": {"backbone": "RegNetY-400MF-FPN", "dataset": "sdi", "init": "dataset2"}}},
         section="sim2real")
-    trained = {"RegNetY-400MF-FPN_sdi": {"box_map50": 77.0}}
-    curve = S.data_efficiency(s2r, _cfg(real), trained=trained)
+    trained = {"RegNetY-400MF-FPN_sdi": {"box_map50": 77.0, "eval_coco": str(real / "coco" / "sdi" / "test.json")}}
+    dc = _cfg(real)  # 4 epochs at 2 pictures a step, at least 2 iterations: N = 1, 2, 3 -> 2, 4, 6
+    dc = dataclasses.replace(dc, profiles={"test": dataclasses.replace(dc.profiles["test"], epochs={"sdi": 4},
+                                                                      min_iter=2)})
+    curve = S.data_efficiency(s2r, dc, trained=trained)
     per = curve["models"]["RegNetY-400MF-FPN"]
     assert curve["skipped"] is False and curve["n_train_images"] == 3
     assert set(curve["subsets"]["1"]) < set(curve["subsets"]["2"])
     assert per["renders_only"]["0"]["box_map50"] == 5.0
     assert {n: v["box_map50"] for n, v in per["scratch"].items()} == {"1": 1.0, "2": 2.0, "all": 99.0}
     assert {n: v["box_map50"] for n, v in per["from_renders"].items()} == {"1": 1.0, "2": 2.0, "all": 77.0}
-    assert [(init, its) for init, _, its, _ in calls] == [("scratch", 4), ("scratch", 6), ("scratch", 8),
-                                                          ("dataset2", 4), ("dataset2", 6)]
-    assert calls[0][1] == curve["subsets"]["1"] and calls[3][1] == curve["subsets"]["1"] and calls[2][1] is None
-    assert not any(b for *_, b in calls)  # the curve's trainings are not benchmarked
+    assert [(init, its) for init, _, its, _ in calls] == [("scratch", 2), ("scratch", 4), ("scratch", 6),
+                                                          ("dataset2", 2), ("dataset2", 4)]
+    assert curve["iterations"]["RegNetY-400MF-FPN"] == {"1": 2, "2": 4, "all": 6}
+    assert calls[0][1] == curve["subsets"]["1"] and calls[3][1] == curve["subsets"]["1"] and len(calls[2][1]) == 3
+    assert not any(b for *_, b in calls)  # the curve's trainings are neither benchmarked nor timed
     assert list(S.curve_table(curve).columns) == list(S.CURVE_METRICS)
     assert S.transfer_table(curve)["box_map50"].tolist() == [5.0, 77.0, 99.0]
     assert "N = 1: -4.0, N = 2: -3.0, N = all: +72.0" in S.realism_text(curve)
@@ -236,8 +254,7 @@ def test_stage06_end_to_end_on_a_converted_real_root(tmp_path, monkeypatch):
     s2r = load_config(S.SimToRealStageConfig, {
         **load_params("sim2real"), "coco_root": str(tmp_path / "coco"), "results_dir": str(tmp_path / "s2r"),
         "backbones": ["R50-FPN"], "max_images": 0, "renders_metrics": str(tmp_path / "renders.json"),
-        "curve": {"backbones": ["R50-FPN"], "sizes": [1], "seed": 3, "eval_split": "test", "eval_max_images": 0,
-                  "iterations": {"1": 4, "all": 8}},
+        "curve": {"backbones": ["R50-FPN"], "sizes": [1], "seed": 3, "eval_split": "test", "eval_max_images": 0},
         "models": {"R50-FPN_sdi": {"backbone": "R50-FPN", "dataset": "sdi", "init": "dataset2"}}}, section="sim2real")
 
     # the test split is all render layouts: the next split (val) is scored, nothing dropped from it
@@ -278,9 +295,10 @@ def test_stage06_end_to_end_on_a_converted_real_root(tmp_path, monkeypatch):
 
     calls = []
 
-    def fake_train(dc, *, train_json=None, out_dir=None, metrics_file=None, benchmark=None, overrides=None):
-        calls.append((dc.init, dc.eval_split))
-        return {"box_map50": float(overrides["SOLVER.MAX_ITER"])}
+    def fake_train(dc, *, train_json=None, eval_json=None, out_dir=None, metrics_file=None, benchmark=None,
+                   timing=True, overrides=None):
+        calls.append((dc.init, Path(eval_json).stem))
+        return {"box_map50": float(dc.profiles[dc.profile].min_iter)}
 
     monkeypatch.setattr(S, "train_and_evaluate", fake_train)
     curve = S.data_efficiency(s2r, dcfg, render_annotations=layouts)
@@ -290,9 +308,10 @@ def test_stage06_end_to_end_on_a_converted_real_root(tmp_path, monkeypatch):
     assert len(calls) == 4 and sorted(again["cached"]) == sorted(f"R50-FPN_{s}_{n}" for s in ("scratch", "from_renders")
                                                                  for n in ("1", "all"))
     assert again["models"] == curve["models"]
-    changed = dataclasses.replace(s2r, curve=dataclasses.replace(s2r.curve, iterations={"1": 5, "all": 8}))
-    S.data_efficiency(changed, dcfg, render_annotations=layouts)  # N = 1 trains again, N = all is reused
-    assert len(calls) == 6
+    prof = dcfg.profiles[dcfg.profile]
+    changed = dataclasses.replace(dcfg, profiles={**dcfg.profiles, dcfg.profile: dataclasses.replace(prof, min_iter=61)})
+    S.data_efficiency(s2r, changed, render_annotations=layouts)  # another schedule: every point trains again
+    assert len(calls) == 8
 
     (tmp_path / "renders.json").write_text(json.dumps({"domain_gap": {"reference": REAL_STRAWDI_PHOTOS, "normal": stats}}))
     assert "mean luma" in S.domain_gap(s2r.renders_metrics, stats).index

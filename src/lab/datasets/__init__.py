@@ -35,7 +35,7 @@ from .detectron import register_coco_split, register_datasets
 from .records import SPLITS, AnnotationError, LoadResult, candidate_paths, parse_record, remap_file_name, validate_record
 from .sdi import (SDI_TEST_COUNTS, SDI_TEST_SHA256, LABEL_DISAGREEMENT_ACTIONS, attach_label_masks, is_published_test_zip, instances_from_mask, load_sdi, load_sdi_root, read_instance_mask,
                   sdi_root_splits)
-from .coco_files import coco_image_root, resolve_image
+from .coco_files import coco_image_root, resolve_image, write_coco_subset
 
 __all__ = [
     "AnnotationError",
@@ -71,6 +71,7 @@ __all__ = [
     "register_datasets",
     "register_coco_split",
     "coco_image_root",
+    "write_coco_subset",
     "resolve_image",
 ]
 

@@ -10,6 +10,7 @@ One file per job:
 - :mod:`.train` -- ``StrawberryTrainer`` (:func:`trainer_class`, Detectron-2's ``DefaultTrainer``
   overriding ``build_evaluator`` / ``build_train_loader``) and :func:`train`;
 - :mod:`.evaluate` -- Table III, COCO AP, P2's detector view, picking errors;
+- :mod:`.operating` -- the score threshold chosen on val (the operating point);
 - :mod:`.runner` -- the stage runner (:func:`train_and_evaluate`) and the summary across models;
 - :mod:`.inference` -- :func:`load_predictor`, :func:`predict_instances`, overlays;
 - :mod:`.benchmark` -- the training step on every compute path side by side, per component, and the
@@ -47,6 +48,7 @@ from .config import (
     dataset_name,
     init_weights,
     profile_opts,
+    schedule,
 )
 from .augmentation import build_train_augmentations
 from .evaluate import (
@@ -95,6 +97,12 @@ from .runner import (
     table3_pivot,
     train_and_evaluate,
     train_pictures,
+    probe_step_s,
+    val_split_file,
+    operating_point,
+    learning_curve_table,
+    time_to_box,
+    plot_learning_curves,
 )
 from .train import MEMORY_FORMATS, check_init_weights, compute_path, cpu_isa, resolve_memory_format, train, trainer_class, write_loss_csv
 
@@ -120,6 +128,13 @@ __all__ = [
     "add_strawberry_config",
     "check_strawberry_config",
     "profile_opts",
+    "schedule",
+    "probe_step_s",
+    "val_split_file",
+    "operating_point",
+    "learning_curve_table",
+    "time_to_box",
+    "plot_learning_curves",
     "dataset_name",
     "build_config",
     "register_heads",

@@ -57,6 +57,7 @@ __all__ = [
     "DetectionConfig",
     "add_strawberry_config",
     "check_strawberry_config",
+    "schedule",
     "profile_opts",
     "dataset_name",
     "init_weights",
@@ -87,10 +88,17 @@ BASE_CONFIG = "Base-Strawberry.yaml"
 class Profile:
     """One training schedule (``detection.profiles.<name>``; DVC lists each profile as its own key)."""
 
+    # the schedule of a data set (:func:`schedule`), first that applies: epochs[dataset] (passes over its train
+    # split: scales with the number of pictures, e.g. the real ones), budget_s[dataset] (training seconds per model
+    # on this machine, the same for every backbone: iterations = budget / the measured step, so a comparison of
+    # backbones holds on every CPU), else max_iter[dataset] x iter_factor[backbone]
     max_iter: dict[str, int] = MISSING            # {dataset: iterations}
     # {backbone: factor on max_iter}: one factor per backbone, whatever the data set (the data set's own
-    # length is max_iter[dataset]; e.g. cpu: R50-FPN 0.8 x dataset2 200 = 160 iterations)
+    # length is max_iter[dataset]; e.g. 0.8 x dataset2 200 = 160 iterations)
     iter_factor: dict[str, float] = MISSING
+    budget_s: dict[str, float] = MISSING          # {dataset: training seconds per model} ({}: none)
+    epochs: dict[str, float] = MISSING            # {dataset: passes over the train split} ({}: none)
+    min_iter: int = MISSING                       # the floor of a budget or epoch schedule
     steps: list[float] = MISSING                  # fractions of max_iter where the LR drops x0.1
     base_lr: dict[str, float] = MISSING           # {backbone: lr}
     opts: dict[str, Any] = MISSING                # {Detectron-2 KEY: value} for every model
@@ -98,7 +106,18 @@ class Profile:
     dataset_opts: dict[str, dict[str, Any]] = MISSING    # {dataset: {KEY: value}} (e.g. input size)
     precision: str = MISSING                      # auto | bf16 | fp32 | amp (lab.detection.train.resolve_precision)
     memory_format: str = MISSING                  # auto | channels_last | contiguous (lab.detection.train.resolve_memory_format)
-    eval_period: int = MISSING                    # val-split evaluation every this many iterations (0: none)
+    eval_points: int = MISSING                    # val-split evaluations spread evenly over the schedule (0: none)
+    patience: int = MISSING                       # stop after this many val evaluations without a better val box AP50 (0: never)
+    val_max_images: int = MISSING                 # the val evaluations on the first N val pictures (0: all)
+
+    def __post_init__(self):
+        for name in ("budget_s", "epochs"):
+            bad = {k: v for k, v in getattr(self, name).items() if v is not None and float(v) <= 0}
+            if bad:
+                raise ValueError(f"{name} must be positive, got {bad}")
+        if self.eval_points < 0 or self.patience < 0 or self.min_iter < 1:
+            raise ValueError(f"eval_points and patience must be >= 0 and min_iter >= 1, got {self.eval_points}, "
+                             f"{self.patience}, {self.min_iter}")
 
 
 @dataclass
@@ -170,14 +189,17 @@ class DetectionConfig:
     dataset: str = MISSING           # a key of DATASETS
     init: str = MISSING              # scratch | a render data set: start from <models_dir>/<backbone>_<init>
     part: str = MISSING              # train | summary
-    models: dict[str, ModelSpec] = MISSING  # the models the pipeline trains ({name: backbone + data set}; dvc foreach)
+    models: dict[str, ModelSpec] = MISSING  # the models the pipeline trains from scratch ({name: backbone + data set}; dvc foreach)
+    # the pretraining chain: models that start from an earlier model of the same backbone (init: its data set),
+    # e.g. Dataset-1 -> Dataset-2 (dvc foreach detection_chain, after the model they start from)
+    chain: dict[str, ModelSpec] = MISSING
     profile: str = MISSING           # a key of profiles
     num_gpus: int = MISSING
     coco_root: str = MISSING
     models_dir: str = MISSING
     metrics_dir: str = MISSING
     train_split: str = MISSING
-    val_split: str = MISSING         # the learning curve's split (profiles.<p>.eval_period)
+    val_split: str = MISSING         # the learning curve's split (profiles.<p>.eval_points), the best checkpoint, the score threshold
     eval_split: str = MISSING
     eval_max_images: int = MISSING   # 0: the whole eval split
     bench_images: int = MISSING
@@ -197,9 +219,20 @@ class DetectionConfig:
             raise ValueError(f"profile '{self.profile}' is not a key of profiles ({', '.join(self.profiles)})")
         if self.part not in ("train", "summary"):
             raise ValueError(f"part must be train or summary, got '{self.part}'")
+        for group in ("models", "chain"):
+            for name, m in getattr(self, group).items():
+                if name != f"{m.backbone}_{m.dataset}":
+                    raise ValueError(f"{group}.{name}: the name must be <backbone>_<dataset> ({m.backbone}_{m.dataset})")
         for name, m in self.models.items():
-            if name != f"{m.backbone}_{m.dataset}":
-                raise ValueError(f"models.{name}: the name must be <backbone>_<dataset> ({m.backbone}_{m.dataset})")
+            if m.init != "scratch":
+                raise ValueError(f"models.{name}: starts from {m.init}: a model that starts from another belongs in chain")
+        known = set(self.models)
+        for name, m in self.chain.items():  # in order: each starts from a model trained before it
+            start = f"{m.backbone}_{m.init}"
+            if m.init == "scratch" or start not in known:
+                raise ValueError(f"chain.{name}: init must name the data set of an earlier model of {m.backbone} "
+                                 f"(models or chain before it: {', '.join(sorted(known))}), got '{m.init}'")
+            known.add(name)
         if self.export_precision not in ("f32", "bf16"):
             raise ValueError(f"export_precision must be f32 or bf16, got '{self.export_precision}'")
         if self.backbone not in BACKBONES:
@@ -255,6 +288,8 @@ def add_strawberry_config(cfg) -> None:
     cfg.STRAWBERRY.NUM_THREADS = None
     # OpenVINO inference precision of the exported backbone, f32 | bf16 (detection.export_precision)
     cfg.STRAWBERRY.EXPORT_PRECISION = None
+    # stop after this many val evaluations without a better val box AP50, 0 = never (profiles.<p>.patience)
+    cfg.STRAWBERRY.PATIENCE = None
 
 
 def check_strawberry_config(cfg, *, source: str) -> None:
@@ -276,32 +311,71 @@ def _as_opts(overrides: dict | Iterable | None) -> list:
     return list(overrides)
 
 
+def schedule(profile: Profile, *, backbone: str, dataset: str | None, n_train: int = 0, ims_per_batch: int = 1,
+             step_s: float | None = None) -> dict:
+    """The training schedule of one model: ``{"source", "max_iter", "steps", "eval_period"}``.
+
+    ``source`` is the first that applies: ``epochs`` (``epochs[dataset]`` passes over ``n_train`` pictures,
+    ``ims_per_batch`` a step), ``budget`` (``budget_s[dataset]`` seconds at ``step_s`` seconds a step; None:
+    not measured yet, ``min_iter`` stands in), else ``iterations`` (``max_iter[dataset]``, the largest with no
+    data set, times ``iter_factor[backbone]``). A budget or epoch schedule has at least ``min_iter`` iterations.
+    ``steps``: the LR drops at these fractions (a milestone strictly inside the schedule: fvcore refuses one
+    at or past the end); ``eval_period``: ``eval_points`` val evaluations spread evenly, the last at the end
+    (0: none).
+
+    >>> p = Profile(max_iter={"dataset1": 10}, iter_factor={"R50-FPN": 1.0}, budget_s={"dataset2": 60.0},
+    ...             epochs={"sdi": 4}, min_iter=20, steps=[0.5], base_lr={}, opts={}, backbone_opts={},
+    ...             dataset_opts={}, precision="auto", memory_format="auto", eval_points=5, patience=0,
+    ...             val_max_images=0)
+    >>> schedule(p, backbone="R50-FPN", dataset="dataset1")
+    {'source': 'iterations', 'max_iter': 10, 'steps': (5,), 'eval_period': 2}
+    >>> schedule(p, backbone="R50-FPN", dataset="dataset2", step_s=0.5)["max_iter"]
+    120
+    >>> schedule(p, backbone="R50-FPN", dataset="sdi", n_train=100, ims_per_batch=2)["max_iter"]
+    200
+    >>> schedule(p, backbone="R50-FPN", dataset="sdi", n_train=6, ims_per_batch=2)["max_iter"]  # the floor
+    20
+    """
+    import math
+
+    epochs = profile.epochs.get(dataset) if dataset else None
+    budget = profile.budget_s.get(dataset) if dataset else None
+    if epochs is not None:
+        source, it = "epochs", max(int(profile.min_iter), math.ceil(float(epochs) * int(n_train) / max(int(ims_per_batch), 1)))
+    elif budget is not None:
+        source = "budget"
+        it = int(profile.min_iter) if step_s is None else max(int(profile.min_iter), int(float(budget) / float(step_s)))
+    else:
+        source = "iterations"
+        base = profile.max_iter.get(dataset) if dataset else None
+        if base is None:
+            if not profile.max_iter:
+                raise ValueError(f"profile: no schedule for data set '{dataset}' (max_iter, budget_s and epochs "
+                                 "have no entry for it)")
+            base = max(profile.max_iter.values())
+        if backbone not in profile.iter_factor:
+            raise ValueError(f"profile: iter_factor has no entry for backbone '{backbone}'")
+        it = max(int(round(base * profile.iter_factor[backbone])), 1)
+    steps = tuple(s for s in (int(round(f * it)) for f in profile.steps) if 0 < s < it)
+    period = math.ceil(it / int(profile.eval_points)) if int(profile.eval_points) > 0 else 0
+    return {"source": source, "max_iter": int(it), "steps": steps, "eval_period": int(period)}
+
+
 def profile_opts(profile: Profile, *, backbone: str, dataset: str | None) -> list:
     """Flatten a params profile into a Detectron-2 ``opts`` list for one model.
 
-    ``max_iter[dataset]`` (the largest with no data set) times ``iter_factor[backbone]``;
-    ``steps`` as fractions of it (a milestone must fall strictly inside the schedule);
-    ``base_lr[backbone]``; ``opts``; ``dataset_opts[dataset]``; ``backbone_opts[backbone]``.
+    The :func:`schedule` (a budget schedule before its step is measured: ``min_iter``; the runner replaces
+    it, :func:`lab.detection.runner.train_and_evaluate`) as ``SOLVER.MAX_ITER`` / ``SOLVER.STEPS`` /
+    ``TEST.EVAL_PERIOD``; ``base_lr[backbone]``; ``opts``; ``dataset_opts[dataset]``; ``backbone_opts[backbone]``.
 
-    >>> p = Profile(max_iter={"dataset1": 10}, iter_factor={"R50-FPN": 1.0}, steps=[0.5],
-    ...             base_lr={"R50-FPN": 0.01}, opts={}, backbone_opts={}, dataset_opts={},
-    ...             precision="auto", memory_format="auto", eval_period=0)
+    >>> p = Profile(max_iter={"dataset1": 10}, iter_factor={"R50-FPN": 1.0}, budget_s={}, epochs={}, min_iter=1,
+    ...             steps=[0.5], base_lr={"R50-FPN": 0.01}, opts={}, backbone_opts={}, dataset_opts={},
+    ...             precision="auto", memory_format="auto", eval_points=0, patience=0, val_max_images=0)
     >>> profile_opts(p, backbone="R50-FPN", dataset="dataset1")
-    ['SOLVER.MAX_ITER', 10, 'SOLVER.STEPS', (5,), 'SOLVER.BASE_LR', 0.01]
+    ['SOLVER.MAX_ITER', 10, 'SOLVER.STEPS', (5,), 'TEST.EVAL_PERIOD', 0, 'SOLVER.BASE_LR', 0.01]
     """
-    opts: list = []
-    max_iter = profile.max_iter.get(dataset) if dataset else None
-    if max_iter is None and profile.max_iter:
-        max_iter = max(profile.max_iter.values())
-    if max_iter is not None:
-        if backbone not in profile.iter_factor:
-            raise ValueError(f"profile: iter_factor has no entry for backbone '{backbone}'")
-        max_iter = max(int(round(max_iter * profile.iter_factor[backbone])), 1)
-        opts += ["SOLVER.MAX_ITER", int(max_iter)]
-        # fvcore refuses a step >= MAX_ITER, so very short schedules (tests, smoke runs)
-        # keep a constant learning rate
-        steps = tuple(s for s in (int(round(f * max_iter)) for f in profile.steps) if 0 < s < max_iter)
-        opts += ["SOLVER.STEPS", steps]
+    sch = schedule(profile, backbone=backbone, dataset=dataset)
+    opts: list = ["SOLVER.MAX_ITER", sch["max_iter"], "SOLVER.STEPS", sch["steps"], "TEST.EVAL_PERIOD", sch["eval_period"]]
     lr = profile.base_lr.get(backbone)
     if lr is not None:
         opts += ["SOLVER.BASE_LR", float(lr)]
@@ -374,11 +448,10 @@ def build_config(
     if dataset:
         st.DATASET = dataset
         cfg.DATASETS.TRAIN = (dataset_name(dataset, params.train_split),)
-        # evaluated every eval_period iterations during training: the learning curve
-        cfg.DATASETS.TEST = (dataset_name(dataset, params.val_split),) if prof.eval_period > 0 else ()
+        # evaluated eval_points times during training: the learning curve, the best checkpoint
+        cfg.DATASETS.TEST = (dataset_name(dataset, params.val_split),) if prof.eval_points > 0 else ()
     else:
         cfg.DATASETS.TRAIN, cfg.DATASETS.TEST = (), ()
-    cfg.TEST.EVAL_PERIOD = int(prof.eval_period)
     cfg.merge_from_list(profile_opts(prof, backbone=backbone, dataset=dataset))
     if params.init != "scratch":
         # fine-tuning: Detectron-2's DetectionCheckpointer loads the render model's weights
@@ -395,5 +468,6 @@ def build_config(
     st.CHANNELS_LAST = resolve_memory_format(prof.memory_format, precision=st.PRECISION)
     st.NUM_THREADS = int(params.num_threads)
     st.EXPORT_PRECISION = params.export_precision
+    st.PATIENCE = int(prof.patience)
     cfg.freeze()
     return cfg

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ from .inference import read_rgb
 from .benchmark import inference_benchmark, training_benchmark
 from .export import export_for_inference, openvino_available
 from .train import train
+from .config import schedule  # noqa: F401  (re-exported for the notebooks)
 
 __all__ = [
     "model_dir",
@@ -39,6 +41,9 @@ __all__ = [
     "eval_camera",
     "evaluation_metrics",
     "train_and_evaluate",
+    "probe_step_s",
+    "val_split_file",
+    "operating_point",
     "benchmarked_models",
     "train_pictures",
     "skipped_model_metrics",
@@ -52,6 +57,9 @@ __all__ = [
     "p2_table",
     "picking_table",
     "benchmark_table",
+    "time_to_box",
+    "learning_curve_table",
+    "plot_learning_curves",
 ]
 
 _SUMMARY = "03_detectron2_backbones.json"
@@ -70,15 +78,6 @@ def metrics_path(cfg: DetectionConfig) -> Path:
 def summary_path(cfg: DetectionConfig) -> Path:
     """``<metrics_dir>/03_detectron2_backbones.json``: the summary across models."""
     return Path(cfg.metrics_dir) / _SUMMARY
-
-
-def _filtered_gt(json_file: Path, out: Path, max_images: int) -> Path:
-    d = read_json(json_file)
-    keep = {im["id"] for im in sorted(d["images"], key=lambda im: im["id"])[:max_images]}
-    d["images"] = [im for im in d["images"] if im["id"] in keep]
-    d["annotations"] = [a for a in d["annotations"] if a["image_id"] in keep]
-    write_json(out, d)
-    return out
 
 
 def eval_camera(coco_gt, *, image_root) -> dict:
@@ -153,26 +152,97 @@ def skipped_model_metrics(cfg: DetectionConfig, reason: str) -> dict:
             "skipped": True, "reason": reason, "how_to_enable": HOW_TO_ENABLE_REAL}
 
 
-def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | None = None,
-                       overrides: dict | None = None, train_json: str | os.PathLike | None = None,
-                       out_dir: str | os.PathLike | None = None, metrics_file: str | os.PathLike | None = None,
-                       benchmark: bool | None = None) -> dict:
+def probe_step_s(d2cfg, *, registrations: list, coco_root: str | None, n_steps: int = 4, warmup: int = 2) -> float:
+    """Median seconds of one training step of ``d2cfg`` on this machine (its own compute path and data),
+    measured on a throw-away trainer (:func:`lab.detection.benchmark.step_times`) before a budget schedule
+    is set: the weights and the data order of the real training are seeded anew, so the probe changes nothing."""
+    from .benchmark import build_trainers, close_trainers, step_times
+
+    probe = d2cfg.clone()
+    probe.defrost()
+    probe.OUTPUT_DIR = str(Path(d2cfg.OUTPUT_DIR) / "step_probe")
+    probe.MODEL.WEIGHTS = d2cfg.MODEL.WEIGHTS
+    probe.SOLVER.MAX_ITER, probe.SOLVER.STEPS, probe.TEST.EVAL_PERIOD = 10 ** 6, (), 0
+    probe.DATASETS.TEST = ()
+    probe.freeze()
+    trainers = build_trainers({"probe": probe}, registrations=registrations, coco_root=coco_root)
+    try:
+        times = step_times(trainers, n_steps=n_steps, warmup=warmup, progress=False)["probe"]
+    finally:
+        close_trainers(trainers)
+        import shutil
+
+        shutil.rmtree(probe.OUTPUT_DIR, ignore_errors=True)
+    return float(np.median(times))
+
+
+def val_split_file(cfg: DetectionConfig, *, train_file: Path, out_dir: Path, seed: int) -> tuple[Path, Path, dict]:
+    """The val split of one training: ``(val_json, train_json, note)``. ``<coco_root>/<dataset>/<val_split>.json``
+    when it holds pictures (its first ``val_max_images`` with a cap); else a seeded slice of the train split held
+    out (:func:`lab.detection.operating.heldout_val_ids`: written to ``out_dir``, and the rest is the train
+    split). ``note``: ``{"source", "n_images", ...}`` for the metrics."""
+    from ..datasets import write_coco_subset
+    from .operating import heldout_val_ids
+
+    prof = cfg.profiles[cfg.profile]
+    val_file = Path(cfg.coco_root) / cfg.dataset / f"{cfg.val_split}.json"
+    if train_pictures(val_file) > 0:
+        ims = sorted(im["id"] for im in read_json(val_file)["images"] if im.get("image_available", True))
+        cap = int(prof.val_max_images)
+        if cap and cap < len(ims):
+            val_file = write_coco_subset(val_file, ims[:cap], out_dir / f"val_first{cap}.json")
+            ims = ims[:cap]
+        return val_file, train_file, {"source": f"{cfg.val_split} split", "n_images": len(ims)}
+    ids = [im["id"] for im in read_json(train_file)["images"] if im.get("image_available", True)]
+    held = heldout_val_ids(ids, fraction=0.1, seed=seed, min_images=min(5, max(len(ids) - 1, 1)))
+    rest = sorted(set(ids) - set(held))
+    val = write_coco_subset(train_file, held, out_dir / "val_heldout.json")
+    train = write_coco_subset(train_file, rest, out_dir / "train_minus_heldout.json")
+    return val, train, {"source": f"held out of {cfg.train_split} (seed {seed}): {val_file} has no pictures",
+                        "n_images": len(held), "image_ids": sorted(held)}
+
+
+def operating_point(val_json: Path, val_results_file: Path, *, match_iou: float) -> dict:
+    """The score threshold chosen on val (the pluckable F1 maximum, :func:`lab.detection.operating.choose_score_threshold`)
+    from the kept model's val predictions; None threshold without predictions."""
+    from .operating import choose_score_threshold
+
+    results = read_json(val_results_file) if val_results_file.is_file() else []
+    return choose_score_threshold(load_coco(val_json), results, match_iou=match_iou)
+
+
+def train_and_evaluate(cfg: DetectionConfig, *, overrides: dict | None = None, train_json: str | os.PathLike | None = None,
+                       eval_json: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
+                       metrics_file: str | os.PathLike | None = None, benchmark: bool | None = None,
+                       timing: bool = True) -> dict:
     """Train ``cfg.backbone`` on ``cfg.dataset`` with ``cfg.profile``, evaluate it, write its products.
 
-    Writes :func:`model_dir` (model_final.pth, config.yaml, metrics.json with Detectron-2's
-    losses, loss_history.json, losses.csv, picking_errors.json, inference/coco_instances_results.json)
-    and :func:`metrics_path` (plain numbers: Table III, COCO AP, P2's view, picking errors,
-    benchmark). COCO ``file_name`` is relative to ``image_root`` (None: the project root).
-    ``cfg.init`` other than scratch starts from the render model ``<models_dir>/<backbone>_<init>``.
+    The schedule is :func:`lab.detection.config.schedule`'s: epochs over the train pictures, a training-time
+    budget (iterations = budget / the step measured here, :func:`probe_step_s`) or fixed iterations;
+    ``eval_points`` val evaluations (:func:`val_split_file`) give the learning curve, keep the best checkpoint
+    and stop early (``patience``). The score threshold of P2's precision / recall is chosen on val
+    (:func:`operating_point`) and applied to the eval split (``p2_operating``); ``p2`` stays at
+    ``detection.score_thresh`` (P1 / P2's 0.5) for comparability.
+
+    Writes :func:`model_dir` (model_final.pth, config.yaml, schedule.json, operating_point.json, metrics.json
+    with Detectron-2's losses, loss_history.json, losses.csv, picking_errors.json,
+    inference/coco_instances_results.json) and :func:`metrics_path` (plain numbers: Table III, COCO AP, P2's
+    view, picking errors, schedule, benchmark). COCO ``file_name`` is relative to each file's image root.
+    ``cfg.init`` other than scratch starts from the model ``<models_dir>/<backbone>_<init>``.
     A train split with no pictures on disk (:func:`train_pictures`: the real ``sdi`` set without
     ``convert.sdi_root``) trains nothing: the metrics file says ``skipped`` and why
     (:func:`skipped_model_metrics`), the model folder holds ``skipped.json``.
     train_json : a subset of the train split (the data-efficiency curve) instead of ``<split>.json``;
+    eval_json : the split scored instead of ``<eval_split>.json`` (stage 06: the real pictures the renders never saw);
     out_dir / metrics_file : instead of :func:`model_dir` / :func:`metrics_path`; benchmark : time the
-    training step on every compute path (None: only the models of :func:`benchmarked_models`).
+    training step on every compute path (None: only the models of :func:`benchmarked_models`); timing : export
+    the backbone and time inference (False: the curve's points, whose timings no table shows);
+    overrides : Detectron-2 keys merged last (a ``SOLVER.MAX_ITER`` there fixes the schedule).
     Returns the metrics dict.
     """
-    from ..config import project_root
+    from ..datasets import coco_image_root, write_coco_subset
+    from ..schema import UNKNOWN_CLASS, coco_unknown_category
+    from .config import schedule
 
     backbone, dataset = cfg.backbone, cfg.dataset
     coco_root = Path(cfg.coco_root)
@@ -189,39 +259,58 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
         write_json(out_dir / "skipped.json", m)
         write_json(metrics_file, m)
         return m
-    curve = cfg.profiles[cfg.profile].eval_period > 0 and not (overrides or {}).get("TEST.EVAL_PERIOD", 1) == 0
-    splits = dict.fromkeys((cfg.train_split, *([cfg.val_split] if curve else []), cfg.eval_split))
-    jsons = {s: coco_root / dataset / f"{s}.json" for s in splits}
-    jsons[cfg.train_split] = train_file
-    for s, p in jsons.items():
-        if not p.is_file():
-            raise FileNotFoundError(f"{p}: COCO {s} split of {dataset} not found (run the conversion stage)")
-    image_root = Path(image_root) if image_root else project_root()
+    unknown = [a for a in read_json(train_file)["annotations"] if a.get("category_id") == coco_unknown_category()["id"]]
+    if unknown:
+        raise ValueError(f"{train_file}: {len(unknown)} berries of no class ({UNKNOWN_CLASS}: a split converted from "
+                         "label PNGs without key-point JSONs) cannot train a pluckable / unpluckable detector; put P1's "
+                         "key-point JSONs beside the pictures (data/raw/sdi_keypoints/README.md) and convert again")
+    eval_json = Path(eval_json) if eval_json else coco_root / dataset / f"{cfg.eval_split}.json"
+    eval_coco = str(eval_json)
+    if not eval_json.is_file():
+        raise FileNotFoundError(f"{eval_json}: COCO {cfg.eval_split} split of {dataset} not found (run the conversion stage)")
     out_dir.mkdir(parents=True, exist_ok=True)
-    if train_json:  # a subset: its own catalog name
-        overrides = {**(overrides or {}), "DATASETS.TRAIN": (f"{dataset_name(dataset, cfg.train_split)}_{train_file.stem}",)}
-    eval_json = jsons[cfg.eval_split]
-    eval_name = dataset_name(dataset, cfg.eval_split)
+    prof = cfg.profiles[cfg.profile]
+    overrides = dict(overrides or {})
+    val_json, train_file, val_note = val_split_file(cfg, train_file=train_file, out_dir=out_dir, seed=int(cfg.seed))
     if cfg.eval_max_images:
-        eval_json = _filtered_gt(eval_json, out_dir / f"eval_gt_{cfg.eval_split}.json", int(cfg.eval_max_images))
-        eval_name = f"{eval_name}_first{int(cfg.eval_max_images)}"
-    # the conversion stage's sets (with meta.json) through lab.datasets.register_datasets;
-    # anything else (a hand-made set, the eval subset) through lab.datasets.register_coco_split
-    lab_sets = str(coco_root) if (coco_root / dataset / "meta.json").is_file() else None
-    regs = [] if lab_sets else [(dataset_name(dataset, s), str(jsons[s]), str(image_root))
-                                for s in splits if s != cfg.eval_split]
-    if train_json:  # its file_name relative to its own info.image_root (lab.datasets.coco_image_root)
-        from ..datasets import coco_image_root
-
-        regs.append((overrides["DATASETS.TRAIN"][0], str(train_file), str(coco_image_root(train_file))))
-    if cfg.eval_max_images or not lab_sets:
-        regs.append((eval_name, str(eval_json), str(image_root)))
+        ims = sorted(im["id"] for im in read_json(eval_json)["images"])[: int(cfg.eval_max_images)]
+        eval_json = write_coco_subset(eval_json, ims, out_dir / f"eval_gt_{cfg.eval_split}.json")
+    # every split registered under its own name, relative to its own image root (a real root lies elsewhere)
+    train_name, val_name, eval_name = (f"{dataset_name(dataset, split)}_{f.stem}_{zlib.crc32(str(f).encode()):08x}"
+                                       for split, f in ((cfg.train_split, train_file), (cfg.val_split, val_json),
+                                                        (cfg.eval_split, eval_json)))
+    regs = [(n, str(f), str(coco_image_root(f))) for n, f in ((train_name, train_file), (val_name, val_json),
+                                                              (eval_name, eval_json))]
+    n_train = train_pictures(train_file)
+    probe_cfg = build_config(backbone, cfg, dataset=dataset, overrides={**overrides, "DATASETS.TRAIN": (train_name,)},
+                             output_dir=out_dir)
+    step_s = None
+    if "SOLVER.MAX_ITER" in overrides:
+        sch = {"source": "override", "max_iter": int(overrides["SOLVER.MAX_ITER"]),
+               "steps": tuple(overrides.get("SOLVER.STEPS", probe_cfg.SOLVER.STEPS)),
+               "eval_period": int(overrides.get("TEST.EVAL_PERIOD", probe_cfg.TEST.EVAL_PERIOD))}
+    else:
+        sch = schedule(prof, backbone=backbone, dataset=dataset, n_train=n_train,
+                       ims_per_batch=int(probe_cfg.SOLVER.IMS_PER_BATCH))
+        if sch["source"] == "budget":
+            step_s = probe_step_s(probe_cfg, registrations=regs, coco_root=None)
+            sch = schedule(prof, backbone=backbone, dataset=dataset, n_train=n_train, step_s=step_s,
+                           ims_per_batch=int(probe_cfg.SOLVER.IMS_PER_BATCH))
+    curve = sch["eval_period"] > 0
+    overrides.update({"DATASETS.TRAIN": (train_name,), "DATASETS.TEST": (val_name,) if curve else (),
+                      "SOLVER.MAX_ITER": sch["max_iter"], "SOLVER.STEPS": tuple(sch["steps"]),
+                      "TEST.EVAL_PERIOD": sch["eval_period"]})
     d2cfg = build_config(backbone, cfg, dataset=dataset, overrides=overrides, output_dir=out_dir)
     t0 = time.perf_counter()
-    train(d2cfg, registrations=regs, coco_root=lab_sets, num_gpus=cfg.num_gpus, final_eval=eval_name)
+    train(d2cfg, registrations=regs, coco_root=None, num_gpus=cfg.num_gpus, final_eval=eval_name, val_results=val_name)
     wall = time.perf_counter() - t0  # includes the periodic and the final evaluations
+    kept = read_json(out_dir / "schedule.json")
+    op = operating_point(val_json, out_dir / "inference_val" / "coco_instances_results.json", match_iou=cfg.match_iou)
+    op.update(split=val_note["source"], n_val_images=val_note["n_images"])
+    write_json(out_dir / "operating_point.json", op)
 
     coco_gt = load_coco(eval_json)
+    image_root = coco_image_root(eval_json)
     res_file = out_dir / "inference" / "coco_instances_results.json"
     results = read_json(res_file) if res_file.is_file() else []
     hist = read_json(out_dir / "loss_history.json")
@@ -229,42 +318,65 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     skip = f"not timed: only {' and '.join(benchmarked_models(cfg))} (detection.targets) are"
     bench = training_benchmark(d2cfg, baseline_opts=dict(cfg.benchmark.baseline_opts), n_steps=int(cfg.benchmark.steps),
                                warmup=int(cfg.benchmark.warmup), registrations=regs,
-                               coco_root=lab_sets) if benchmark else {"skipped": skip}
+                               coco_root=None) if benchmark else {"skipped": skip}
 
-    # the backbone exported for CPU inference (lab serve / lab evaluate use it), then the forward
-    # pass of the PyTorch predictor and of the exported one, image by image, side by side
-    imgs = sorted(coco_gt.imgs.values(), key=lambda im: im["id"])[: max(int(cfg.bench_images), 1)]
-    frames = [read_rgb(image_root / im["file_name"]) for im in imgs]
+    # the backbone exported for CPU inference (lab serve / lab evaluate use it where it measured faster), then
+    # the forward pass of the PyTorch predictor and of the exported one, image by image, side by side
+    imgs = sorted(coco_gt.imgs.values(), key=lambda im: im["id"])[: max(int(cfg.bench_images), 1)] if timing else []
+    from ..datasets import resolve_image
+
+    frames = [read_rgb(resolve_image(im, image_root=image_root)) for im in imgs]
     export_s = None
-    if openvino_available():
+    if timing and openvino_available():
         t = time.perf_counter()
-        export_for_inference(out_dir, frames[0])
+        export_for_inference(out_dir, frames[0], images=frames)
         export_s = time.perf_counter() - t
-    infer = inference_benchmark(out_dir, frames)
-
+    infer = (inference_benchmark(out_dir, frames) if timing else
+             {"forward_ms": None, "exported_ms": None, "exported_speedup": None, "infer_ms_per_image": None,
+              "chosen": None, "choice_reason": "not timed (a curve point)"})
+    step_med = float(np.median(times)) if times else wall / max(int(kept["iterations_trained"]), 1)
+    lc = read_json(out_dir / "learning_curve.json")
+    for row in lc:  # the training time each point had: its iterations at the median step
+        row["train_s"] = row["iteration"] * step_med
+    scores = evaluation_metrics(coco_gt, results, cfg, image_root=image_root, oks_sigmas=d2cfg.TEST.KEYPOINT_OKS_SIGMAS)
+    thr = op.get("threshold")
+    p2_op = (detector_metrics(coco_gt, results, score_thresh=float(thr), match_iou=cfg.match_iou)["all"]
+             if thr is not None else {})
     metrics = {
         "backbone": backbone,
         "dataset": dataset,
         "profile": cfg.profile,
-        "max_iter": d2cfg.SOLVER.MAX_ITER,
+        "max_iter": int(kept["iterations_trained"]),
+        "schedule": {**sch, "steps": list(sch["steps"]), "budget_s": prof.budget_s.get(dataset),
+                     "epochs": prof.epochs.get(dataset), "probe_step_s": step_s, **kept},
         "input_min_size_train": list(d2cfg.INPUT.MIN_SIZE_TRAIN),
         "n_eval_images": len(coco_gt.imgs),
-        **evaluation_metrics(coco_gt, results, cfg, image_root=image_root, oks_sigmas=d2cfg.TEST.KEYPOINT_OKS_SIGMAS),
-        "learning_curve": read_json(out_dir / "learning_curve.json"),
+        "eval_coco": eval_coco,
+        **scores,
+        "operating_point": op,
+        # P2's precision / recall of the eval split at the val-chosen threshold (p2: at detection.score_thresh)
+        "p2_operating": {"threshold": thr, "precision": p2_op.get("pluckable_precision"),
+                         "recall": p2_op.get("pluckable_recall"), "source": op["split"]},
+        "val": val_note,
+        "learning_curve": lc,
         "init": cfg.init,
-        "n_train_images": train_pictures(train_file),
+        "n_train_images": n_train,
         "benchmark": {
             **({k: bench[k] for k in ("speedup_vs_fp32", "speedup_bf16", "step_s", "precision", "channels_last",
                                       "isa", "path", "faster_path", "components")} if benchmark else bench),
+            "isa": bench.get("isa") or _isa(),
+            "path": bench.get("path") or _path(d2cfg),
             # Detectron-2's IterationTimer skips the first 3 iterations; shorter runs: wall / iterations
-            "train_s_per_iter": float(np.median(times)) if times else wall / max(d2cfg.SOLVER.MAX_ITER, 1),
+            "train_s_per_iter": step_med,
             "train_s_per_iter_source": "median iteration time" if times else "training wall time / iterations",
             "train_wall_s": wall,
             "forward_ms": infer["forward_ms"],          # PyTorch predictor, per image (resize + model + post-processing)
             "exported_ms": infer["exported_ms"],        # the same with the OpenVINO backbone (None: no export)
             "exported_speedup": infer["exported_speedup"],
             "export_s": export_s,
-            "infer_ms_per_image": infer["exported_ms"] or infer["forward_ms"],  # what lab serve / evaluate run
+            "infer_ms_per_image": infer.get("infer_ms_per_image"),   # the path exported="auto" runs
+            "export_chosen": infer.get("chosen"),              # pytorch or openvino-<precision>, measured here
+            "export_reason": infer.get("choice_reason"),
             "device": machine_line(),
         },
         "final_total_loss": hist["total_loss"][-1][1] if hist.get("total_loss") else float("nan"),
@@ -275,11 +387,92 @@ def train_and_evaluate(cfg: DetectionConfig, *, image_root: str | os.PathLike | 
     return metrics
 
 
+def _isa() -> str:
+    from .train import cpu_isa
+
+    return cpu_isa()
+
+
+def _path(d2cfg) -> str:
+    from .train import compute_path
+
+    return compute_path(d2cfg.STRAWBERRY.PRECISION, bool(d2cfg.STRAWBERRY.CHANNELS_LAST))
+
+
 # --------------------------------------------------------------------------- summary across models
 def collect_models(cfg: DetectionConfig) -> list[dict]:
-    """Every model's metrics in ``cfg.metrics_dir`` (``03_detectron2_<backbone>_<dataset>.json``), sorted by name."""
-    ms = [read_json(p) for p in sorted(Path(cfg.metrics_dir).glob("03_detectron2_*_*.json")) if p.name != _SUMMARY]
-    return [m for m in ms if not m.get("skipped")]  # a real-picture model without pictures trained nothing
+    """The metrics of every model the detection stages train (``detection.models`` and ``detection.chain``:
+    ``03_detectron2_<name>.json``), in that order; the real-picture models of stage 06 are its own.
+    A missing file is a FileNotFoundError naming it."""
+    out = []
+    for name in [*cfg.models, *cfg.chain]:
+        p = Path(cfg.metrics_dir) / f"03_detectron2_{name}.json"
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: the metrics of detection model {name} are missing (run its stage: "
+                                    f"dvc repro detection{'_chain' if name in cfg.chain else ''}@{name})")
+        m = read_json(p)
+        if not m.get("skipped"):
+            out.append(m)
+    return out
+
+
+def time_to_box(curve: list[dict], *, box: float = 50.0, key: str = "bbox/AP50") -> float | None:
+    """Training seconds at which a learning curve (rows with ``train_s`` and ``key``) first reaches ``box``,
+    linearly interpolated between its points (from 0 s at AP 0); None when it never does.
+
+    >>> time_to_box([{"train_s": 100.0, "bbox/AP50": 40.0}, {"train_s": 200.0, "bbox/AP50": 60.0}])
+    150.0
+    >>> time_to_box([{"train_s": 100.0, "bbox/AP50": 40.0}]) is None
+    True
+    """
+    t0, a0 = 0.0, 0.0
+    for row in sorted(curve, key=lambda r: r["train_s"]):
+        t1, a1 = float(row["train_s"]), row.get(key)
+        if a1 is None:
+            continue
+        if a1 >= box:
+            return t1 if a1 == a0 else t0 + (box - a0) * (t1 - t0) / (a1 - a0)
+        t0, a0 = t1, float(a1)
+    return None
+
+
+def learning_curve_table(models: list[dict]):
+    """Every model's val learning curve (pandas DataFrame): rows (model, iteration) with the training
+    minutes and the val box / mask / key-point AP50 (%)."""
+    import pandas as pd
+
+    rows = [{"model": f'{x["backbone"]}_{x["dataset"]}', "iteration": r["iteration"],
+             "train min": r.get("train_s", float("nan")) / 60.0,
+             **{k: r.get(k) for k in ("bbox/AP50", "segm/AP50", "keypoints/AP50")}}
+            for x in models for r in x.get("learning_curve") or []]
+    cols = ["model", "iteration", "train min", "bbox/AP50", "segm/AP50", "keypoints/AP50"]
+    return pd.DataFrame(rows, columns=cols).set_index(["model", "iteration"])
+
+
+def plot_learning_curves(axes, models: list[dict], *, box: float = 50.0) -> None:
+    """Val AP50 against training minutes on this machine, one line per model, on three axes (box, mask,
+    key-points); P1's published AP50 of each backbone on that data set (pluckable, :func:`lab.papers.table3_rows`)
+    as a dashed line in its colour where P1 has one; the box panel marks ``box`` and when each model passed it."""
+    from ..papers import table3_rows
+
+    for ax, key, task in zip(axes, ("bbox/AP50", "segm/AP50", "keypoints/AP50"), (None, "segm", "kp")):
+        for x in models:
+            c = [r for r in x.get("learning_curve") or [] if r.get(key) is not None]
+            name = f'{x["backbone"]} {x["dataset"]}'
+            (line,) = ax.plot([0.0] + [r["train_s"] / 60 for r in c], [0.0] + [r[key] for r in c], marker="o", label=name)
+            if task:
+                pub = [r["AP50"] for r in table3_rows(x["dataset"]) if r["backbone"] == x["backbone"]
+                       and r["task"] == task and r["class"] == "pluckable"]
+                if pub:
+                    ax.axhline(pub[0], ls="--", lw=1, color=line.get_color(), label=f"P1 {name}: {pub[0]:.1f}")
+            elif (t := time_to_box(c, box=box, key=key)) is not None:
+                ax.plot([t / 60], [box], marker="*", ms=12, color=line.get_color())
+        if task is None:
+            ax.axhline(box, ls=":", color="grey", label=f"box AP50 {box:.0f}")
+        ax.set(title=f"val {key}", xlabel="training minutes (this machine)", ylim=(0, 100))
+    axes[0].set_ylabel("AP50 (%)")
+    for ax in axes:
+        ax.legend(fontsize=6)
 
 
 def summary_metrics(models: list[dict], *, serve: dict | None = None) -> dict:
@@ -304,6 +497,12 @@ def summary_metrics(models: list[dict], *, serve: dict | None = None) -> dict:
         "p2": {"precision": x["p2"]["all"]["pluckable_precision"], "recall": x["p2"]["all"]["pluckable_recall"]},
         "picking": {"median_px": x["picking"]["pluckable"]["pick_err_px_median"]},
         "benchmark": {k: v for k, v in x["benchmark"].items() if k != "components"},
+        "schedule": x.get("schedule"),
+        "budget_s": (x.get("schedule") or {}).get("budget_s"),
+        "init": x.get("init"),
+        "learning_curve": x.get("learning_curve"),
+        "time_to_box50_s": time_to_box(x.get("learning_curve") or []) if x.get("learning_curve") else None,
+        "p2_operating": x.get("p2_operating"),
     } for x in models}, "train_total_s": float(sum(x["benchmark"]["train_wall_s"] for x in models)),
         **({"serve_benchmark": serve} if serve is not None else {})}
 
@@ -385,8 +584,10 @@ def benchmark_table(metrics: list[dict]):
     rows = []
     for x in metrics:
         b = x["benchmark"]
-        rows.append({"dataset": x["dataset"], "backbone": x["backbone"], "profile": x["profile"],
-                     "iterations": x["max_iter"], "input px": x["input_min_size_train"][0],
+        sch = x.get("schedule") or {}
+        rows.append({"dataset": x["dataset"], "backbone": x["backbone"], "profile": x["profile"], "init": x.get("init"),
+                     "budget s": sch.get("budget_s"), "iterations": x["max_iter"], "kept": sch.get("kept"),
+                     "best it": sch.get("best_iteration"), "input px": x["input_min_size_train"][0],
                      "isa": b.get("isa"), "path": b.get("path"), "faster path": b.get("faster_path"),
                      **{f"step s ({k})": v for k, v in b.get("step_s", {}).items()},
                      "speed-up vs baseline": b.get("speedup_vs_fp32"), "bf16 speed-up": b.get("speedup_bf16"),

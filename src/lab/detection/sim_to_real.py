@@ -34,7 +34,7 @@ from .offline import SimToRealConfig
 from .runner import HOW_TO_ENABLE_REAL, train_and_evaluate, train_pictures
 
 __all__ = ["CurveConfig", "SimToRealStageConfig", "CURVE_METRICS", "STARTS", "nested_subsets", "curve_points",
-           "curve_iterations", "curve_cache_key", "real_config", "curve_entry", "train_real_models", "data_efficiency",
+           "curve_iterations", "curve_cache_key", "real_part_time", "real_config", "curve_entry", "train_real_models", "data_efficiency",
            "curve_table", "plot_curve", "published_anchors", "transfer_table", "sdi_table3", "real_photo_statistics", "domain_gap", "REALISM_NOTES", "realism_text"]
 
 #: the curve's scores: name -> path in :func:`~lab.detection.runner.evaluation_metrics`
@@ -42,8 +42,13 @@ CURVE_METRICS: dict[str, str] = {
     "box_map50": "box_map50",
     "segm.pluckable.AP50": "table3.segm.pluckable.AP50",
     "keypoints.pluckable.AP50": "table3.keypoints.pluckable.AP50",
-    "p2.precision": "p2.all.pluckable_precision",
-    "p2.recall": "p2.all.pluckable_recall",
+    # P2's pluckable precision / recall at the threshold chosen on val (the model's operating point) ...
+    "p2.precision": "p2_operating.precision",
+    "p2.recall": "p2_operating.recall",
+    "p2.threshold": "p2_operating.threshold",
+    # ... and at P1 / P2's fixed 0.5
+    "p2.precision@0.5": "p2.all.pluckable_precision",
+    "p2.recall@0.5": "p2.all.pluckable_recall",
     "picking.median_px": "picking.pluckable.pick_err_px_median",
 }
 #: the starts of a real training: none (the render model as it is), random weights, the render model
@@ -57,16 +62,12 @@ class CurveConfig:
     backbones: list[str] = MISSING        # one curve each (its render model: <backbone>_<renders_dataset>)
     sizes: list[int] = MISSING            # N real training pictures, increasing (nested subsets), then all
     seed: int = MISSING                   # the subsets' permutation
-    iterations: dict[str, int] = MISSING  # {N or "all": training iterations}
     eval_split: str = MISSING             # the real split every point is scored on
     eval_max_images: int = MISSING        # 0 = the whole split
 
     def __post_init__(self):
         if list(self.sizes) != sorted(set(self.sizes)) or not all(n > 0 for n in self.sizes):
             raise ValueError(f"sizes must be increasing positive numbers, got {self.sizes}")
-        missing = [str(n) for n in [*self.sizes, "all"] if str(n) not in self.iterations]
-        if missing:
-            raise ValueError(f"iterations has no entry for N = {', '.join(missing)}")
 
 
 @dataclass
@@ -103,9 +104,16 @@ def curve_points(n_train: int, sizes) -> list[str]:
     return [str(n) for n in sizes if n < n_train] + ["all"]
 
 
-def curve_iterations(cfg: CurveConfig) -> dict[str, int]:
-    """``{N: iterations}`` of the curve's trainings, as the report states them."""
-    return {str(k): int(v) for k, v in cfg.iterations.items()}
+def curve_iterations(dcfg: DetectionConfig, *, backbone: str, dataset: str, sizes: dict[str, int]) -> dict[str, int]:
+    """``{N: iterations}`` of the curve's trainings: the detection profile's schedule for ``dataset``
+    (:func:`lab.detection.config.schedule`: epochs over N pictures with its floor) per ``sizes`` ({N: pictures}).
+    Early stopping may end a point sooner (its metrics say where: ``schedule.iterations_trained``)."""
+    from .config import build_config, schedule
+
+    prof = dcfg.profiles[dcfg.profile]
+    batch = int(build_config(backbone, dcfg, dataset=dataset).SOLVER.IMS_PER_BATCH)
+    return {str(n): schedule(prof, backbone=backbone, dataset=dataset, n_train=int(k), ims_per_batch=batch)["max_iter"]
+            for n, k in sizes.items()}
 
 
 def real_config(dcfg: DetectionConfig, spec: ModelSpec) -> DetectionConfig:
@@ -116,7 +124,7 @@ def real_config(dcfg: DetectionConfig, spec: ModelSpec) -> DetectionConfig:
 def curve_entry(scores: dict) -> dict:
     """The curve's six numbers of one evaluation (:data:`CURVE_METRICS`; None where undefined).
 
-    >>> curve_entry({"box_map50": 50.0, "p2": {"all": {"pluckable_precision": 0.5}}})["p2.precision"]
+    >>> curve_entry({"box_map50": 50.0, "p2_operating": {"precision": 0.5}})["p2.precision"]
     0.5
     """
     out = {}
@@ -130,10 +138,12 @@ def _skipped(reason: str) -> dict:
     return {"skipped": True, "reason": reason, "how_to_enable": HOW_TO_ENABLE_REAL}
 
 
-def train_real_models(cfg: SimToRealStageConfig, dcfg: DetectionConfig) -> dict:
+def train_real_models(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, eval_json: str | os.PathLike | None = None) -> dict:
     """Train and evaluate every ``cfg.models`` entry (:func:`~lab.detection.runner.train_and_evaluate`:
-    a train split without pictures writes the skipped metrics); {name: metrics}."""
-    return {name: train_and_evaluate(real_config(dcfg, spec)) for name, spec in cfg.models.items()}
+    a train split without pictures writes the skipped metrics), scored on ``eval_json`` (stage 06: the real
+    pictures the renders never saw, :func:`lab.detection.offline.unseen_split`; None: the eval split);
+    each model's metrics file is written as soon as it is evaluated. {name: metrics}."""
+    return {name: train_and_evaluate(real_config(dcfg, spec), eval_json=eval_json) for name, spec in cfg.models.items()}
 
 
 def _subset_file(coco: dict, ids: list[int], out: Path, *, source: Path) -> Path:
@@ -165,15 +175,6 @@ def curve_cache_key(dc: DetectionConfig, *, iterations: int, train_ids: list[int
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _eval_coco_root(unseen: dict, *, real: str, work: Path) -> Path:
-    """A COCO root for the trainer whose ``<real>/<split>.json`` is the filtered evaluation file."""
-    root = work / "eval_coco"
-    (root / real).mkdir(parents=True, exist_ok=True)
-    target = root / real / f"{unseen['split']}.json"
-    target.write_bytes(Path(unseen["coco"]).read_bytes())
-    return root
-
-
 def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained: dict | None = None,
                     render_annotations: str | os.PathLike | None = None) -> dict:
     """The data-efficiency curve: per ``cfg.curve.backbones`` and start (:data:`STARTS`) and per N,
@@ -181,20 +182,20 @@ def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained
     are laid out from dropped (:func:`lab.detection.offline.unseen_split` with ``render_annotations``;
     when none is left, the next of ``sim2real.splits``; ``eval_split``, ``n_dropped_overlap`` and
     ``dropped`` say which). ``renders_only`` is N = 0 (the render model);
-    ``scratch`` / ``from_renders`` train on the nested subsets (:func:`nested_subsets`) for
-    ``curve.iterations[N]`` iterations (``all``: the whole split; the ``from_renders`` point reuses a
-    ``trained`` model of :func:`train_real_models` with that backbone and start when it was scored on the
-    same, unfiltered split). Models under ``<results_dir>/curve/<backbone>_<start>_<N>``, each point's
-    metrics in ``<results_dir>/curve/<name>.json`` as soon as it is evaluated, with its
-    :func:`curve_cache_key`: a rerun reuses a point whose key is unchanged instead of training it again
-    (``cached`` lists them). Skipped (the reason, how to enable) without pictures."""
+    ``scratch`` / ``from_renders`` train on the nested subsets (:func:`nested_subsets`) with the detection
+    profile's schedule for N pictures (:func:`curve_iterations`: epochs with a floor, early stopping on val, the
+    best val checkpoint; ``all``: the whole split; the ``from_renders`` point reuses a ``trained`` model of
+    :func:`train_real_models` with that backbone and start when it was scored on the same split). Models under
+    ``<results_dir>/curve/<backbone>_<start>_<N>``, each point's metrics in ``<results_dir>/curve/<name>.json``
+    as soon as it is evaluated, with its :func:`curve_cache_key`: a rerun reuses a point whose key is unchanged
+    instead of training it again (``cached`` lists them). Skipped (the reason, how to enable) without pictures."""
     from .offline import evaluate_model, unseen_split
 
     real, curve = cfg.real_dataset, cfg.curve
     coco_dir = Path(cfg.coco_root) / real
     train_file = coco_dir / f"{dcfg.train_split}.json"
     n_train = train_pictures(train_file)
-    out = {"iterations": curve_iterations(curve), "seed": int(curve.seed), "eval_split": curve.eval_split}
+    out = {"seed": int(curve.seed), "eval_split": curve.eval_split}
     meta_file = coco_dir / "meta.json"
     order = [curve.eval_split, *[s for s in cfg.splits if s != curve.eval_split]]
     if meta_file.is_file():
@@ -212,54 +213,98 @@ def data_efficiency(cfg: SimToRealStageConfig, dcfg: DetectionConfig, *, trained
     coco = read_json(train_file)
     ids = [im["id"] for im in coco["images"] if im.get("image_available", True)]
     eval_ids = sorted(im["id"] for im in read_json(eval_file)["images"])
+    if curve.eval_max_images:
+        eval_ids = eval_ids[: int(curve.eval_max_images)]
     subsets = nested_subsets(ids, curve.sizes, seed=curve.seed)
     points = curve_points(len(ids), curve.sizes)
+    sizes = {n: (len(ids) if n == "all" else int(n)) for n in points}
     work = Path(cfg.results_dir) / "curve"
     work.mkdir(parents=True, exist_ok=True)
-    filtered = Path(unseen["coco"]) != coco_dir / f"{eval_split}.json"
-    eval_root = _eval_coco_root(unseen, real=real, work=work) if filtered else None
+    if curve.eval_max_images:
+        from ..datasets import write_coco_subset
+
+        eval_file = write_coco_subset(eval_file, eval_ids, work / f"eval_{eval_split}_first{int(curve.eval_max_images)}.json")
     out.update(skipped=False, n_train_images=len(ids), subsets={str(n): s for n, s in subsets.items()},
-               models={}, cached=[])
+               models={}, cached=[], iterations={}, points={})
     for backbone in curve.backbones:
+        iters = curve_iterations(dcfg, backbone=backbone, dataset=real, sizes=sizes)
+        out["iterations"][backbone] = iters
         render_dir = Path(dcfg.models_dir) / f"{backbone}_{cfg.renders_dataset}"
-        m, _ = evaluate_model(render_dir, eval_file, cfg=dcfg, max_images=curve.eval_max_images, progress=False)
-        per = {"renders_only": {"0": curve_entry(m["scores"])}, "scratch": {}, "from_renders": {}}
+        m, res = evaluate_model(render_dir, eval_file, cfg=dcfg, max_images=0, progress=False)
+        per = {"renders_only": {"0": curve_entry({**m["scores"], "p2_operating": _at_model_threshold(
+            render_dir, eval_file, res, match_iou=dcfg.match_iou)})}, "scratch": {}, "from_renders": {}}
         for start in ("scratch", "from_renders"):
             init = "scratch" if start == "scratch" else cfg.renders_dataset
             spec = ModelSpec(backbone=backbone, dataset=real, init=init)
             reuse = [n for n, s in cfg.models.items() if (s.backbone, s.dataset, s.init) == (backbone, real, init)]
             for n in points:
-                same_eval = (not filtered and (dcfg.eval_split, int(dcfg.eval_max_images))
-                             == (eval_split, int(curve.eval_max_images)))
-                if n == "all" and reuse and same_eval and trained and not trained[reuse[0]].get("skipped"):
-                    per[start][n] = curve_entry(trained[reuse[0]])
+                t = trained.get(reuse[0]) if (trained and reuse) else None
+                if (n == "all" and t and not t.get("skipped") and t.get("eval_coco") == str(eval_file)):
+                    per[start][n] = curve_entry(t)
+                    out["points"][f"{backbone}_{start}_{n}"] = _point_time(t)
                     continue
                 name = f"{backbone}_{start}_{n}"
-                it = int(curve.iterations[n])
-                dc = dataclasses.replace(real_config(dcfg, spec), eval_split=eval_split,
-                                         eval_max_images=int(curve.eval_max_images))
-                if eval_root is not None:
-                    dc = dataclasses.replace(dc, coco_root=str(eval_root))
-                sub = None if n == "all" else _subset_file(coco, subsets[int(n)], work / f"train_{n}.json",
-                                                            source=train_file)
-                if sub is None and eval_root is not None:
-                    sub = train_file  # the trainer's coco_root holds only the filtered eval split
-                steps = tuple(s for s in (int(round(f * it)) for f in dcfg.profiles[dcfg.profile].steps) if 0 < s < it)
-                overrides = {"SOLVER.MAX_ITER": it, "SOLVER.STEPS": steps, "TEST.EVAL_PERIOD": 0, "DATASETS.TEST": ()}
-                key = curve_cache_key(dc, iterations=it, train_ids=ids if n == "all" else subsets[int(n)],
-                                      eval_ids=eval_ids, eval_file=eval_file, overrides=overrides)
+                dc = real_config(dcfg, spec)
+                sub = train_file if n == "all" else _subset_file(coco, subsets[int(n)], work / f"train_{n}.json",
+                                                                 source=train_file)
+                key = curve_cache_key(dc, iterations=iters[n], train_ids=ids if n == "all" else subsets[int(n)],
+                                      eval_ids=eval_ids, eval_file=eval_file, overrides={})
                 cached_file = work / f"{name}.json"
                 cached = read_json(cached_file) if cached_file.is_file() else {}
                 if cached.get("curve_cache_key") == key and not cached.get("skipped"):
                     per[start][n] = curve_entry(cached)
+                    out["points"][name] = _point_time(cached)
                     out["cached"].append(name)
                     continue
-                mm = train_and_evaluate(dc, train_json=sub, out_dir=work / name, metrics_file=cached_file,
-                                        benchmark=False, overrides=overrides)
+                mm = train_and_evaluate(dc, train_json=sub, eval_json=eval_file, out_dir=work / name,
+                                        metrics_file=cached_file, benchmark=False, timing=False)
                 write_json(cached_file, {**mm, "curve_cache_key": key})
                 per[start][n] = curve_entry(mm)
+                out["points"][name] = _point_time(mm)
         out["models"][backbone] = per
     return out
+
+
+def _at_model_threshold(model_dir: Path, eval_file: Path, results: list, *, match_iou: float) -> dict:
+    """P2's pluckable precision / recall on ``eval_file`` at the model's own val-chosen threshold
+    (``operating_point.json``, written when it was trained); empty without one."""
+    from .evaluate import detector_metrics, load_coco
+
+    op_file = model_dir / "operating_point.json"
+    t = read_json(op_file).get("threshold") if op_file.is_file() else None
+    if t is None:
+        return {}
+    a = detector_metrics(load_coco(eval_file), results, score_thresh=float(t), match_iou=match_iou)["all"]
+    return {"threshold": float(t), "precision": a["pluckable_precision"], "recall": a["pluckable_recall"]}
+
+
+def _point_time(m: dict) -> dict:
+    """What one trained point cost: iterations trained, the kept one, wall seconds, seconds per step."""
+    sch, b = m.get("schedule") or {}, m.get("benchmark") or {}
+    return {"iterations": m.get("max_iter"), "best_iteration": sch.get("best_iteration"),
+            "stopped_early": sch.get("stopped_early") is not None, "train_wall_s": b.get("train_wall_s"),
+            "s_per_iter": b.get("train_s_per_iter")}
+
+
+def real_part_time(curve: dict, real_models: dict, *, n_pictures: int, epochs: float, ims_per_batch: int) -> dict:
+    """The real part's time: measured (the curve's trained points and the real models, wall seconds) and, per
+    backbone, estimated for a root of ``n_pictures`` training pictures: ``epochs`` passes at the measured
+    seconds per step of that backbone's real model (``ims_per_batch`` pictures a step), evaluations left out.
+
+    >>> t = real_part_time({"points": {"a": {"train_wall_s": 60.0}}},
+    ...                    {"R50-FPN_sdi": {"backbone": "R50-FPN", "benchmark": {"train_wall_s": 120.0, "train_s_per_iter": 1.0}}},
+    ...                    n_pictures=2800, epochs=8, ims_per_batch=2)
+    >>> t["measured_s"], t["estimated_s"]["R50-FPN"]
+    (180.0, 11200.0)
+    """
+    measured = sum(float(p.get("train_wall_s") or 0.0) for name, p in (curve.get("points") or {}).items()
+                   if name not in {f"{m.get('backbone')}_from_renders_all" for m in real_models.values()})
+    measured += sum(float((m.get("benchmark") or {}).get("train_wall_s") or 0.0) for m in real_models.values()
+                    if not m.get("skipped"))
+    est = {m["backbone"]: float(epochs) * int(n_pictures) / int(ims_per_batch) * float(m["benchmark"]["train_s_per_iter"])
+           for m in real_models.values() if not m.get("skipped")}
+    return {"measured_s": measured, "n_pictures_estimated": int(n_pictures), "epochs": float(epochs),
+            "estimated_s": est}
 
 
 def curve_table(curve: dict):

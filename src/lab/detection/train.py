@@ -27,7 +27,7 @@ from .heads import register_heads
 
 __all__ = ["PRECISIONS", "MEMORY_FORMATS", "cpu_isa", "cpu_bf16_supported", "resolve_precision",
            "resolve_memory_format", "compute_path", "bf16_step_class", "trainer_class",
-           "setup_torch", "check_init_weights", "train", "write_loss_csv", "learning_curve"]
+           "setup_torch", "check_init_weights", "train", "BEST_METRIC", "EarlyStop", "best_checkpoint_hook_class", "write_loss_csv", "learning_curve"]
 
 #: precision settings of a profile: auto picks bf16 on a CPU with AVX-512-BF16 / AMX, CUDA AMP on a GPU
 PRECISIONS = ("auto", "bf16", "fp32", "amp")
@@ -130,6 +130,42 @@ def bf16_step_class():
     return Bf16Step
 
 
+#: the val metric the best checkpoint and early stopping follow (Detectron-2's COCOEvaluator name)
+BEST_METRIC = "bbox/AP50"
+
+
+class EarlyStop(BaseException):
+    """Raised by the best-checkpoint hook when the val metric stopped improving: a BaseException, so that
+    Detectron-2's training loop neither logs it as a failure nor skips its ``after_train`` hooks."""
+
+
+def best_checkpoint_hook_class():
+    """``BestAndEarlyStop``: Detectron-2's ``BestCheckpointer`` on :data:`BEST_METRIC` (``model_best.pth``
+    whenever the val metric improves) that raises :class:`EarlyStop` after ``patience`` evaluations
+    without improvement (0: never)."""
+    from detectron2.engine.hooks import BestCheckpointer
+
+    class BestAndEarlyStop(BestCheckpointer):
+        def __init__(self, eval_period, checkpointer, *, patience: int):
+            super().__init__(eval_period, checkpointer, BEST_METRIC, mode="max")
+            self.patience = int(patience)
+            self.evals_since_best = 0
+
+        def _best_checking(self):
+            before = self.best_iter
+            super()._best_checking()
+            if self.best_iter is not None:
+                self.evals_since_best = 0 if self.best_iter != before else self.evals_since_best + 1
+
+        def after_step(self):
+            super().after_step()  # a periodic evaluation (the last one, at the end, runs in after_train)
+            if self.patience and self.best_iter is not None and self.evals_since_best >= self.patience:
+                raise EarlyStop(f"early stop at iteration {self.trainer.iter + 1}: val {BEST_METRIC} has not improved "
+                                f"on {self.best_metric:.2f} (iteration {self.best_iter + 1}) for {self.patience} evaluations")
+
+    return BestAndEarlyStop
+
+
 def trainer_class():
     """``StrawberryTrainer``: ``DefaultTrainer`` overriding ``build_model`` (channels_last),
     ``build_evaluator`` (COCOEvaluator with the schema's OKS sigmas, pure-Python COCOeval),
@@ -172,6 +208,26 @@ def trainer_class():
         def build_train_loader(cls, cfg):
             mapper = DatasetMapper(cfg, is_train=True, augmentations=build_train_augmentations(cfg))
             return build_detection_train_loader(cfg, mapper=mapper)
+
+        def build_hooks(self):
+            # Detectron-2's hooks, with the best checkpoint by val box AP50 (Detectron-2's BestCheckpointer)
+            # and early stopping (STRAWBERRY.PATIENCE) right after the EvalHook that computes the metric
+            from detectron2.engine import hooks
+
+            ret = super().build_hooks()
+            if self.cfg.TEST.EVAL_PERIOD > 0 and self.cfg.DATASETS.TEST:
+                at = next(i for i, h in enumerate(ret) if isinstance(h, hooks.EvalHook)) + 1
+                ret.insert(at, best_checkpoint_hook_class()(self.cfg.TEST.EVAL_PERIOD, self.checkpointer,
+                                                            patience=int(self.cfg.STRAWBERRY.PATIENCE)))
+            return ret
+
+        def train(self):
+            try:
+                return super().train()
+            except EarlyStop as stop:  # a BaseException: Detectron-2's loop ran its after_train hooks
+                logging.getLogger(__name__).info(str(stop))
+                self.stopped_early = str(stop)
+                return None
 
         def build_writers(self):
             # Detectron-2's default_writers minus TensorboardXWriter (tensorboard is not
@@ -242,7 +298,31 @@ def learning_curve(history: dict, *, max_iter: int) -> list[dict]:
     return [{"iteration": it, **rows[it]} for it in sorted(rows)]
 
 
-def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: str | None) -> None:
+def _keep_best(trainer, cfg, *, iterations: int) -> dict:
+    """Make ``model_final.pth`` the best val checkpoint (``model_best.pth``, then removed) when one was kept
+    and it beat the last weights; load it into ``trainer.model``. Returns ``{"kept", "best_iteration",
+    "best_val"}`` (kept: ``best`` or ``last``)."""
+    from detectron2.checkpoint import DetectionCheckpointer
+    from detectron2.utils import comm
+
+    best_file = Path(cfg.OUTPUT_DIR) / "model_best.pth"
+    hook = next((h for h in trainer._hooks if hasattr(h, "evals_since_best")), None)
+    out = {"kept": "last", "best_iteration": iterations, "best_val": None, "metric": BEST_METRIC}
+    if hook is not None and hook.best_iter is not None:
+        # the storage iteration of an evaluation is its 0-based step (the final one: max_iter)
+        out.update(best_val=float(hook.best_metric), best_iteration=min(int(hook.best_iter) + 1, iterations))
+        if best_file.is_file() and out["best_iteration"] < iterations:
+            DetectionCheckpointer(trainer.model).load(str(best_file))
+            out["kept"] = "best"
+    if comm.is_main_process():
+        if out["kept"] == "best" or not (Path(cfg.OUTPUT_DIR) / "model_final.pth").is_file():
+            trainer.checkpointer.save("model_final", iteration=out["best_iteration"])
+        best_file.unlink(missing_ok=True)
+    return out
+
+
+def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: str | None,
+                  val_results: str | None = None) -> None:
     from detectron2.evaluation import COCOEvaluator
     from detectron2.utils import comm
     from detectron2.utils.logger import setup_logger
@@ -263,16 +343,24 @@ def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: s
         check_init_weights(cls.build_model(cfg), cfg.MODEL.WEIGHTS)
     trainer = cls(cfg)
     trainer.resume_or_load(resume=False)  # DetectionCheckpointer loads MODEL.WEIGHTS (fine-tuning)
+    trainer.stopped_early = None
     trainer.train()
-    if final_eval:
-        test_cfg = cfg.clone()
-        test_cfg.defrost()
-        test_cfg.DATASETS.TEST = (final_eval,)
-        tasks = ["bbox"] + (["segm"] if cfg.MODEL.MASK_ON else []) + (["keypoints"] if cfg.MODEL.KEYPOINT_ON else [])
-        ev = COCOEvaluator(final_eval, tasks=tasks, output_dir=os.path.join(cfg.OUTPUT_DIR, "inference"),
-                           use_fast_impl=False, kpt_oks_sigmas=cfg.TEST.KEYPOINT_OKS_SIGMAS)
-        cls.test(test_cfg, trainer.model, evaluators=[ev])
+    iterations = int(trainer.iter) + (0 if trainer.stopped_early is None else 1)  # trained steps
+    chosen = _keep_best(trainer, cfg, iterations=iterations)
+    tasks = ["bbox"] + (["segm"] if cfg.MODEL.MASK_ON else []) + (["keypoints"] if cfg.MODEL.KEYPOINT_ON else [])
+    for split, folder in ((final_eval, "inference"), (val_results, "inference_val")):
+        if split:  # the kept model on the eval split (the scores) and on val (the operating point)
+            test_cfg = cfg.clone()
+            test_cfg.defrost()
+            test_cfg.DATASETS.TEST = (split,)
+            ev = COCOEvaluator(split, tasks=tasks, output_dir=os.path.join(cfg.OUTPUT_DIR, folder),
+                               use_fast_impl=False, kpt_oks_sigmas=cfg.TEST.KEYPOINT_OKS_SIGMAS)
+            cls.test(test_cfg, trainer.model, evaluators=[ev])
     if comm.is_main_process():
+        write_json(Path(cfg.OUTPUT_DIR) / "schedule.json", {**chosen, "max_iter": int(cfg.SOLVER.MAX_ITER),
+                                                            "iterations_trained": iterations,
+                                                            "stopped_early": trainer.stopped_early,
+                                                            "eval_period": int(cfg.TEST.EVAL_PERIOD)})
         hist = trainer.storage.history
         losses = {}
         for key in trainer.storage.histories():
@@ -302,19 +390,22 @@ def write_loss_csv(path: str | os.PathLike, losses: dict) -> None:
 
 
 def train(cfg, *, num_gpus: int, registrations: list | None = None, coco_root: str | os.PathLike | None = None,
-          final_eval: str | None = None) -> Path:
+          final_eval: str | None = None, val_results: str | None = None) -> Path:
     """Train ``cfg`` with Detectron-2's DefaultTrainer through ``detectron2.engine.launch``
     (``num_gpus`` processes; 1 = this process). Each worker registers the conversion stage's
     sets under ``coco_root`` (:func:`lab.datasets.register_datasets`) and the
     (name, json, image_root) triples of ``registrations`` (:func:`lab.datasets.register_coco_split`).
     ``cfg.DATASETS.TEST`` is evaluated every ``TEST.EVAL_PERIOD`` iterations (the learning curve);
     ``final_eval`` (a registered split) once after training, its COCO results written to
-    OUTPUT_DIR/inference/coco_instances_results.json.
-    Writes OUTPUT_DIR/model_final.pth, config.yaml, metrics.json (Detectron-2's log),
-    loss_history.json, learning_curve.json and losses.csv (every iteration)."""
+    OUTPUT_DIR/inference/coco_instances_results.json; ``val_results`` (a registered val split) likewise
+    into OUTPUT_DIR/inference_val/ (the operating point is chosen there).
+    With periodic evaluations the best val checkpoint (:data:`BEST_METRIC`) is the one kept and scored,
+    and training stops early after ``STRAWBERRY.PATIENCE`` evaluations without improvement.
+    Writes OUTPUT_DIR/model_final.pth, config.yaml, metrics.json (Detectron-2's log), schedule.json
+    (iterations trained, the kept checkpoint), loss_history.json, learning_curve.json and losses.csv."""
     from detectron2.engine import launch
 
     Path(cfg.OUTPUT_DIR).mkdir(parents=True, exist_ok=True)
     launch(_train_worker, int(num_gpus), dist_url="auto",
-           args=(cfg, list(registrations or []), str(coco_root) if coco_root else None, final_eval))
+           args=(cfg, list(registrations or []), str(coco_root) if coco_root else None, final_eval, val_results))
     return Path(cfg.OUTPUT_DIR)
