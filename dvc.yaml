@@ -486,6 +486,8 @@ stages:
       - ${detection.metrics_dir}/03_detectron2_R50-FPN_${sim2real.renders_dataset}.json
       - ${detection.metrics_dir}/03_detectron2_RegNetY-400MF-FPN_${sim2real.renders_dataset}.json
       - ${sim2real.renders_metrics}
+      - ${synth2.annotations}                           # the pictures the renders are laid out from: left out of the real evaluation
+      - ${detection.coco_root}/${sim2real.renders_dataset}   # the renders' val split (the render models' score thresholds)
       - src/lab/__init__.py
       - src/lab/__main__.py
       - src/lab/camera.py
@@ -518,6 +520,7 @@ stages:
       - sim2real.models
       - sim2real.curve
       - sim2real.renders_metrics
+      - synth2.annotations
       - detection.seed
       - detection.num_threads
       - detection.init
@@ -542,7 +545,8 @@ stages:
       - detection.kpt_sigmas_avg
       - detection.picking
     outs:
-      - ${sim2real.results_dir}
+      - ${sim2real.results_dir}:
+          persist: true       # the curve's points, reused by a rerun whose point config is unchanged (curve_cache_key)
       - reports/06_sim_to_real.html
       - ${detection.models_dir}/R50-FPN_sdi         # sim2real.models (skipped.json without real pictures)
       - ${detection.models_dir}/RegNetY-400MF-FPN_sdi

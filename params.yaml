@@ -310,7 +310,7 @@ sim2real:
   real_dataset: sdi                # the conversion's real data set (every split of convert.sdi_root)
   renders_dataset: dataset2        # the models' training data: <detection.models_dir>/<backbone>_dataset2
   backbones: [R50-FPN, RegNetY-400MF-FPN]   # the models trained on Dataset-2 (detection.models)
-  splits: [val, test]              # first with pictures wins: the renders are laid out from test
+  splits: [test, val]              # the first with pictures the renders never saw wins (their layouts: synth2.annotations, dropped)
   max_images: 0                    # 0 = the whole real split
   n_examples: 2                    # real pictures drawn with the predictions of each model
   results_dir: data/sim2real       # each model's COCO results on the real split (skipped.json when skipped)
@@ -482,7 +482,7 @@ robot:
     T: [0.05, 0.0, 0.45]
   extrinsics_file: null
   classes: [pluckable]           # only these classes become targets
-  min_score: 0.5
+  min_score: null               # null: the model's score threshold chosen on val (<model>/operating_point.json); or a number
   require_visible: true          # skip berries whose picking point is occluded
   depth_window_px: 2             # median of valid depth in a (2w+1)^2 window at the picking point
   depth_range_m: [0.10, 2.0]     # depth outside this counts as a hole

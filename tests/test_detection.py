@@ -682,3 +682,35 @@ def test_targets_are_params_and_a_bad_comparison_is_named():
     bad = {**PARAMS, "targets": {**PARAMS["targets"], "metrics": [{"metric": "box_map50", "op": "=>", "target": 90.0}]}}
     with pytest.raises(ConfigError, match="op of 'box_map50'"):
         load_config(D.DetectionConfig, bad, section="detection")
+
+
+def test_budget_table_and_learning_curves_against_training_time():
+    """Table III at equal training time: when each model's val box AP50 first passed 50, a model that never did
+    says so, and a P1 backbone the profile leaves out is a row that says why (no 0.5 shown as a result)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def model(bb, aps, step):
+        return {"backbone": bb, "dataset": "dataset1", "init": "scratch", "max_iter": 100, "box_map50": aps[-1],
+                "schedule": {"budget_s": 240.0, "best_iteration": 100}, "benchmark": {"train_s_per_iter": step},
+                "learning_curve": [{"iteration": 20 * (i + 1), "train_s": 20 * (i + 1) * step, "bbox/AP50": a,
+                                    "segm/AP50": a, "keypoints/AP50": a / 2} for i, a in enumerate(aps)]}
+
+    ms = [model("R50-FPN", [10, 40, 60, 70, 80], 2.4), model("X101-FPN", [1, 5, 10, 20, 30], 2.4)]
+    t = D.budget_table(ms, untrained=("X101_dataset1",))
+    assert t.loc["R50-FPN_dataset1", "min to val box 50"] == pytest.approx((96 + 48 * 0.5) / 60)
+    assert t.loc["R50-FPN_dataset1", "budget min"] == 4.0 and t.loc["R50-FPN_dataset1", "note"] == ""
+    assert np.isnan(t.loc["X101-FPN_dataset1", "min to val box 50"])
+    assert t.loc["X101-FPN_dataset1", "note"] == "below 50 within its budget"
+    assert "not trained by this profile" in t.loc["X101_dataset1", "note"]
+    lc = D.learning_curve_table(ms)
+    assert len(lc) == 10 and lc.loc[("R50-FPN_dataset1", 100), "train min"] == pytest.approx(4.0)
+    fig, axes = plt.subplots(1, 3)
+    D.plot_learning_curves(axes, ms)
+    # P1's R50-FPN segm / key-point pluckable AP50 on Dataset-1 drawn beside the curves
+    labels = [line.get_label() for line in axes[1].get_lines()]
+    assert any(lab.startswith("P1 R50-FPN dataset1") for lab in labels)
+    assert axes[0].get_xlabel() == "training minutes (this machine)"
+    plt.close(fig)

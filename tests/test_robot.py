@@ -829,3 +829,20 @@ def test_windowed_geometry_serves_the_targets_of_the_full_frame_masks(tmp_path):
         if x.position is not None:
             assert np.allclose(x.position, y.position, rtol=0, atol=1e-9)
             assert np.allclose(x.axis, y.axis, rtol=0, atol=1e-9)
+
+
+def test_min_score_null_takes_the_models_val_chosen_threshold(tmp_path):
+    """Issue 28: ``robot.min_score: null`` is the score threshold chosen on val when the model was trained
+    (``operating_point.json``); a number overrides it; null without one is an error naming the model."""
+    from lab.robot.loop import min_score_of
+
+    class Det:
+        operating_threshold = 0.37
+        model_dir = tmp_path / "m"
+
+    assert min_score_of(_cfg(min_score=None), Det()) == 0.37
+    assert min_score_of(_cfg(min_score=0.5), Det()) == 0.5
+    assert min_score_of(_cfg(min_score=None), robot.AnnotationDetector()) == 0.0  # annotations: every berry
+    Det.operating_threshold = None
+    with pytest.raises(ValueError, match=r"robot.min_score is null.*m has no operating_point.json"):
+        min_score_of(_cfg(min_score=None), Det())

@@ -101,6 +101,7 @@ from .runner import (
     val_split_file,
     operating_point,
     learning_curve_table,
+    budget_table,
     time_to_box,
     plot_learning_curves,
 )
@@ -133,6 +134,7 @@ __all__ = [
     "val_split_file",
     "operating_point",
     "learning_curve_table",
+    "budget_table",
     "time_to_box",
     "plot_learning_curves",
     "dataset_name",

@@ -59,6 +59,7 @@ __all__ = [
     "benchmark_table",
     "time_to_box",
     "learning_curve_table",
+    "budget_table",
     "plot_learning_curves",
 ]
 
@@ -447,6 +448,29 @@ def learning_curve_table(models: list[dict]):
             for x in models for r in x.get("learning_curve") or []]
     cols = ["model", "iteration", "train min", "bbox/AP50", "segm/AP50", "keypoints/AP50"]
     return pd.DataFrame(rows, columns=cols).set_index(["model", "iteration"])
+
+
+def budget_table(models: list[dict], *, box: float = 50.0, untrained: tuple[str, ...] = ()):
+    """Table III's comparison at equal training time (pandas DataFrame, one row per model): its start, the
+    training budget (min), the iterations it trained and the one kept, the measured step (s), when its val box AP50
+    first reached ``box`` (min; :func:`time_to_box`, None: not within its budget), its last val box AP50 and the
+    test box mAP@0.5. ``untrained``: P1 backbones the profile leaves out, each a row that says so."""
+    import pandas as pd
+
+    rows = []
+    for x in models:
+        sch, c = x.get("schedule") or {}, x.get("learning_curve") or []
+        t = time_to_box(c, box=box) if c else None
+        rows.append({"model": f'{x["backbone"]}_{x["dataset"]}', "start": x.get("init"),
+                     "budget min": None if sch.get("budget_s") is None else sch["budget_s"] / 60.0,
+                     "iterations": x.get("max_iter"), "kept iteration": sch.get("best_iteration"),
+                     "step s": x["benchmark"].get("train_s_per_iter"),
+                     f"min to val box {box:.0f}": None if t is None else t / 60.0,
+                     "last val box AP50": c[-1].get("bbox/AP50") if c else None, "test box mAP@0.5": x.get("box_map50"),
+                     "note": "" if t is not None or not c else f"below {box:.0f} within its budget"})
+    for name in untrained:
+        rows.append({"model": name, "note": "not trained by this profile (paper profile: P1's schedule on a GPU)"})
+    return pd.DataFrame(rows).set_index("model")
 
 
 def plot_learning_curves(axes, models: list[dict], *, box: float = 50.0) -> None:

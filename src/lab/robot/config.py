@@ -98,7 +98,7 @@ class RobotConfig:
     extrinsics: Optional[ExtrinsicsParams] = MISSING  # {R, T}: the camera pose in the base frame, or null
     extrinsics_file: Optional[str] = MISSING  # a YAML / JSON file holding R and T, or null
     classes: list[str] = MISSING            # only these classes become targets
-    min_score: float = MISSING
+    min_score: Optional[float] = MISSING    # null: the model's score threshold chosen on val (operating_point.json)
     require_visible: bool = MISSING         # skip berries whose picking point is occluded
     depth_window_px: int = MISSING          # half window of the depth median at the picking point
     depth_range_m: list[float] = MISSING    # [lo, hi]: depth outside counts as a hole

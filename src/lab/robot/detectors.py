@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import importlib
+import json
 import inspect
 import os
 from dataclasses import dataclass, field
@@ -47,6 +48,9 @@ class AnnotationDetector:
     ``picking_point``, visibility > 0) is an instance with score 1 (or its ``score``);
     ``visible`` is True for COCO visibility 2, False for 1 (occluded).
     """
+
+    #: ``robot.min_score: null`` keeps every annotated berry (each scores 1)
+    operating_threshold = 0.0
 
     def __call__(self, frame: Frame) -> list[Instance]:
         if frame.annotations is None:
@@ -126,6 +130,10 @@ class ModelDetector:
         self.times: dict = {}
         # exported: the OpenVINO export of the backbone where it measured faster (lab.detection.export)
         self.predictor = detection.load_predictor(model_dir, exported=exported)
+        # the score threshold chosen on val when the model was trained (robot.min_score: null takes it)
+        op = Path(model_dir) / "operating_point.json"
+        self.operating_threshold = json.loads(op.read_text()).get("threshold") if op.is_file() else None
+        self.model_dir = Path(model_dir)
         # a lab.detection without the windowed geometry / timings (an older one, a stand-in) gets neither
         takes = inspect.signature(detection.predict_instances).parameters
         self._kw = {"polygons": False, **({"windowed": self.windowed} if "windowed" in takes else {}),

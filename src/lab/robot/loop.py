@@ -31,7 +31,7 @@ from .picklog import PickLog
 from .queue import TargetQueue
 from .server import TargetServer
 
-__all__ = ["Candidate", "picking_params", "frame_targets", "fill_queue", "build_loop", "serve", "summary_line"]
+__all__ = ["Candidate", "picking_params", "min_score_of", "frame_targets", "fill_queue", "build_loop", "serve", "summary_line"]
 
 log = logging.getLogger(__name__)
 
@@ -104,9 +104,25 @@ def _berry(inst: Instance, shape) -> dict:
             "length_px": float(e.get("length_px", float("nan")))}
 
 
+def min_score_of(cfg: RobotConfig, detector) -> float:
+    """The score a berry needs to become a target: ``robot.min_score``, or with ``null`` the detector's own
+    threshold chosen on val (``operating_threshold``: the model folder's ``operating_point.json``). A null with
+    no such threshold is a ValueError naming the model folder."""
+    if cfg.min_score is not None:
+        return float(cfg.min_score)
+    t = getattr(detector, "operating_threshold", None)
+    if t is None:
+        where = getattr(detector, "model_dir", None)
+        raise ValueError(f"robot.min_score is null (the model's val-chosen threshold), but {where or 'the detector'} "
+                         "has no operating_point.json threshold (a model trained before it, or no val pictures): "
+                         "retrain it or set robot.min_score to a number")
+    return float(t)
+
+
 def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_cam: RigidTransform,
                 envelope: Envelope, cfg: RobotConfig, rule) -> list[Candidate]:
     approach = Approach(cfg.approach)
+    min_score = min_score_of(cfg, detector)
     out = []
     for j, inst in enumerate(detector(frame)):
         base = dict(source=f"{frame.stem}#{j}", frame=frame.stem, class_name=inst.class_name,
@@ -115,7 +131,7 @@ def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_ca
         if inst.class_name not in cfg.classes:
             out.append(Candidate(**base, depth_px=0, **none, skip=f"filtered: class {inst.class_name}"))
             continue
-        if not inst.score >= cfg.min_score:
+        if not inst.score >= min_score:
             out.append(Candidate(**base, depth_px=0, **none, skip=f"filtered: score {inst.score:.3f}"))
             continue
         if cfg.require_visible and not inst.visible:
