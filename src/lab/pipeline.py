@@ -15,6 +15,7 @@ import argparse
 import importlib.abc
 import importlib.util
 import os
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -22,9 +23,13 @@ from pathlib import Path
 from .config import load_params, project_root
 from .io import atomic_path
 
-__all__ = ["run_notebook", "render_html", "quiet_kernel", "TEMPLATE_DIR"]
+__all__ = ["run_notebook", "render_html", "prepare_report", "parameter_rows", "collapse_long_tables",
+           "quiet_kernel", "TEMPLATE_DIR", "LONG_TABLE_ROWS"]
 
 TEMPLATE_DIR = Path(__file__).parent / "templates" / "nbconvert"
+
+#: an HTML table in a cell's output with more rows than this is folded in a <details>
+LONG_TABLE_ROWS = 30
 
 #: what the stage kernel runs before the notebook (see :func:`quiet_kernel`)
 KERNEL_SETUP = "import lab.pipeline; lab.pipeline.quiet_kernel()"
@@ -89,12 +94,89 @@ def ipc_kernel_manager(socket_dir: str | os.PathLike) -> type:
     return IPCKernelManager
 
 
+def parameter_rows(source: str, *, width: int = 120) -> list[tuple[str, str]]:
+    """The values a parameters cell assigns, as ``(name, value)`` rows for a small table:
+    nested mappings flattened to dotted keys, each value its ``repr`` cut to ``width``
+    characters. Statements that are not literal assignments are left out.
+
+    >>> parameter_rows("# Parameters\\nparams = {'seed': 3, 'io': {'out': 'a.json'}}\\nn = 2")
+    [('params.seed', '3'), ('params.io.out', "'a.json'"), ('n', '2')]
+    """
+    import ast
+
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return []
+    rows: list[tuple[str, str]] = []
+
+    def add(key: str, value) -> None:
+        if isinstance(value, dict) and value:
+            for k, v in value.items():
+                add(f"{key}.{k}", v)
+            return
+        text = repr(value)
+        rows.append((key, text if len(text) <= width else text[: width - 1] + "\u2026"))
+
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            try:
+                add(node.targets[0].id, ast.literal_eval(node.value))
+            except ValueError:
+                continue
+    return rows
+
+
+_TABLE = re.compile(r"<table\b.*?</table>", re.IGNORECASE | re.DOTALL)
+_ROW = re.compile(r"<tr\b", re.IGNORECASE)
+
+
+def collapse_long_tables(html: str, *, max_rows: int = LONG_TABLE_ROWS) -> str:
+    """Fold every ``<table>`` of ``html`` with more than ``max_rows`` rows (``<tr>``) in a
+    ``<details class="lab-long-table">`` whose summary names the row count; shorter tables
+    and the rest of the text are returned unchanged.
+
+    >>> collapse_long_tables("<table>" + "<tr><td>1</td></tr>" * 3 + "</table>", max_rows=2)[:60]
+    '<details class="lab-long-table"><summary>table of 3 rows (cli'
+    """
+    def fold(match) -> str:
+        table = match.group(0)
+        n = len(_ROW.findall(table))
+        if n <= max_rows:
+            return table
+        return (f'<details class="lab-long-table"><summary>table of {n} rows (click to open)</summary>'
+                f"{table}</details>")
+
+    return _TABLE.sub(fold, html)
+
+
+def prepare_report(nb):
+    """Ready an executed notebook (``nbformat`` node, changed in place and returned) for the
+    ``lab_offline`` template: the injected parameters cell gets its values as
+    ``metadata.lab_parameters`` rows (:func:`parameter_rows`) and long HTML tables in the
+    outputs are folded (:func:`collapse_long_tables`). The code itself is kept whole."""
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        tags = cell.metadata.get("tags", [])
+        if "injected-parameters" in tags:
+            cell.metadata["lab_parameters"] = [list(r) for r in parameter_rows(cell.source)]
+        for out in cell.get("outputs", []):
+            data = out.get("data") if isinstance(out, dict) else None
+            if data and "text/html" in data:
+                html = data["text/html"]
+                html = "".join(html) if isinstance(html, list) else html
+                data["text/html"] = collapse_long_tables(html)
+    return nb
+
+
 def render_html(notebook: str | os.PathLike, html: str | os.PathLike) -> Path:
-    """Render an executed notebook to a self-contained offline HTML file."""
+    """Render an executed notebook to a self-contained offline HTML file: code folded
+    behind a "show code" toggle, parameters as a table, long tables folded."""
     import nbformat
     from nbconvert import HTMLExporter
 
-    nb = nbformat.read(str(notebook), as_version=4)
+    nb = prepare_report(nbformat.read(str(notebook), as_version=4))
     exporter = HTMLExporter(template_name="lab_offline", extra_template_basedirs=[str(TEMPLATE_DIR)])
     body, _ = exporter.from_notebook_node(nb)
     with atomic_path(html) as tmp:
