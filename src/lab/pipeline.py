@@ -137,7 +137,7 @@ def collapse_long_tables(html: str, *, max_rows: int = LONG_TABLE_ROWS) -> str:
     and the rest of the text are returned unchanged.
 
     >>> collapse_long_tables("<table>" + "<tr><td>1</td></tr>" * 3 + "</table>", max_rows=2)[:60]
-    '<details class="lab-long-table"><summary>table of 3 rows (cli'
+    '<details class="lab-long-table"><summary>table of 3 rows (cl'
     """
     def fold(match) -> str:
         table = match.group(0)
