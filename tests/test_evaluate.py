@@ -147,6 +147,10 @@ def test_stage_notebook_skips_cleanly_without_real_pictures(tmp_path):
 
 
 # --------------------------------------------------------------------------- 3-D picking error (issue 24)
+#: gates that keep a 1-px peduncle's 5 window pixels (the robot's min_valid_px 13 would not: see below)
+LOOSE = {"score_thresh": 0.02, "offset_ratio": 0.25, "min_valid_px": 1, "depth_range_m": None}
+
+
 def _peduncle_coco(tmp_path):
     """Three 100 x 100 images, one berry each (0.40 m, rows 30..69, cols 40..59) under a peduncle
     (col 50, rows 10..29) in front of mulch at 1.20 m; in image 2 the peduncle is a depth hole.
@@ -181,7 +185,7 @@ def test_picking_errors_move_a_background_window_to_the_berry_and_report_the_tai
     true_xyz = np.array([0.0, -30 / 500 * 0.41, 0.41])    # the annotated 3-D picking point, on the peduncle
     out = D.picking_errors(coco, results, match_iou=0.5, half_window=2, margin_ratio=0.5, quantiles=(0.25, 0.75),
                            axis_offset_ratio=0.3, depth_lookup=lambda im: (depths[im["id"]], cam),
-                           truth_lookup=lambda im: {10 + im["id"]: true_xyz})
+                           truth_lookup=lambda im: {10 + im["id"]: true_xyz}, gates=LOOSE)
     rows = {r["image_id"]: r for r in out["rows"]}
     assert rows[1]["depth_source"] == "picking_point" and rows[1]["pick_err_mm"] == pytest.approx(0.0, abs=1e-9)
     # the hole: the window sees only mulch (0.79 m too far), so the berry gives the depth:
@@ -203,7 +207,7 @@ def test_picking_errors_move_a_background_window_to_the_berry_and_report_the_tai
     assert s["n"] == 0 and np.isnan(s["pick_err_mm_p95"]) and np.isnan(s["pick_err_mm_over_20_share"])
     # without the truth: the annotated 2-D point through the same rule (the peduncle's depth, 0.41 m)
     again = D.picking_errors(coco, results, match_iou=0.5, half_window=2, margin_ratio=0.5, quantiles=(0.25, 0.75),
-                             axis_offset_ratio=0.3, depth_lookup=lambda im: (depths[im["id"]], cam))
+                             axis_offset_ratio=0.3, depth_lookup=lambda im: (depths[im["id"]], cam), gates=LOOSE)
     assert again["rows"][0]["pick_err_mm"] == pytest.approx(0.0, abs=1e-9)
 
 

@@ -128,9 +128,37 @@ def berry_depth_range(depth, *, camera: CameraModel, mask=None, box=None, quanti
     length_m = length_px * float(np.median(z)) / camera.fx
     # the berry is the compact depth blob around the region's median: a box always holds background,
     # and a predicted mask often spills onto the mulch or a leaf behind (or in front of) the berry
-    z = z[np.abs(z - np.median(z)) <= length_m]
-    lo, hi = np.quantile(z, [float(quantiles[0]), float(quantiles[1])])
-    return {"near": float(lo), "far": float(hi), "length_m": float(length_m), "n": int(z.size), "region": region}
+    kept = z[np.abs(z - np.median(z)) <= length_m]
+    if 2 * kept.size < z.size:
+        # the median lies between surfaces (a mask straddling the berry and a leaf / the mulch): the near one
+        kept = _near_surface(z, gap_m=length_m, min_share=_MIN_SURFACE_SHARE)
+        if kept is None:
+            return None
+        length_m = length_px * float(np.median(kept)) / camera.fx
+    if not kept.size:
+        return None
+    lo, hi = np.quantile(kept, [float(quantiles[0]), float(quantiles[1])])
+    return {"near": float(lo), "far": float(hi), "length_m": float(length_m), "n": int(kept.size), "region": region}
+
+
+#: a depth surface of a straddling region counts (is taken as the berry's) with at least this share of its pixels
+_MIN_SURFACE_SHARE = 0.2
+
+
+def _near_surface(z: np.ndarray, *, gap_m: float, min_share: float) -> np.ndarray | None:
+    """The nearest depth surface of ``z`` (m) holding at least ``min_share`` of its values: ``z`` sorted and
+    split where consecutive depths are more than ``gap_m`` apart; None when no surface is that large.
+
+    >>> _near_surface(np.array([0.95, 0.40, 0.41, 0.96, 0.001]), gap_m=0.03, min_share=0.2).tolist()
+    [0.4, 0.41]
+    """
+    zs = np.sort(np.asarray(z, dtype=float))
+    if not zs.size:
+        return None
+    for part in np.split(zs, np.nonzero(np.diff(zs) > gap_m)[0] + 1):
+        if part.size >= min_share * zs.size:
+            return part
+    return None
 
 
 def picking_point_3d(picking_px, *, depth, camera: CameraModel, mask=None, box=None, top_px=None,
@@ -148,12 +176,14 @@ def picking_point_3d(picking_px, *, depth, camera: CameraModel, mask=None, box=N
     inside it give the depth when at least ``min_valid_px`` remain (``depth_source``
     "picking_point"); else the berry's: its near surface plus ``axis_offset_ratio`` x its length
     (the peduncle leaves the berry on its axis, behind the visible surface; "mask" / "box"); else,
-    without depth on the berry but with a top key-point, that key-point's window ("top").
-    Without a berry region the window is used as is.
+    Without a berry region (no mask, no box) the window is used as is, else the top key-point's window
+    ("top"). A berry region without valid depth of its own (a berry of holes in front of the mulch) is
+    rejected: no point (``xyz`` None) and a ``reason``, never the window's background depth.
 
     Returns {"xyz": [x, y, z] m or None, "depth_source", "depth_px" (valid pixels behind the
     depth), "window_z" (the unfiltered window median, m, NaN: none), "window_px",
-    "rejected" (the window had depth but none of it on the berry), "range_m" [lo, hi] or None}.
+    "rejected" (the window had depth but none of it on the berry), "range_m" [lo, hi] or None,
+    "reason" (None, or why there is no point: a string the robot logs and the evaluation counts)}.
 
     >>> cam = CameraModel(K=np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]]), dist=np.zeros(5), image_size=(100, 100))
     >>> d = np.full((100, 100), 1500, np.uint16); d[30:70, 40:60] = 400   # berry at 0.4 m over mulch at 1.5 m
@@ -170,7 +200,12 @@ def picking_point_3d(picking_px, *, depth, camera: CameraModel, mask=None, box=N
                               depth_scale=depth_scale)
     need = max(int(min_valid_px), 1)
     out = {"xyz": None, "depth_source": None, "depth_px": 0, "window_z": window_z, "window_px": window_n,
-           "rejected": False, "range_m": None}
+           "rejected": False, "range_m": None, "reason": None}
+    region = _region_of(mask, box)
+    if berry is None and region is not None:
+        # the berry has no depth of its own: whatever the window sees is something else (the mulch behind)
+        out["reason"] = f"no valid depth on the berry's {region}"
+        return out
     if berry is None:
         z, n, source = window_z, window_n, "picking_point"
     else:
@@ -191,16 +226,32 @@ def picking_point_3d(picking_px, *, depth, camera: CameraModel, mask=None, box=N
         source = "top"
     if n < need or not np.isfinite(z):
         out["depth_px"] = int(n)
+        out["reason"] = (f"no valid depth at the picking point {_uv(picking_px)}" if n == 0 else
+                         f"depth from {n} pixels at the picking point {_uv(picking_px)}, fewer than min_valid_px {need}")
         return out
     out["xyz"] = backproject_depth(camera, np.asarray(picking_px, dtype=float)[None], np.array([z]))[0].tolist()
     out["depth_source"], out["depth_px"] = source, int(n)
     return out
 
 
+def _region_of(mask, box) -> str | None:
+    """Which berry region :func:`berry_depth_range` reads: "mask" (a non-empty one), else "box" (a finite one), else None."""
+    if mask is not None and np.any(mask):
+        return "mask"
+    if box is not None and np.all(np.isfinite(np.asarray(box, dtype=float))):
+        return "box"
+    return None
+
+
+def _uv(px) -> tuple:
+    return tuple(round(float(a), 1) for a in np.asarray(px, dtype=float)[:2])
+
+
 def picking_geometry(
     keypoints: np.ndarray,
     *,
     mask: np.ndarray | None = None,
+    box=None,
     depth: np.ndarray | None = None,
     camera: CameraModel | None = None,
     score_thresh: float,
@@ -219,14 +270,17 @@ def picking_geometry(
     (2 half_window + 1)^2 window (:func:`lab.camera.depth_at`); offset_ratio : see
     :func:`estimate_picking_pixel`. depth_rule : ``{"margin_ratio", "quantiles",
     "axis_offset_ratio"}`` (``detection.picking``): the picking point's depth by
-    :func:`picking_point_3d` (the window only where it lies on the berry); None: the window, else
-    the mask median, else the top key-point.
+    :func:`picking_point_3d` (the window only where it lies on the berry), with its gates where the
+    dict holds them (``min_valid_px``, ``depth_range_m``): the rule's point or none (``depth_reason``
+    says why), never another fallback; None: the window, else the mask median, else the top key-point.
+    box : [x0, y0, x1, y1] pixels (optional): the berry's region for the rule where the mask is missing.
 
     Returns a dict of plain values:
     ``picking_px`` [u, v]; ``picking_visible`` (bool); ``picking_estimated`` (bool: the
     pixel came from top + axis); ``axis_px`` unit top->bottom in the image;
     ``axis_source`` "keypoints" or "pca"; ``picking_xyz`` [x, y, z] m; ``depth_source``
-    "picking_point" / "mask" / "top" / None; ``axis_xyz`` unit 3-D; ``grasp_xyz``
+    "picking_point" / "mask" / "top" / None; ``depth_reason`` (the rule's ``reason``: why no
+    ``picking_xyz``; None); ``axis_xyz`` unit 3-D; ``grasp_xyz``
     [[x, y, z] left, [x, y, z] right] (None where depth is missing).
     """
     kp = np.asarray(keypoints, dtype=float).reshape(len(KEYPOINT_NAMES), 3)
@@ -272,6 +326,7 @@ def picking_geometry(
         "axis_source": axis_source,
         "picking_xyz": None,
         "depth_source": None,
+        "depth_reason": None,
         "axis_xyz": None,
         "grasp_xyz": None,
     }
@@ -291,15 +346,17 @@ def picking_geometry(
     source = "picking_point" if np.isfinite(z) else None
     cloud = backproject_mask(camera, depth, mask) if mask is not None else None
     if depth_rule is not None:
-        r = picking_point_3d(picking_px, depth=depth, camera=camera, mask=mask, top_px=xy[_TOP] if seen[_TOP] else None,
+        r = picking_point_3d(picking_px, depth=depth, camera=camera, mask=mask, box=box,
+                             top_px=xy[_TOP] if seen[_TOP] else None,
                              length_px=length_px, half_window=half_window, **depth_rule)
         z = r["xyz"][2] if r["xyz"] is not None else float("nan")
         source = r["depth_source"]
+        out["depth_reason"] = r["reason"]
         if not picking_visible and source == "picking_point":  # an estimated pixel: its window is the berry's
             source = "estimated"
-    if not np.isfinite(z) and cloud is not None and len(cloud):
+    if depth_rule is None and not np.isfinite(z) and cloud is not None and len(cloud):
         z, source = float(np.median(cloud[:, 2])), "mask"
-    if not np.isfinite(z) and seen[_TOP]:
+    if depth_rule is None and not np.isfinite(z) and seen[_TOP]:
         z = z_at(xy[_TOP])
         source = "top" if np.isfinite(z) else None
     if np.isfinite(z):

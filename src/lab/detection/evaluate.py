@@ -36,6 +36,7 @@ __all__ = [
     "image_truth_points",
     "pick_err_distribution",
     "picking_errors",
+    "picking_rule_of_params",
 ]
 
 _LIGHTS = ("normal", "low", "high")
@@ -290,16 +291,50 @@ def image_truth_points(image: dict, *, root: str | os.PathLike) -> dict | None:
             for k, b in s.truth.items() if "picking_point" in b.get("keypoints_3d_m", {})}
 
 
-def _berry_point_3d(kp: np.ndarray, segmentation, bbox_xywh, *, depth, camera, opts: dict):
-    """:func:`lab.picking.picking_point_3d` of one instance (COCO key-points (5, 3), its
-    segmentation and XYWH box): the mask, the box and the top key-point as the berry."""
+#: the keys of the picking rule every caller shares (:func:`picking_rule_of_params`)
+_RULE_KEYS = ("score_thresh", "offset_ratio", "half_window", "margin_ratio", "quantiles", "axis_offset_ratio",
+              "min_valid_px", "depth_range_m")
+
+
+def picking_rule_of_params(path=None) -> dict:
+    """The one picking rule of the evaluation, the robot and the model's inference, from ``path``
+    (None: the project's params.yaml): ``detection.picking`` (``keypoint_visible_thresh`` ->
+    ``score_thresh``, ``offset_ratio``, ``depth_half_window_px`` -> ``half_window``, ``depth_margin_ratio``,
+    ``depth_quantiles``, ``depth_axis_offset_ratio``) and the robot's depth gates (``robot.min_valid_px``,
+    ``robot.depth_range_m`` [lo, hi] m). The keys of :func:`lab.picking.picking_geometry`
+    (``score_thresh``, ``offset_ratio``, ``half_window``) and of its ``depth_rule`` (the rest)."""
+    from ..config import load_params
+
+    pk = load_params("detection", path=path)["picking"]
+    rb = load_params("robot", path=path)
+    lo, hi = (float(q) for q in pk["depth_quantiles"])
+    return {"score_thresh": float(pk["keypoint_visible_thresh"]), "offset_ratio": float(pk["offset_ratio"]),
+            "half_window": int(pk["depth_half_window_px"]), "margin_ratio": float(pk["depth_margin_ratio"]),
+            "quantiles": (lo, hi), "axis_offset_ratio": float(pk["depth_axis_offset_ratio"]),
+            "min_valid_px": int(rb["min_valid_px"]),
+            "depth_range_m": None if rb["depth_range_m"] is None else [float(v) for v in rb["depth_range_m"]]}
+
+
+def _split_rule(rule: dict) -> tuple[dict, dict]:
+    """A :func:`picking_rule_of_params` dict -> (picking_geometry's keywords, its ``depth_rule``)."""
+    geo = {k: rule[k] for k in ("score_thresh", "offset_ratio", "half_window")}
+    return geo, {k: rule[k] for k in ("margin_ratio", "quantiles", "axis_offset_ratio", "min_valid_px", "depth_range_m")}
+
+
+def _berry_point_3d(kp: np.ndarray, segmentation, bbox_xywh, *, depth, camera, rule: dict) -> dict:
+    """The 3-D picking point of one instance (COCO key-points (5, 3), its segmentation and XYWH box) as
+    the robot computes it: :func:`lab.picking.picking_geometry` with the rule's key-point score gate
+    (an unseen picking point estimated from top + axis) and :func:`lab.picking.picking_point_3d` with the
+    robot's depth gates, the mask (else the box) as the berry.
+    Returns {"xyz" (m or None), "picking_px", "picking_estimated", "depth_source", "reason"}."""
     h, w = depth.shape[:2]
     mask = segmentation_to_mask(segmentation, h, w) if segmentation else None
     x, y, bw, bh = (float(v) for v in bbox_xywh)
-    top, bottom = kp[1], kp[2]
-    length = float(np.linalg.norm(bottom[:2] - top[:2])) if top[2] > 0 and bottom[2] > 0 else float("nan")
-    return picking.picking_point_3d(kp[0, :2], depth=depth, camera=camera, mask=mask, box=[x, y, x + bw, y + bh],
-                                    top_px=kp[1, :2] if top[2] > 0 else None, length_px=length, **opts)
+    geo, depth_rule = _split_rule(rule)
+    g = picking.picking_geometry(kp, mask=mask, box=[x, y, x + bw, y + bh], depth=depth, camera=camera,
+                                 depth_rule=depth_rule, **geo)
+    return {"xyz": g["picking_xyz"], "picking_px": g["picking_px"], "picking_estimated": g["picking_estimated"],
+            "depth_source": g["depth_source"], "reason": g["depth_reason"]}
 
 
 #: the tail of the 3-D picking error the summary counts (the robot's failure, issue 24)
@@ -307,25 +342,38 @@ PICK_ERR_MM_LIMIT = 20.0
 
 
 def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int, margin_ratio: float,
-                   quantiles, axis_offset_ratio: float, depth_lookup=None, truth_lookup=None) -> dict:
+                   quantiles, axis_offset_ratio: float, depth_lookup=None, truth_lookup=None,
+                   gates: dict | None = None) -> dict:
     """Picking-point error (px; mm where ``depth_lookup(image) -> (depth, camera)`` gives depth),
     box-centre error (px, P2's detector output) and orientation error (deg, top->bottom axis) of predictions matched to the ground
     truth by mask IoU >= ``match_iou`` (any class), per gt class and per picking-point visibility
     (v = 2 visible, 1 occluded).
 
-    3-D: the predicted point is :func:`lab.picking.picking_point_3d` (its window depth only where
-    it lies on the berry: ``half_window``, ``margin_ratio``, ``quantiles``, ``axis_offset_ratio``; the mask, box and top
-    key-point as the berry; its ``depth_source`` in the row); the annotated point is the truth's
-    3-D key-point where ``truth_lookup(image) -> {berry_id: xyz}`` has it, else the annotated
-    2-D point through the same rule with the annotated mask.
+    3-D: the predicted point is the robot's (:func:`_berry_point_3d`: :func:`lab.picking.picking_point_3d`,
+    its window depth only where it lies on the berry: ``half_window``, ``margin_ratio``, ``quantiles``,
+    ``axis_offset_ratio``; the mask, else the box, as the berry; its ``depth_source`` in the row) under the
+    robot's gates: ``gates`` {"score_thresh", "offset_ratio" (a picking key-point scoring at most score_thresh is
+    estimated from top + axis, as the robot's detector does), "min_valid_px", "depth_range_m"}; None: params.yaml's
+    (:func:`picking_rule_of_params`: ``detection.picking``, ``robot.min_valid_px``, ``robot.depth_range_m``).
+    A berry the rule gives no point (no depth of its own, too few valid pixels) is counted in the
+    summary's ``rejected``, its ``reject_reason`` in the row, never given the background's depth.
+    The annotated point is the truth's 3-D key-point where ``truth_lookup(image) -> {berry_id: xyz}``
+    has it, else the annotated 2-D point through the same rule with the annotated mask.
+    Rows also hold what the key-point tail comes from (:func:`pick_tail_causes`): ``pick_xyz``, ``pick_kp_score``
+    (the predicted picking key-point's score), ``picking_estimated``, ``pick_rule_err_px`` (the rule's pixel),
+    ``top_to_box_top_px`` (the predicted top key-point to the predicted box's top edge, px).
     Summary per group: ``n``, ``<err>_median`` / ``_mean``, for the px errors ``_rms``
     (sqrt of the mean squared Euclidean error: per-axis sd x sqrt 2 for isotropic Gaussian error),
     and for ``pick_err_mm`` the distribution: ``_p50`` / ``_p90`` / ``_p95`` / ``_max`` and
     ``pick_err_mm_over_20_share`` (fraction of berries with a 3-D error > 20 mm).
     Returns {"rows": [...per matched berry...], "summary": {...}}."""
     names = {c["id"]: c["name"] for c in coco_gt.loadCats(coco_gt.getCatIds())}
-    opts = {"half_window": half_window, "margin_ratio": margin_ratio, "quantiles": quantiles,
-            "axis_offset_ratio": axis_offset_ratio}
+    g = picking_rule_of_params() if gates is None else gates
+    rule = {"half_window": half_window, "margin_ratio": margin_ratio, "quantiles": quantiles,
+            "axis_offset_ratio": axis_offset_ratio,
+            **{k: g[k] for k in ("score_thresh", "offset_ratio", "min_valid_px", "depth_range_m")}}
+    # the annotated key-points: seen where labelled (v 1, 2), whatever the score gate of the predictions
+    rule_gt = {**rule, "score_thresh": 0.0}
     rows = []
     for img_id in sorted(coco_gt.getImgIds()):
         pairs, _, _ = match_image(coco_gt, results, img_id, min_iou=match_iou)
@@ -342,16 +390,22 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
                    "box_centre_err_px": _box_centre_err(d["bbox"], g["bbox"]),
                    "orient_err_deg": picking.angle_between_deg(pk[2, :2] - pk[1, :2], gk[2, :2] - gk[1, :2])
                    if gk[1, 2] > 0 and gk[2, 2] > 0 else float("nan"),
-                   "pick_err_mm": float("nan"), "depth_source": None}
+                   "pick_err_mm": float("nan"), "depth_source": None, "reject_reason": None, "pick_xyz": None,
+                   "pick_kp_score": float(pk[0, 2]), "picking_estimated": not pk[0, 2] > rule["score_thresh"],
+                   "pick_rule_err_px": float("nan"),
+                   "top_to_box_top_px": float(abs(pk[1, 1] - float(d["bbox"][1]))) if pk[1, 2] > rule["score_thresh"]
+                   else float("nan")}
             if dk is not None:
                 depth, camera = dk
-                pred = _berry_point_3d(pk, d.get("segmentation"), d["bbox"], depth=depth, camera=camera, opts=opts)
+                pred = _berry_point_3d(pk, d.get("segmentation"), d["bbox"], depth=depth, camera=camera, rule=rule)
                 if truth is not None and g.get("berry_id") in truth:
                     true_xyz = truth[g["berry_id"]]
                 else:
                     true_xyz = _berry_point_3d(gk, g.get("segmentation"), g["bbox"], depth=depth, camera=camera,
-                                               opts=opts)["xyz"]
-                row["depth_source"] = pred["depth_source"]
+                                               rule=rule_gt)["xyz"]
+                row["depth_source"], row["reject_reason"], row["pick_xyz"] = pred["depth_source"], pred["reason"], pred["xyz"]
+                row["picking_estimated"] = bool(pred["picking_estimated"])
+                row["pick_rule_err_px"] = float(np.linalg.norm(np.asarray(pred["picking_px"]) - gk[0, :2]))
                 if pred["xyz"] is not None and true_xyz is not None:
                     row["pick_err_mm"] = float(np.linalg.norm(np.asarray(pred["xyz"]) - np.asarray(true_xyz)) * 1000)
             rows.append(row)
@@ -366,6 +420,7 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
             if key.endswith("_px"):
                 out[f"{key}_rms"] = float(np.sqrt(np.mean(v ** 2))) if v.size else float("nan")
         out.update(pick_err_distribution([r["pick_err_mm"] for r in sel]))
+        out["rejected"] = sum(r["reject_reason"] is not None for r in sel)
         return out
 
     summary = {"all": stats(rows)}
