@@ -195,3 +195,70 @@ def test_picking_geometry_with_the_depth_rule_moves_a_mulch_window_to_the_berry(
     g = _geo(_kps(), mask=mask, depth=depth, camera=CAM, depth_rule=rule)
     assert g["depth_source"] == "mask" and g["picking_xyz"][2] == pytest.approx(0.4 + 0.3 * 0.032)
     assert g["axis_xyz"] == old["axis_xyz"] and g["grasp_xyz"] == old["grasp_xyz"]   # the rest unchanged
+
+
+# --------------------------------------------------------------------------- issue 30: no crash, no background
+#: the robot's gates (params.yaml robot.min_valid_px, robot.depth_range_m)
+GATES = {"min_valid_px": 13, "depth_range_m": (0.10, 2.0)}
+
+
+def _straddling_mask():
+    """A 20 x 40 px mask (rows 30..69, cols 40..59): its left half on a berry at 0.40 m, its right half on a
+    leaf at 0.95 m; a 1-px peduncle (col 45, rows 10..29) at 0.41 m; mulch at 1.50 m elsewhere."""
+    depth = np.full((100, 100), 1500, np.uint16)
+    mask = np.zeros((100, 100), bool)
+    mask[30:70, 40:60] = True
+    depth[30:70, 40:50] = 400
+    depth[30:70, 50:60] = 950
+    depth[10:30, 45] = 410
+    return depth, mask
+
+
+def test_a_mask_straddling_two_surfaces_takes_the_near_one():
+    depth, mask = _straddling_mask()
+    z = depth[mask].astype(float) / 1000
+    length_m = 40 * np.median(z) / 500
+    assert not np.any(np.abs(z - np.median(z)) <= length_m)     # the old one-length gate kept nothing (IndexError)
+    r = P.berry_depth_range(depth, camera=CAM, mask=mask, quantiles=(0.25, 0.75))
+    assert (r["near"], r["far"], r["n"], r["region"]) == (0.4, 0.4, 400, "mask")
+    assert r["length_m"] == pytest.approx(40 * 0.4 / 500)
+    # the picking window: the peduncle's 5 pixels lie on the berry's range [0.384, 0.416] m, the mulch does not
+    got = P.picking_point_3d((45, 20), depth=depth, camera=CAM, mask=mask, **RULE)
+    assert got["depth_source"] == "picking_point" and got["xyz"][2] == pytest.approx(0.41) and got["reason"] is None
+    # the robot's gates: 5 < 13 pixels, the berry's near surface + 0.3 lengths -- the berry, not the leaf or mulch
+    got = P.picking_point_3d((45, 20), depth=depth, camera=CAM, mask=mask, **RULE, **GATES)
+    assert got["depth_source"] == "mask" and got["xyz"][2] == pytest.approx(0.4 + 0.3 * 0.032)
+
+
+def test_berry_depth_range_is_none_when_no_surface_is_large_enough():
+    depth = np.zeros((100, 100), np.uint16)
+    mask = np.zeros((100, 100), bool)
+    mask[30:70, 40:60] = True
+    depth[30:70, 40:60] = (300 + 100 * (np.arange(800) % 8)).reshape(40, 20)   # 8 surfaces 100 mm apart, 1/8 each
+    assert P.berry_depth_range(depth, camera=CAM, mask=mask, quantiles=(0.25, 0.75)) is None
+
+
+def _berry_of_holes():
+    """A 20 x 40 px berry (rows 30..69, cols 40..59) without any valid depth, mulch at 1.50 m around it."""
+    depth = np.full((100, 100), 1500, np.uint16)
+    mask = np.zeros((100, 100), bool)
+    mask[30:70, 40:60] = True
+    depth[mask] = 0
+    return depth, mask
+
+
+def test_a_berry_without_depth_of_its_own_is_rejected_not_given_the_mulch():
+    depth, mask = _berry_of_holes()
+    for berry, region in (({"mask": mask}, "mask"), ({"box": [40, 30, 60, 70]}, "box"),
+                          ({"mask": mask, "box": [40, 30, 60, 70]}, "mask")):
+        for gates in ({}, GATES):
+            r = P.picking_point_3d((50, 20), depth=depth, camera=CAM, top_px=(50, 31), **berry, **RULE, **gates)
+            assert r["xyz"] is None and r["depth_source"] is None
+            assert r["reason"] == f"no valid depth on the berry's {region}"
+            assert r["window_z"] == pytest.approx(1.5) and r["window_px"] == 25   # what the old rule served
+    # the robot's detector (picking_geometry with the rule): no point, the reason, no mask-median / top fallback
+    rule = {k: RULE[k] for k in ("margin_ratio", "quantiles", "axis_offset_ratio")}
+    g = _geo(_kps(top=(50, 31, 1.0)), mask=mask, depth=depth, camera=CAM, depth_rule={**rule, **GATES})
+    assert g["picking_xyz"] is None and g["depth_source"] is None and g["depth_reason"] == "no valid depth on the berry's mask"
+    # without a berry region the window is still used as is (the old rule)
+    assert P.picking_point_3d((50, 20), depth=depth, camera=CAM, **RULE)["xyz"][2] == pytest.approx(1.5)

@@ -149,7 +149,7 @@ def _near_surface(z: np.ndarray, *, gap_m: float, min_share: float) -> np.ndarra
     """The nearest depth surface of ``z`` (m) holding at least ``min_share`` of its values: ``z`` sorted and
     split where consecutive depths are more than ``gap_m`` apart; None when no surface is that large.
 
-    >>> _near_surface(np.array([0.95, 0.40, 0.41, 0.96, 0.001]), gap_m=0.03, min_share=0.2).tolist()
+    >>> _near_surface(np.array([0.95, 0.40, 0.41, 0.96, 0.001]), gap_m=0.03, min_share=0.3).tolist()   # 1 mm: a stray pixel
     [0.4, 0.41]
     """
     zs = np.sort(np.asarray(z, dtype=float))

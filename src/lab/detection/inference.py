@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from pathlib import Path
@@ -172,15 +173,31 @@ def _geometry_in_window(kp: np.ndarray, mask: np.ndarray | None, box, *, depth, 
         if w != (x0, y0, x1, y1):
             x0, y0, x1, y1 = w
             off = np.array([x0, y0, 0.0])
-    g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1],
+    box_w = None if box is None else [float(box[0]) - x0, float(box[1]) - y0, float(box[2]) - x0, float(box[3]) - y0]
+    g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], box=box_w,
                                  depth=depth[y0:y1, x0:x1], camera=cam.crop(x0, y0, x1 - x0, y1 - y0), **rule)
     g["picking_px"] = (np.asarray(g["picking_px"], dtype=float) + off[:2]).tolist()
     return g
 
 
+def _depth_rule() -> dict:
+    """params.yaml's picking depth rule (and the robot's gates), read once per version of the file."""
+    from ..config import project_root
+
+    path = project_root() / "params.yaml"
+    return dict(_depth_rule_of(str(path), path.stat().st_mtime_ns))
+
+
+@functools.lru_cache(maxsize=4)
+def _depth_rule_of(path: str, mtime_ns: int) -> tuple:
+    from .evaluate import _split_rule, picking_rule_of_params
+
+    return tuple(_split_rule(picking_rule_of_params(path))[1].items())
+
+
 def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = None, camera=None,
                       K: np.ndarray | None = None, polygons: bool = True, windowed: bool = False,
-                      times: dict | None = None) -> list[dict]:
+                      times: dict | None = None, depth_rule: dict | None = None) -> list[dict]:
     """Run ``predictor`` on one image; one dict per detected berry.
 
     rgb : (H, W, 3) uint8 RGB; depth : (H, W) aligned depth, uint16 mm (optional, same
@@ -193,6 +210,11 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
     windowed : the picking geometry on each berry's window of the frame (:func:`_geometry_in_window`: the
     robot's loop; the same picking points) instead of full-frame masks. times : a dict that accumulates the
     seconds of ``predictor`` (resize + model + Detectron-2's post-processing) and ``picking_geometry``.
+    depth_rule : with depth, the picking point's depth rule of :func:`lab.picking.picking_geometry`
+    (``margin_ratio``, ``quantiles``, ``axis_offset_ratio``, ``min_valid_px``, ``depth_range_m``: the
+    berry's mask, else its box, checks the window; no point and a ``depth_reason`` for a berry without depth
+    of its own); None: params.yaml's (:func:`lab.detection.evaluate.picking_rule_of_params`), the rule
+    the evaluation and the robot loop share.
     """
     import time
 
@@ -208,6 +230,8 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
     st = predictor.cfg.STRAWBERRY
     rule = dict(score_thresh=float(st.KEYPOINT_VISIBLE_THRESH), half_window=int(st.DEPTH_HALF_WINDOW),
                 offset_ratio=float(st.PICKING_OFFSET_RATIO))
+    if depth is not None:
+        rule["depth_rule"] = _depth_rule() if depth_rule is None else dict(depth_rule)
     res = []
     for i in range(len(out)):
         cid = int(out.pred_classes[i])
@@ -218,7 +242,7 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
             geo = _geometry_in_window(np.asarray(kp, dtype=float), mask, box, depth=depth, cam=cam,
                                       size=(rgb.shape[1], rgb.shape[0]), **rule)
         else:
-            geo = picking.picking_geometry(kp, mask=mask, depth=depth, camera=cam, **rule)
+            geo = picking.picking_geometry(kp, mask=mask, box=box, depth=depth, camera=cam, **rule)
         res.append({
             "class": CLASSES[cid], "class_id": cid, "score": float(out.scores[i]),
             "bbox": box,

@@ -464,10 +464,8 @@ def simulate(
         uv_local = uv_pick - np.asarray(box[:2], dtype=float)
         if camera_inputs:   # lab.picking's rule: checked against the berry's depth, + the measured stem offset
             d_patch = np.where(np.isfinite(z_patch), z_patch, 0.0)
-            try:
-                got = picking_point_3d(uv_local, depth=d_patch, camera=crop, mask=mask, half_window=w, **picking_rule_)
-            except IndexError:   # a mask straddling two surfaces, its median between them: no berry range; the window alone
-                got = picking_point_3d(uv_local, depth=d_patch, camera=crop, mask=None, half_window=w, **picking_rule_)
+            # a mask straddling two surfaces: the berry's range is its near one (lab.picking.berry_depth_range)
+            got = picking_point_3d(uv_local, depth=d_patch, camera=crop, mask=mask, half_window=w, **picking_rule_)
             ok = got["xyz"] is not None
             xyz = np.asarray(got["xyz"], dtype=float) if ok else np.full(3, np.nan)
             if ok and got["depth_source"] == "picking_point":

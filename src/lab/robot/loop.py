@@ -168,9 +168,10 @@ def _candidates(frame: Frame, detector: Detector, camera: CameraModel, T_base_ca
                 if lo_hi is not None and not lo_hi[0] <= p_cam[2] <= lo_hi[1] and r["xyz"] is not None:
                     p_cam, n, source = np.asarray(r["xyz"], dtype=float), r["depth_px"], r["depth_source"]
             elif r["xyz"] is None:
-                out.append(Candidate(**base, depth_px=n, **none,
-                                     skip=f"picking point depth {r['window_z']:.3f} m off its berry "
-                                          f"{r['range_m']} and fewer than min_valid_px {cfg.min_valid_px} depth pixels on the berry"))
+                why = (r["reason"] if r["range_m"] is None and r.get("reason") else   # a berry without depth of its own
+                       f"picking point depth {r['window_z']:.3f} m off its berry "
+                       f"{r['range_m']} and fewer than min_valid_px {cfg.min_valid_px} depth pixels on the berry")
+                out.append(Candidate(**base, depth_px=n, **none, skip=why))
                 continue
             else:
                 p_cam, n, source = np.asarray(r["xyz"], dtype=float), r["depth_px"], r["depth_source"]
