@@ -219,3 +219,108 @@ def test_pick_err_distribution_on_a_hand_made_list():
                                "pick_err_mm_max": 100.0, "pick_err_mm_over_20_share": 0.1})
     assert d["pick_err_mm_over_20_share"] == 0.1
     assert all(np.isnan(v) for v in pick_err_distribution([float("nan")]).values())
+
+
+# --------------------------------------------------------------------------- issue 30: one rule, every caller
+_CAM = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
+
+
+def _three_berries():
+    """One 160 x 120 frame, mulch at 1.20 m, three 20 x 40 px berries (rows 40..79) under 3-px peduncles
+    (rows 20..39): A at 0.40 m (cols 20..39, peduncle 0.41 m), its picking key-point seen; B at 0.50 m
+    (cols 70..89, peduncle 0.51 m), its picking key-point scored under the gate (estimated from top + axis);
+    C (cols 120..139) a berry of depth holes. Returns depth, masks (3, H, W), boxes XYXY, key-points (3, 5, 3)."""
+    depth = np.full((120, 160), 1200, np.uint16)
+    masks = np.zeros((3, 120, 160), bool)
+    for j, (c0, z) in enumerate(((20, 400), (70, 500), (120, 0))):
+        masks[j, 40:80, c0:c0 + 20] = True
+        depth[40:80, c0:c0 + 20] = z
+        if z:
+            depth[20:40, c0 + 9:c0 + 12] = z + 10
+    boxes = np.array([[c0, 40, c0 + 20, 80] for c0 in (20, 70, 120)], dtype=float)
+    kps = np.array([[[c + 10, 30, s], [c + 10, 41, 0.9], [c + 10, 78, 0.9], [c + 1, 60, 0.9], [c + 18, 60, 0.9]]
+                    for c, s in ((20, 0.9), (70, 0.01), (120, 0.9))], dtype=float)
+    kps[1, 0, :2] = (95, 25)    # B's unseen picking key-point lies off the berry; the rule estimates it
+    return depth, masks, boxes, kps
+
+
+class _FakePredictor:
+    """A Detectron-2 predictor returning fixed instances (the frame's berries), with the model's picking keys."""
+
+    def __init__(self, masks, boxes, kps, strawberry):
+        import torch
+        from detectron2.structures import Boxes, Instances
+
+        n = len(masks)
+        self.inst = Instances(masks.shape[1:], pred_classes=torch.zeros(n, dtype=torch.int64),
+                              scores=torch.full((n,), 0.9), pred_boxes=Boxes(torch.tensor(boxes, dtype=torch.float32)),
+                              pred_masks=torch.tensor(masks), pred_keypoints=torch.tensor(kps, dtype=torch.float32))
+        self.cfg = type("Cfg", (), {"STRAWBERRY": strawberry})()
+
+    def __call__(self, bgr):
+        return {"instances": self.inst}
+
+
+def test_the_evaluation_and_the_robot_loop_give_the_same_3d_points(tmp_path):
+    """One frame through the evaluation's per-berry 3-D point (picking_errors, params.yaml's gates) and the
+    robot loop (frame_targets with the model detector's path: predict_instances -> Instance): the same points,
+    the same rejection."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from pycocotools import mask as mask_utils
+
+    from lab import robot
+    from lab.camera import CameraModel, RigidTransform
+    from lab.config import load_params
+    from lab.detection.evaluate import load_coco
+    from lab.robot.detectors import _as_instance
+
+    depth, masks, boxes, kps = _three_berries()
+    cam = CameraModel(K=_CAM, dist=np.zeros(5), image_size=(160, 120))
+    pk = load_params("detection")["picking"]
+    st = SimpleNamespace(KEYPOINT_VISIBLE_THRESH=pk["keypoint_visible_thresh"], DEPTH_HALF_WINDOW=pk["depth_half_window_px"],
+                         PICKING_OFFSET_RATIO=pk["offset_ratio"])
+    pred = _FakePredictor(masks, boxes, kps.astype(np.float32), st)
+
+    def detector(frame):
+        return [_as_instance(o) for o in D.predict_instances(pred, frame.rgb, depth=frame.depth, K=cam.K,
+                                                             polygons=False, windowed=True)]
+
+    cfg = dataclasses.replace(load_config(robot.RobotConfig, None, section="robot"), min_score=0.0, require_visible=False)
+    cands = robot.frame_targets(np.zeros((120, 160, 3), np.uint8), depth, cam, detector=detector,
+                                T_base_cam=RigidTransform(np.eye(3), np.zeros(3)), cfg=cfg)
+    # the same berries as a COCO ground truth and results (RLE masks: exactly these pixels)
+    rles = []
+    for m in masks:
+        r = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
+        rles.append({"size": r["size"], "counts": r["counts"].decode()})
+    xywh = [[b[0], b[1], b[2] - b[0], b[3] - b[1]] for b in boxes.tolist()]
+    truth = kps.copy()
+    truth[:, :, 2] = 2
+    truth[1, 0, :2] = (80, 31.75)
+    anns = [{"id": j + 1, "image_id": 1, "category_id": 1, "bbox": xywh[j], "area": 800, "iscrowd": 0,
+             "segmentation": rles[j], "keypoints": truth[j].ravel().tolist(), "num_keypoints": 5} for j in range(3)]
+    path = tmp_path / "gt.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": "1.png", "height": 120, "width": 160}],
+                                "annotations": anns, "categories": [{"id": 1, "name": "pluckable"},
+                                                                     {"id": 2, "name": "unpluckable"}]}))
+    results = [{"image_id": 1, "category_id": 1, "bbox": xywh[j], "score": 0.9 - 0.1 * j, "segmentation": rles[j],
+                "keypoints": kps[j].ravel().tolist()} for j in range(3)]
+    out = D.picking_errors(load_coco(path), results, match_iou=0.5, half_window=pk["depth_half_window_px"],
+                           margin_ratio=pk["depth_margin_ratio"], quantiles=pk["depth_quantiles"],
+                           axis_offset_ratio=pk["depth_axis_offset_ratio"], depth_lookup=lambda im: (depth, cam))
+    rows = out["rows"]   # matched by score: A, B, C
+    assert [round(r["pick_kp_score"], 2) for r in rows] == [0.9, 0.01, 0.9] and len(cands) == 3
+    assert [r["picking_estimated"] for r in rows] == [False, True, False]
+    for c, r in zip(cands, rows[:2]):   # (the envelope may still skip them: this rig is the identity)
+        assert c.position is not None and r["reject_reason"] is None and not (c.skip or "").startswith(("no ", "depth"))
+        assert np.allclose(c.position, r["pick_xyz"], rtol=0, atol=1e-12)
+    # A: 15 peduncle pixels >= robot.min_valid_px 13: the peduncle's depth; B: the estimated pixel on its peduncle
+    assert rows[0]["depth_source"] == "picking_point" and rows[0]["pick_xyz"][2] == pytest.approx(0.41)
+    assert rows[1]["pick_xyz"][2] == pytest.approx(0.51) and rows[1]["pick_rule_err_px"] == pytest.approx(0.0)
+    assert rows[1]["pick_err_px"] > 15    # the raw key-point (P1's key-point error) is kept as it was
+    # C: no depth of its own, mulch all around: rejected by both, never 1.20 m
+    assert cands[2].position is None and cands[2].skip == "no valid depth on the berry's box"
+    assert rows[2]["pick_xyz"] is None and rows[2]["reject_reason"] == "no valid depth on the berry's mask"
+    assert out["summary"]["all"]["rejected"] == 1 and np.isnan(rows[2]["pick_err_mm"])
