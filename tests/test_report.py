@@ -77,3 +77,115 @@ def test_parameter_rows_skips_what_is_not_a_literal():
     assert rows == [("params.a.b", "[1, 2]"), ("params.c", "None"), ("params.e", "{}")]
     assert pipeline.parameter_rows("s = 'x' * 1", width=5) == []
     assert pipeline.parameter_rows("s = '" + "y" * 20 + "'", width=5) == [("s", "'yyy\u2026")]
+
+
+# --- the headline index ------------------------------------------------------------------
+
+from lab import io, papers, report  # noqa: E402
+
+MACHINE = {"cpu": "Test CPU", "cores": 2, "python": "3.11", "platform": "Linux-6.1-aarch64-with-glibc2.36"}
+
+
+def _metrics(tmp_path):
+    m = tmp_path / "metrics"
+    m.mkdir()
+    table3 = {"segm": {"pluckable": {"AP50": 80.0}}, "keypoints": {"pluckable": {"AP50": 70.5}}}
+    io.write_json(m / "03_detectron2_R50-FPN_dataset1.json",
+                  {"table3": table3, "p2": {"all": {"pluckable_precision": 0.8, "pluckable_recall": None}},
+                   "machine": MACHINE})
+    # left from an older run: the pipeline no longer trains it, so its zeros are never shown
+    io.write_json(m / "03_detectron2_X101_dataset1.json",
+                  {"table3": {"segm": {"pluckable": {"AP50": 0.0}}, "keypoints": {"pluckable": {"AP50": 0.0}}},
+                   "machine": MACHINE})
+    io.write_json(m / "04_weight_ablation.json", {
+        "methods": {"rf_p1_pca": {"pcw@0.20": {"mean": 77.5}, "pcw@0.05": {"mean": 25.5}}},
+        "inputs": {"rf_p1_pca": ["annotated_mask", "depth", "intrinsics"]},
+        "end_to_end": {"rf_p1_pca": {"pcw@0.20": 78.9, "inputs": ["detector_mask", "depth", "intrinsics"]}},
+        "machine": MACHINE})
+    io.write_json(m / "01_calibration.json", {"rms_px": 0.0673, "source": "synthetic", "machine": MACHINE})
+    io.write_json(m / "05_localization_error.json",
+                  {"on_plane": {"plane_box_centre": {"mean_mm": 4.2}}, "table2": {"lab_detector": {"mean_mm": 4.69}},
+                   "machine": MACHINE})
+    io.write_json(m / "06_sim_to_real.json", {"skipped": True, "reason": "no real pictures: sdi has none",
+                                              "how_to_enable": "set convert.sdi_root"})
+    (tmp_path / "01_calibration.html").write_text("<html></html>")
+    (tmp_path / "03_detectron2_R50-FPN_dataset1.html").write_text("<html></html>")
+    return tmp_path
+
+
+def _rows(page):
+    body = re.search(r'<table class="headline" id="headline">.*?</table>', page, re.DOTALL).group(0)
+    return re.findall(r"<tr><td>(.*?)</tr>", body, re.DOTALL)
+
+
+@pytest.fixture()
+def index_page(tmp_path):
+    models = ["R50-FPN_dataset1", "X101-FPN_dataset1", "R50-FPN_dataset2"]
+    return report.build_index(_metrics(tmp_path), models=models, commit="abc123").read_text()
+
+
+def test_index_opens_with_the_four_anchors_each_in_a_cell(index_page):
+    assert index_page.index('id="headline"') < index_page.index("<section>")  # the table opens the page
+    for anchor in ("81.99", "94.19", "0.184", "4.23"):
+        assert f'<td class="num">{anchor}</td>' in index_page, anchor
+    assert "<script" not in index_page and "<b>" not in index_page
+
+
+def test_index_rows_set_the_lab_beside_the_paper(index_page):
+    rows = _rows(index_page)
+    r50 = next(r for r in rows if "Dataset-1, R50-FPN" in r and "segm AP50" in r)
+    assert '<td class="num">93.32</td><td class="num">80.00</td><td class="num">-13.32</td>' in r50
+    assert 'href="03_detectron2_R50-FPN_dataset1.html"' in r50 and "renders (synthetic Dataset-1)" in r50
+    pcw = next(r for r in rows if "PCW@0.2 rf_p1_pca, end to end" in r)
+    assert '<td class="num">81.99</td><td class="num">78.90</td><td class="num">-3.09</td>' in pcw
+    assert "camera only" in pcw
+    annotated = next(r for r in rows if "PCW@0.2 rf_p1_pca, annotated" in r)
+    assert "77.50" in annotated and "annotated masks" in annotated
+    cal = next(r for r in rows if "calibration RMS" in r)
+    assert '<td class="num">0.184</td><td class="num">0.067</td><td class="num">-0.117</td>' in cal
+    assert 'href="01_calibration.html"' in cal
+    loc = next(r for r in rows if "box centre, berries on the plane" in r)
+    assert '<td class="num">4.23</td><td class="num">4.20</td><td class="num">-0.03</td>' in loc
+
+
+def test_index_says_not_run_with_the_reason_never_a_number(index_page):
+    rows = _rows(index_page)
+    x101 = [r for r in rows if "lab X101_dataset1" in r]
+    assert len(x101) == 2
+    for r in x101:
+        assert "not run: X101_dataset1 is not trained by the default profile" in r
+        assert r.count('<td class="num">') == 1  # the published figure only
+    # a model declared but whose stage has not run, a null metric, a skipped stage's figure
+    fpn = next(r for r in rows if "lab X101-FPN_dataset1" in r and "segm" in r)
+    assert "stage not run: no reports/metrics/03_detectron2_X101-FPN_dataset1.json" in fpn
+    recall = next(r for r in rows if "detector recall" in r)
+    assert "p2.all.pluckable_recall is null" in recall and recall.count('<td class="num">') == 1
+    pcw05 = next(r for r in rows if "PCW@0.05 rf_p1_pca, end to end" in r)
+    assert "end_to_end.rf_p1_pca.pcw@0.05 is missing" in pcw05
+
+
+def test_index_names_machine_commit_date_and_what_was_skipped(index_page):
+    run = index_page[index_page.index('id="run"'):]
+    assert "Commit abc123" in run and "ISA aarch64" in run and "Test CPU (2 cores" in run
+    assert "06_sim_to_real: no real pictures: sdi has none (to run it: set convert.sdi_root)" in run
+    assert "X101_dataset1: P1&#39;s X101 on Dataset-1 is not trained by the default profile" in run
+    assert re.search(r"index built \d{4}-\d\d-\d\d \d\d:\d\d UTC", run)
+    # the stale model's metrics name no machine and no skipped work
+    assert "03_detectron2_X101_dataset1" not in run.split("Skipped")[0]
+
+
+def test_index_without_metrics_has_every_figure_not_run(tmp_path):
+    page = report.build_index(tmp_path, commit="abc").read_text()
+    rows = _rows(page)
+    assert len(rows) == len(report.paper_vs_lab({}))
+    assert all("not run" in r and r.count('<td class="num">') == 1 for r in rows)
+
+
+def test_paper_vs_lab_takes_every_published_number_from_papers():
+    rows = report.paper_vs_lab({})
+    published = {r["published"] for r in rows}
+    assert papers.P1_WEIGHT_PCW["rf_p1_pca"][0.20] in published
+    assert papers.P2_TABLE1_CALIBRATION["mean_reprojection_error_px"] in published
+    assert papers.P2_TABLE2_LOCALIZATION_MM["mean"] in published
+    assert {r["AP50"] for r in papers.table3_rows("dataset1") if r["class"] == "pluckable"} <= published
+    assert all(r["lab"] is None and r["why"] and r["href"] is None for r in rows)

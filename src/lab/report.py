@@ -1,8 +1,13 @@
 """The final ``report`` stage: ``reports/index.html``, one page linking every stage.
 
-Each stage writes ``reports/metrics/NN_name.json`` with a ``machine`` entry (see
-:func:`machine_info`); the index shows each report's headline metrics and the machine
-they ran on. Self-contained HTML, no script, no CDN.
+The page opens with one table, *paper vs lab* (:func:`paper_vs_lab`): every published
+figure of :mod:`lab.papers` the lab reproduces, beside the lab's figure for the same work
+read from ``reports/metrics/*.json``, the inputs it used, the difference and a link to its
+report; a figure the lab did not produce reads "not run" with the reason, never a number.
+Under it: the machines (CPU, ISA), the commit, the date and what was skipped and why
+(:func:`skipped_work`). Then each report's headline metrics. Each stage writes
+``reports/metrics/NN_name.json`` with a ``machine`` entry (see :func:`machine_info`).
+Self-contained HTML, no script, no CDN.
 """
 
 from __future__ import annotations
@@ -12,12 +17,17 @@ import datetime as _dt
 import json
 import os
 import platform
+import re
+import subprocess
 from pathlib import Path
 from typing import Any
 
 from .io import flatten, write_text
 
-__all__ = ["machine_info", "machine_line", "headline", "build_index", "STAGES"]
+from . import papers
+
+__all__ = ["machine_info", "machine_line", "machine_isa", "headline", "paper_vs_lab", "skipped_work",
+           "declared_models", "build_index", "STAGES"]
 
 #: report stem -> (title, what the report shows, metric-key prefixes shown first on the index)
 STAGES: dict[str, tuple[str, str, tuple[str, ...]]] = {
@@ -51,6 +61,7 @@ def machine_info() -> dict[str, Any]:
         "platform": platform.platform(),
         "python": platform.python_version(),
         "cpu": _cpu_name(),
+        "isa": platform.machine(),
         "cores": os.cpu_count(),
     }
     try:
@@ -107,6 +118,231 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+_ISAS = ("x86_64", "amd64", "aarch64", "arm64", "ppc64le", "s390x", "riscv64", "i686")
+
+
+def machine_isa(info: dict) -> str:
+    """The instruction set a ``machine`` entry ran on (``isa``, else read from ``platform``).
+
+    >>> machine_isa({"platform": "Linux-6.1-x86_64-with-glibc2.36"})
+    'x86_64'
+    """
+    if info.get("isa"):
+        return str(info["isa"])
+    found = [a for a in _ISAS if a in str(info.get("platform", ""))]
+    return found[0] if found else "unknown ISA"
+
+
+def _get(d: Any, *keys: str) -> Any:
+    """``d[k0][k1]...`` or None (metric keys hold dots, e.g. ``pcw@0.20``, so no dotted paths)."""
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def _number(v: Any) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
+def declared_models(detection: dict | None) -> list[str] | None:
+    """The model names ``params.yaml``'s ``detection`` section trains (``models`` and ``chain``),
+    or None when it is not given.
+
+    >>> declared_models({"models": {"R50-FPN_dataset1": {}}, "chain": {"R50-FPN_dataset2": {}}})
+    ['R50-FPN_dataset1', 'R50-FPN_dataset2']
+    """
+    if not isinstance(detection, dict):
+        return None
+    return [*(detection.get("models") or {}), *(detection.get("chain") or {})]
+
+
+_DATASETS = {"dataset1": "Dataset-1", "dataset2": "Dataset-2"}
+_RENDERS = {"dataset1": "renders (synthetic Dataset-1), annotated test split",
+            "dataset2": "renders (semi-synthetic Dataset-2), annotated test split"}
+_P1_PICTURES = "P1: real pictures of its own data set"
+
+
+def _inputs_label(inputs: Any, *, source: str = "renders") -> str:
+    """What a lab figure was computed from, in words: camera only / annotated, on renders."""
+    names = [str(i) for i in inputs] if isinstance(inputs, (list, tuple)) else []
+    if any(n.startswith(("annotated", "truth")) for n in names):
+        kind = "annotated masks" if any(n == "annotated_mask" for n in names) else "annotated truth"
+    elif any(n.startswith("detector") for n in names):
+        kind = "camera only (the lab's detector)"
+    else:
+        kind = ", ".join(names) or "camera only"
+    return f"{source}, {kind}"
+
+
+def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
+                 reports: set[str] | frozenset[str] = frozenset()) -> list[dict[str, Any]]:
+    """The *paper vs lab* rows: one per published figure of :mod:`lab.papers` the lab sets
+    out to reproduce.
+
+    ``metrics`` maps a report stem (``03_detectron2_R50-FPN_dataset1``) to its metrics JSON;
+    ``models`` the detection models the pipeline trains (None: every model with metrics);
+    ``reports`` the stems whose HTML report exists (the link). Each row: ``paper``, ``figure``
+    (what and unit), ``published`` (the paper's number), ``lab`` (the lab's number, or None),
+    ``why`` (when ``lab`` is None: "not run" and the reason), ``inputs`` (what the lab's
+    figure used), ``same`` (like for like, or how not), ``difference`` (lab - published, or
+    None), ``digits``, ``href`` (report file or None).
+    """
+    rows: list[dict[str, Any]] = []
+
+    def add(paper, figure, published, stem, keys, *, inputs, same, digits=2, why_missing=None):
+        m = metrics.get(stem)
+        value, why = None, None
+        if why_missing:
+            why = why_missing
+        elif m is None:
+            why = f"stage not run: no reports/metrics/{stem}.json"
+        elif m.get("skipped") is True:
+            why = f"skipped: {m.get('reason') or 'no reason recorded'}"
+        else:
+            raw = _get(m, *keys)
+            value = _number(raw)
+            if value is None:
+                parent = _get(m, *keys[:-1]) if len(keys) > 1 else m
+                what = ("missing" if not isinstance(parent, dict) or keys[-1] not in parent
+                        else "null" if raw is None else f"not a number ({raw!r})")
+                why = f"{'.'.join(keys)} is {what} in {stem}.json"
+        rows.append({
+            "paper": paper, "figure": figure, "published": float(published), "lab": value,
+            "why": None if value is not None else why, "inputs": inputs, "same": same, "digits": digits,
+            "difference": None if value is None else value - float(published),
+            "href": f"{stem}.html" if stem in reports else None, "stem": stem,
+        })
+
+    # P1 Table III: pluckable segm / key-point AP50 per data set and backbone, as the table labels them
+    have = set(models) if models is not None else {s[len("03_detectron2_"):] for s in metrics
+                                                   if s.startswith("03_detectron2_")}
+    pairs = []
+    for dataset, backbones in papers.P1_TABLE3.items():
+        for backbone in backbones:
+            pairs.append((dataset, backbone, f"{backbone}_{dataset}", None))
+            if dataset == "dataset1" and backbone == "X101":
+                # P1's text (Sec. V-B) names the same figures X101-FPN: the lab's X101-FPN beside them
+                pairs.append((dataset, backbone, "X101-FPN_dataset1", "P1's text (Sec. V-B) calls this X101-FPN"))
+    for dataset, backbone, model, alias in pairs:
+        cells = papers.P1_TABLE3[dataset][backbone]
+        for task, key, label in (("segm", "segm_pluckable", "segm"), ("keypoints", "kp_pluckable", "key-point")):
+            why = None
+            if model not in have:
+                why = (f"not run: {model} is not trained by the default profile "
+                       f"(not in params.yaml detection.models / detection.chain)" if models is not None
+                       else f"not run: no reports/metrics/03_detectron2_{model}.json")
+            same = f"{_P1_PICTURES}; lab: renders" + (f"; {alias}" if alias else "")
+            add(f"{papers.P1} Table III, {_DATASETS[dataset]}, {backbone}",
+                f"{label} AP50, pluckable (%) - lab {model}", cells[key][0], f"03_detectron2_{model}",
+                ("table3", task, "pluckable", "AP50"), inputs=_RENDERS[dataset], same=same, why_missing=why)
+
+    # P1 Fig. 3: PCW of the weight estimators, on annotated masks and end to end (the lab's detector)
+    w = metrics.get("04_weight_ablation") or {}
+    for method, by_tol in papers.P1_WEIGHT_PCW.items():
+        if method not in (w.get("methods") or {}) and method != "rf_p1_pca":
+            continue
+        for tol, published in sorted(by_tol.items(), reverse=True):
+            key = f"pcw@{tol:.2f}"
+            add(f"{papers.P1} Fig. 3", f"PCW@{tol:g} {method}, annotated masks (%)", published,
+                "04_weight_ablation", ("methods", method, key, "mean"),
+                inputs=_inputs_label(_get(w, "inputs", method)),
+                same="P1: real berries, weighed; lab: renders with true weights")
+            add(f"{papers.P1} Fig. 3", f"PCW@{tol:g} {method}, end to end (%)", published,
+                "04_weight_ablation", ("end_to_end", method, key),
+                inputs=_inputs_label(_get(w, "end_to_end", method, "inputs") or ["detector_mask"]),
+                same="P1: real berries, weighed; lab: renders, the lab's detector masks")
+
+    # P2 Table 1: calibration reprojection error
+    cal = metrics.get("01_calibration") or {}
+    src = cal.get("source")
+    add(papers.P2 + " Table 1", "calibration RMS reprojection error (px)",
+        papers.P2_TABLE1_CALIBRATION["mean_reprojection_error_px"], "01_calibration", ("rms_px",),
+        inputs=f"{'renders' if src in (None, 'synthetic') else 'real pictures'} of a chessboard (camera only)",
+        same="P2: 25 photos of a 9x6 board; lab: " + ("25 rendered views" if src in (None, "synthetic") else str(src)),
+        digits=3)
+
+    # P2 Table 2: localization error of the vertical-plane hypothesis
+    loc_rows = (
+        (("on_plane", "plane_box_centre", "mean_mm"), "vertical plane, box centre, berries on the plane",
+         "renders, detector-sized pixel noise"),
+        (("table2", "lab_detector", "mean_mm"), "vertical plane, the lab's detector error",
+         "renders, camera only (the lab's detector error)"),
+        (("table2", "implied_noise", "mean_mm"), "vertical plane, pixel noise fitted to P2's mean",
+         "renders, pixel noise fitted to 4.23 mm (not an independent check)"),
+    )
+    for keys, what, inputs in loc_rows:
+        add(papers.P2 + " Table 2", f"localization error, mean (mm) - {what}",
+            papers.P2_TABLE2_LOCALIZATION_MM["mean"], "05_localization_error", keys, inputs=inputs,
+            same="P2: 50 real berries; lab: simulated berries at P2's distances and angles")
+
+    # P2 Table 3: detector precision / recall (the model the robot serves, else R50-FPN_dataset1)
+    served = _get(metrics.get("03_detectron2_backbones") or {}, "serve_benchmark", "model")
+    model = served if isinstance(served, str) else "R50-FPN_dataset1"
+    for key in ("precision", "recall"):
+        why = None if model in have else f"not run: {model} is not trained"
+        add(papers.P2 + " Table 3", f"detector {key}, pluckable - lab {model}", papers.P2_TABLE3_DETECTOR[key],
+            f"03_detectron2_{model}", ("p2", "all", f"pluckable_{key}"), inputs=_RENDERS["dataset1"],
+            same="P2: its own detector and pictures; lab: Mask R-CNN on renders", digits=3, why_missing=why)
+    return rows
+
+
+def skipped_work(metrics: dict[str, dict], *, models: list[str] | None = None) -> list[tuple[str, str]]:
+    """What the pipeline skipped and why, as ``(where, reason)``: every entry of a metrics
+    file marked ``skipped: true`` (with its ``reason`` and ``how_to_enable``) or holding a
+    ``skipped`` reason string, and the P1 backbones the declared ``models`` leave out.
+
+    >>> skipped_work({"06_x": {"skipped": True, "reason": "no pictures", "curve": {"skipped": "no time"}}})
+    [('06_x', 'no pictures'), ('06_x: curve', 'no time')]
+    """
+    out: list[tuple[str, str]] = []
+
+    def walk(stem: str, d: Any, path: tuple[str, ...]) -> None:
+        if not isinstance(d, dict):
+            return
+        flag = d.get("skipped")
+        where = stem + (": " + ".".join(path) if path else "")
+        if flag is True:
+            reason = str(d.get("reason") or "no reason recorded")
+            if d.get("how_to_enable"):
+                reason += f" (to run it: {d['how_to_enable']})"
+            out.append((where, reason))
+        elif isinstance(flag, str) and flag:
+            out.append((where, flag))
+        for k, v in d.items():
+            if k != "machine":
+                walk(stem, v, (*path, str(k)))
+
+    for stem in sorted(metrics):
+        if stem != "03_detectron2_backbones":  # the summary repeats each model's own entries
+            walk(stem, metrics[stem], ())
+    if models is not None:
+        for dataset, backbones in papers.P1_TABLE3.items():
+            for backbone in backbones:
+                if f"{backbone}_{dataset}" not in models:
+                    out.append((f"{backbone}_{dataset}", f"P1's {backbone} on {_DATASETS[dataset]} is not trained "
+                                "by the default profile (params.yaml detection.models / detection.chain)"))
+    return out
+
+
+def _fmt_fixed(v: float | None, digits: int, *, sign: bool = False) -> str:
+    if v is None:
+        return ""
+    return f"{v:+.{digits}f}" if sign else f"{v:.{digits}f}"
+
+
+def _git_commit() -> str:
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
+                             check=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, timeout=10).stdout.strip()
+        return sha + (" (with uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "not a git checkout"
+
+
 TEMPLATES = Path(__file__).parent / "templates"
 
 
@@ -118,15 +354,21 @@ def _template(name: str):
     return env.get_template(name)
 
 
-def build_index(reports_dir: str | os.PathLike = "reports", *, out: str | os.PathLike | None = None) -> Path:
-    """Write ``reports/index.html`` linking every stage report found, with its metrics
-    (``templates/index.html.j2``, every value HTML-escaped)."""
+def build_index(reports_dir: str | os.PathLike = "reports", *, out: str | os.PathLike | None = None,
+                models: list[str] | None = None, commit: str | None = None) -> Path:
+    """Write ``reports/index.html``: the *paper vs lab* table (:func:`paper_vs_lab`), the
+    machines, commit, date and skipped work under it, then every stage report found with its
+    headline metrics (``templates/index.html.j2``, every value HTML-escaped). ``models``: the
+    detection models the pipeline trains (see :func:`declared_models`); ``commit`` defaults
+    to the checkout's ``git rev-parse HEAD``."""
     reports_dir = Path(reports_dir)
     out = Path(out) if out else reports_dir / "index.html"
     metrics_dir = reports_dir / "metrics"
-    stems = sorted({p.stem for p in reports_dir.glob("*.html") if p.name != "index.html"} |
-                   {p.stem for p in metrics_dir.glob("*.json")})
+    html_stems = {p.stem for p in reports_dir.glob("*.html") if p.name != "index.html"}
+    stems = sorted(html_stems | {p.stem for p in metrics_dir.glob("*.json")})
+    all_metrics: dict[str, dict] = {}
     sections = []
+    machines: dict[tuple[str, str], list[str]] = {}
     for stem in stems:
         base = stem if stem in STAGES else next((s for s in STAGES if stem.startswith(s)), stem)
         title, what, prefer = STAGES.get(base, (stem, "", ()))
@@ -136,15 +378,36 @@ def build_index(reports_dir: str | os.PathLike = "reports", *, out: str | os.Pat
             prefer = ("table3.keypoints.pluckable", "table3.segm.pluckable", "benchmark")
         mfile = metrics_dir / f"{stem}.json"
         metrics = json.loads(mfile.read_text()) if mfile.is_file() else {}
+        model = stem[len("03_detectron2_"):] if stem.startswith("03_detectron2_") else None
+        stale = (models is not None and model not in (None, "backbones", *models)
+                 and not (isinstance(metrics, dict) and metrics.get("skipped") is True))
+        if mfile.is_file() and isinstance(metrics, dict) and not stale:
+            # a model the pipeline no longer trains (a metrics file left from an older run) is left out
+            all_metrics[stem] = metrics
         m = metrics.get("machine")
         machine = machine_line(m) if isinstance(m, dict) else (m if isinstance(m, str) and m else "not recorded")
+        if isinstance(m, dict) and stem in all_metrics:
+            machines.setdefault((machine, machine_isa(m)), []).append(stem)
         sections.append({
-            "href": f"{stem}.html" if (reports_dir / f"{stem}.html").is_file() else None,
+            "href": f"{stem}.html" if stem in html_stems else None,
             "title": title, "what": what, "machine": machine,
             "rows": [(k, _fmt(v)) for k, v in headline(metrics, prefer=prefer)],
         })
+    headline_rows = []
+    for r in paper_vs_lab(all_metrics, models=models, reports=html_stems):
+        headline_rows.append({**r, "published_text": f"{r['published']:g}",
+                              "lab_text": _fmt_fixed(r["lab"], r["digits"]),
+                              "difference_text": _fmt_fixed(r["difference"], r["digits"], sign=True)})
+    unpublished = sorted(s[len("03_detectron2_"):] for s in all_metrics
+                         if s.startswith("03_detectron2_") and s != "03_detectron2_backbones"
+                         and s not in {r["stem"] for r in headline_rows if "Table III" in r["paper"]}
+                         and (models is None or s[len("03_detectron2_"):] in models))
     now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    return write_text(out, _template("index.html.j2").render(sections=sections, built=now))
+    page = _template("index.html.j2").render(
+        sections=sections, built=now, headline=headline_rows, commit=commit or _git_commit(),
+        machines=[{"line": line, "isa": isa, "stems": st} for (line, isa), st in machines.items()],
+        skipped=skipped_work(all_metrics, models=models), unpublished=unpublished)
+    return write_text(out, page)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -153,6 +416,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    path = build_index(args.reports, out=args.out)
+    try:
+        from .config import load_params
+
+        models = declared_models(load_params("detection"))
+    except (OSError, KeyError, ValueError):  # no params.yaml: every model with metrics counts
+        models = None
+    path = build_index(args.reports, out=args.out, models=models)
     print(f"wrote {path}")
     return 0
