@@ -1,17 +1,32 @@
 """The HTTP side of :class:`~lab.robot.server.TargetServer`: one connection's requests
 (HTTP/1.1 keep-alive), an arrival deadline per request, strict bodies (no chunks, one
 Content-Length within the limit, gzip bounded), and the hand-off that tells the server
-whether an answer was written (:class:`~lab.robot.answers.AnswerMemory`)."""
+whether an answer was written (:class:`~lab.robot.answers.AnswerMemory`): not when the
+connection failed, nor when the client had closed it before the answer went out."""
 
 from __future__ import annotations
 
 import logging
+import select
+import socket
 import xmlrpc.client
 from xmlrpc.server import SimpleXMLRPCRequestHandler
 
 __all__: list[str] = []
 
 log = logging.getLogger("lab.robot.server")
+
+
+def _peer_closed(sock) -> bool:
+    """Whether the peer of ``sock`` closed (or reset) it: readable with nothing to read."""
+    try:
+        poller = select.poll()                  # not select(): descriptors above 1024
+        poller.register(sock, select.POLLIN)
+        if not poller.poll(0):
+            return False
+        return sock.recv(1, socket.MSG_PEEK) == b""
+    except OSError:
+        return True
 
 
 class _Handler(SimpleXMLRPCRequestHandler):
@@ -94,12 +109,23 @@ class _Handler(SimpleXMLRPCRequestHandler):
             return
         tls = self.server._tls
         tls.client, tls.port, tls.answer = self.client_address[0], self.client_address[1], None
+        tls.fresh = not getattr(self, "_served_one", False)   # this connection's first call
+        self._served_one = True
         try:
             super().do_POST()
         except BaseException:
             self.server._memory.answered(tls.answer, delivered=False)
             raise
         self.server._memory.answered(tls.answer, delivered=True)
+
+    def send_response(self, code, message=None):
+        """As the stdlib's; an answer the server keeps (:class:`~lab.robot.answers.AnswerMemory`)
+        is not written to a client that already closed the connection -- it cannot read it,
+        and the call counts as not delivered, for the client's retry."""
+        if code == 200 and self.server._tls.answer is not None and _peer_closed(self.connection):
+            self.close_connection = True
+            raise BrokenPipeError("the client closed the connection before its answer was written")
+        super().send_response(code, message)
 
     def decode_request_content(self, data):
         self._arrived()

@@ -31,6 +31,7 @@ __all__ = [
     "FAULT_BAD_REQUEST",
     "FAULT_INTERNAL",
     "FAULT_NOT_OWNER",
+    "FAULT_BUSY",
     "BadRequest",
     "short",
     "clip",
@@ -44,7 +45,8 @@ FAULT_UNKNOWN_TARGET = 3   # an id that is not claimed: unknown, queued, or alre
 FAULT_STALE_TARGET = 4     # an id valid once: an earlier run, an expired lease, a released target
 FAULT_BAD_REQUEST = 5      # not an XML-RPC call (malformed XML, DOCTYPE / entity declarations)
 FAULT_INTERNAL = 6         # a server error (logged on the server; the message names nothing inside)
-FAULT_NOT_OWNER = 7        # a target claimed by another client (session / connection): not yours to report or release
+FAULT_NOT_OWNER = 7        # a target claimed by another client (session / connection), or a session hello() never issued
+FAULT_BUSY = 8             # a retried call whose first run is still running: retry later (it is never run twice)
 
 #: longest piece of a client's input echoed back in a fault message
 ECHO_CHARS = 64

@@ -5,9 +5,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import secrets
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, replace
 from typing import Optional, Sequence
 
@@ -19,7 +20,8 @@ from .poses import Envelope, pose_struct, pose_vector
 from .picklog import LogState, PickLog
 from .protocol import clip
 
-__all__ = ["RESULT_STATUSES", "P2_STATUS", "Target", "Rejection", "TargetRefused", "TargetQueue", "owns"]
+__all__ = ["RESULT_STATUSES", "P2_STATUS", "KEEP_ENDED", "MAX_IDENTITIES", "Target", "Rejection", "TargetRefused",
+           "TargetQueue", "owns"]
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +31,14 @@ RESULT_STATUSES: tuple[str, ...] = ("picked", "failed", "unreachable", "skipped"
 #: the result of a target handed out by P2's ``get_next_pose()`` and never reported: it counts as
 #: done (outcome unknown) when the same client asks ``get_next_pose()`` again
 P2_STATUS = "served"
+
+#: ended targets remembered (their result or why they are stale, their position for the
+#: duplicate check, the ``served`` / ``rejected`` lists): the most recent this many
+KEEP_ENDED = 4096
+
+#: sessions of ``hello()`` and P2 client ids known at once (the least recently used go first,
+#: never one that holds a claim)
+MAX_IDENTITIES = 4096
 
 
 @dataclass(frozen=True)
@@ -77,15 +87,16 @@ def owns(owner: str, caller: Optional[str]) -> bool:
     """Whether ``caller`` may report or release a target claimed by ``owner``.
 
     Identities are ``"<ip>"`` (a call without a session), ``"<ip>|s:<session>"`` (a
-    session of ``hello()``, or P2's explicit ``client_id``) or ``"<ip>|conn:<port>"`` (P2
-    without one: its connection). A call naming a session must name the owner's; one
-    without may act on the targets of its host's session-less and connection identities.
-    ``caller`` None: the server itself (no check).
+    session issued by ``hello()``: valid from any address), ``"<ip>|n:<name>"`` (P2's
+    ``client_id`` that ``hello()`` did not issue: a name valid on its host only) or
+    ``"<ip>|conn:<port>"`` (P2 without a client id: its connection). A call naming a
+    session must name the owner's; one without may act on the targets of its host's
+    session-less and connection identities. ``caller`` None: the server itself (no check).
 
     >>> owns("10.0.0.5", "10.0.0.5"), owns("10.0.0.5|conn:4242", "10.0.0.5"), owns("10.0.0.5|s:a", "10.0.0.5")
     (True, True, False)
-    >>> owns("10.0.0.5|s:a", "10.0.0.9|s:a"), owns("10.0.0.5", "10.0.0.6")
-    (True, False)
+    >>> owns("10.0.0.5|s:a", "10.0.0.9|s:a"), owns("10.0.0.5|n:arm", "10.0.0.9|n:arm"), owns("10.0.0.5", "10.0.0.6")
+    (True, False, False)
     """
     if caller is None or owner == caller:
         return True
@@ -149,15 +160,23 @@ class TargetQueue:
         self._pending: deque[Target] = deque()
         self._claimed: dict[int, tuple[Target, float, str]] = {}   # id -> (target, deadline, owner)
         self._held: dict[int, str] = {}        # claimed in an earlier run, lease still running -> why
-        self._results: dict[int, str] = {}
-        self._history: dict[int, str] = {}     # ids no longer valid -> why
-        self._positions: list[tuple[int, str, tuple[float, float, float]]] = []  # (id, frame, position)
-        self._sources: set[str] = set()        # sources already in the pick log
-        self._p2_last: dict[str, int] = {}     # P2 identity -> id handed out by get_next_pose
+        # every per-target structure below ends with its target or is capped at KEEP_ENDED
+        self._results: OrderedDict[int, str] = OrderedDict()   # the last KEEP_ENDED reports
+        self._result_counts: Counter = Counter()                # every report of this run, by status
+        self._history: OrderedDict[int, str] = OrderedDict()   # ids no longer valid -> why (the last KEEP_ENDED)
+        self._grid: dict[tuple[int, int, int], dict[int, tuple[str, tuple[float, float, float]]]] = {}
+        self._cell_of: dict[int, tuple[int, int, int]] = {}    # id -> its grid cell (duplicate check)
+        self._ended_at: deque[int] = deque()                    # ended ids whose position is still kept
+        self._sources: set[str] = set()        # sources of earlier runs in the pick log
+        self._run_sources: OrderedDict[str, None] = OrderedDict()   # this run's (the last KEEP_ENDED)
+        self._p2_last: dict[str, int] = {}     # P2 identity -> id handed out by get_next_pose, while claimed
+        self._idents: OrderedDict[str, None] = OrderedDict()   # "s:<session>" / "<ip>|n:<name>" known
         self._next_id = 1
         self.run = 1
-        self.rejected: list[Rejection] = []
-        self.served: list[int] = []
+        self.rejected: deque[Rejection] = deque(maxlen=KEEP_ENDED)   # the last KEEP_ENDED
+        self.rejected_total = 0
+        self.served: deque[int] = deque(maxlen=KEEP_ENDED)           # ids, the last KEEP_ENDED
+        self.served_total = 0
         self.skips: Counter = Counter()        # duplicate / logged
         self.refusals = 0
         self.requeued = 0
@@ -168,7 +187,7 @@ class TargetQueue:
         """Log every change to ``log`` from now on, after restoring its earlier runs
         (:meth:`restore`); only on a queue that has not queued anything yet."""
         with self._lock:
-            if self._log is not None or self._next_id != 1 or self._positions:
+            if self._log is not None or self._next_id != 1 or self._cell_of:
                 raise ValueError("attach_log: the queue already has a log or targets")
             self._log = log
             if self.log_fsync is not None:
@@ -201,21 +220,114 @@ class TargetQueue:
                 t = Target(tid, tuple(ev["picking"]), tuple(ev["approach"]), str(ev["class"]), float(ev["score"]),
                            str(ev["source"]), str(ev["frame"]))
                 self._sources.add(t.source)
-                self._positions.append((t.id, t.frame, tuple(t.position)))
+                self._known_from_log(str(ev.get("client", "")))
                 if ev["state"] == "reported":
-                    self._history[tid] = f"target {tid} was reported {ev['status']} in an earlier run"
-                elif ev["state"] == "retired":
-                    self._history[tid] = f"target {tid} is stale: {ev['why']}"
+                    self._place(t)
+                    self._end(tid, f"target {tid} was reported {ev['status']} in an earlier run")
+                elif ev["state"] == "retired":       # its berry lives on under the id it was queued again as
+                    _keep(self._history, tid, f"target {tid} is stale: {ev['why']}")
                 elif ev["state"] == "claimed" and (left := ev["claimed_at"] + ev["lease_s"] - time.time()) > 0:
                     # a robot may still be at this berry: nobody else is sent there before its
                     # lease runs out; then it is queued again under a new id
+                    self._place(t)
                     self._claimed[tid] = (t, self._clock() + left, str(ev.get("client", "")))
                     self._held[tid] = (f"target {tid} is stale: claimed in run {ev.get('claim_run', '?')}, before "
                                        "this server restarted; it returns to the queue when its lease runs out "
                                        "or its holder releases it")
                 else:
+                    self._place(t)
                     self._requeue(t, f"from run {ev.get('run', '?')}, unfinished when that server stopped",
                                   front=False)
+
+    # -- identities: sessions of hello(), P2 client ids
+    def new_session(self) -> str:
+        """A new session id (``r<run>-<16 hex digits>``), known from now on (:meth:`known`)."""
+        session = f"r{self.run}-{secrets.token_hex(8)}"
+        with self._lock:
+            self._know(f"s:{session}")
+        return session
+
+    def known(self, key: str, *, add: bool = False) -> bool:
+        """Whether identity key ``key`` (``s:<session>`` or ``<ip>|n:<name>``) is known;
+        ``add``: make it known. Known keys are the sessions ``hello()`` issued, the P2 client
+        ids a host named itself with, and those of the pick log's claims (a robot program
+        keeps its session across a server restart); at most :data:`MAX_IDENTITIES`."""
+        with self._lock:
+            if key in self._idents:
+                self._idents.move_to_end(key)
+                return True
+            if add:
+                self._know(key)
+            return add
+
+    def _known_from_log(self, owner: str) -> None:
+        ip, _, k = owner.partition("|")
+        if k.startswith("s:"):
+            self._know(k)
+        elif k.startswith("n:"):
+            self._know(owner)
+
+    def _know(self, key: str) -> None:
+        self._idents[key] = None
+        self._idents.move_to_end(key)
+        if len(self._idents) > MAX_IDENTITIES:    # the least recently used that holds no claim goes
+            holding = set()
+            for _, _, owner in self._claimed.values():
+                ip, _, k = owner.partition("|")
+                holding.update((k, owner))
+            for old in self._idents:
+                if old not in holding and old != key:
+                    del self._idents[old]
+                    break
+
+    # -- per-target bookkeeping: positions for the duplicate check, ended ids
+    def _cell(self, p) -> tuple[int, int, int]:
+        d = self.duplicate_distance_m or 1.0
+        return (math.floor(p[0] / d), math.floor(p[1] / d), math.floor(p[2] / d))
+
+    def _place(self, t: Target) -> None:
+        """Keep ``t``'s position for the duplicate check (until it ends, then KEEP_ENDED more)."""
+        cell = self._cell(t.position)
+        self._grid.setdefault(cell, {})[t.id] = (t.frame, tuple(float(v) for v in t.position))
+        self._cell_of[t.id] = cell
+
+    def _unplace(self, target_id: int) -> None:
+        cell = self._cell_of.pop(target_id, None)
+        if cell is not None:
+            entries = self._grid[cell]
+            entries.pop(target_id, None)
+            if not entries:
+                del self._grid[cell]
+
+    def _end(self, target_id: int, why: Optional[str] = None) -> None:
+        """``target_id`` ended (reported; ``why`` for an earlier run's): its position is kept
+        for the next KEEP_ENDED ended targets, then forgotten."""
+        if why is not None:
+            _keep(self._history, target_id, why)
+        if target_id in self._cell_of:
+            self._ended_at.append(target_id)
+            while len(self._ended_at) > KEEP_ENDED:
+                self._unplace(self._ended_at.popleft())
+
+    def _duplicate(self, p, frame: str) -> Optional[tuple[int, float]]:
+        if not self.duplicate_distance_m > 0:
+            return None
+        cx, cy, cz = self._cell(p)
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    for tid, (fr, pos) in self._grid.get((cx + dx, cy + dy, cz + dz), {}).items():
+                        d = math.dist(pos, p)
+                        if d < self.duplicate_distance_m and not (frame and fr == frame):
+                            return tid, d
+        return None
+
+    def _unclaim(self, target_id: int) -> tuple[Target, float, str]:
+        """Pop a claim, and the P2 state that names it."""
+        entry = self._claimed.pop(target_id)
+        if self._p2_last.get(entry[2]) == target_id:
+            del self._p2_last[entry[2]]
+        return entry
 
     # -- producer side
     def reject(self, source: str, reason: str, position=None) -> None:
@@ -223,6 +335,7 @@ class TargetQueue:
         pos = None if position is None else tuple(float(a) for a in np.asarray(position, dtype=float).ravel())
         with self._lock:
             self.rejected.append(Rejection(source, reason, pos))
+            self.rejected_total += 1
             self._write({"e": "reject", "source": source, "reason": reason})
         log.warning("rejected target from %s: %s", source or "?", reason)
 
@@ -255,23 +368,21 @@ class TargetQueue:
                 self.reject(source, f"{name} pose outside the envelope: {why}", p)
                 return None
         with self._lock:
-            if source and source in self._sources:
+            if source and (source in self._sources or source in self._run_sources):
                 self.skips["logged"] += 1
                 log.info("skipped %s: already in the pick log", source)
                 return None
-            for tid, fr, pos in self._positions:
-                d = math.dist(pos, p)
-                if d < self.duplicate_distance_m and not (frame and fr == frame):
-                    self.skips["duplicate"] += 1
-                    log.info("skipped duplicate from %s: %.3f m from target %d", source or "?", d, tid)
-                    return None
+            if (dup := self._duplicate(p, frame)) is not None:
+                self.skips["duplicate"] += 1
+                log.info("skipped duplicate from %s: %.3f m from target %d", source or "?", dup[1], dup[0])
+                return None
             target = Target(self._next_id, tuple(float(v) for v in picking), tuple(float(v) for v in approach),
                             class_name, float(score), source, frame)
             self._next_id += 1
             self._pending.append(target)
-            self._positions.append((target.id, frame, tuple(float(v) for v in p)))
+            self._place(target)
             if source:
-                self._sources.add(source)
+                _keep(self._run_sources, source, None)
             self._log_target(target)
         return target
 
@@ -288,7 +399,9 @@ class TargetQueue:
     def _requeue(self, t: Target, why: str, *, front: bool = True) -> Target:
         new = replace(t, id=self._next_id)
         self._next_id += 1
-        self._history[t.id] = f"target {t.id} is stale: {why}; it was queued again as target {new.id}"
+        _keep(self._history, t.id, f"target {t.id} is stale: {why}; it was queued again as target {new.id}")
+        self._unplace(t.id)                   # the berry's position lives on under its new id
+        self._place(new)
         if front:
             self._pending.appendleft(new)
         else:
@@ -305,7 +418,7 @@ class TargetQueue:
         now = self._clock()
         gone = sorted((tid for tid, (_, deadline, _) in self._claimed.items() if deadline <= now), reverse=True)
         for tid in gone:  # newest first to the head: the oldest ends up first
-            t, _, client = self._claimed.pop(tid)
+            t, _, client = self._unclaim(tid)
             self._held.pop(tid, None)
             self._requeue(t, f"its lease of {self.lease_s:g} s ran out without a report (client {_echo(client or '?')})")
 
@@ -328,6 +441,7 @@ class TargetQueue:
             t = self._pending.popleft()
             self._claimed[t.id] = (t, self._clock() + self.lease_s, client)
             self.served.append(t.id)
+            self.served_total += 1
             if p2:
                 self._p2_last[client] = t.id
             self._write({"e": "claim", "id": t.id, "via": via, "client": str(client)[:160], "lease_s": self.lease_s,
@@ -336,8 +450,11 @@ class TargetQueue:
 
     def p2_migrate(self, old: str, new: str) -> None:
         """P2 identity ``old`` is ``new`` now (a retried call on a new connection proved it):
-        the target it got from ``get_next_pose()`` moves with it."""
+        the target it got from ``get_next_pose()`` moves with it -- never onto an identity
+        that has one of its own (that one would be lost, never closed)."""
         with self._lock:
+            if old == new or self._p2_last.get(new) in self._claimed:
+                return
             target_id = self._p2_last.pop(old, None)
             entry = self._claimed.get(target_id) if target_id is not None else None
             if entry is not None:
@@ -367,6 +484,9 @@ class TargetQueue:
             why, stale = self._history[target_id], True
         elif any(t.id == target_id for t in self._pending):
             why, stale = f"target {target_id} is queued, not claimed", False
+        elif 0 < target_id < self._next_id:
+            why, stale = (f"target {target_id} ended earlier (only the last {KEEP_ENDED} ended targets are "
+                          "remembered)"), True
         else:
             why, stale = f"target {target_id} is unknown", False
         self.refusals += 1
@@ -374,18 +494,31 @@ class TargetQueue:
         log.warning("refused %s(%d): %s", what, target_id, why)
         return TargetRefused(target_id, why, stale=stale)
 
-    def claimed(self, target_id: int) -> Target:
-        """The claimed target ``target_id``; :class:`TargetRefused` if it is not claimed now."""
+    def refused(self, call: str, why: str, *, target_id: Optional[int] = None, client: str = "") -> None:
+        """Count and log a call refused before it reached a target (an unknown session)."""
+        with self._lock:
+            self.refusals += 1
+            ev = {"e": "refused", "call": call, "why": why, "client": _echo(client)}
+            if target_id is not None:
+                ev["id"] = target_id
+            self._write(ev)
+        log.warning("refused %s from %s: %s", call, _echo(client), why)
+
+    def claimed(self, target_id: int, *, client: Optional[str] = None) -> Target:
+        """The target ``target_id`` claimed by ``client`` (None: no owner check; else
+        :func:`owns`); :class:`TargetRefused` if it is not claimed now, or by another client."""
         with self._lock:
             self._expire()
             entry = self._claimed.get(target_id)
-            if entry is None or target_id in self._held:
-                raise self._refuse(target_id, "pose")
+            if entry is None or target_id in self._held or not owns(entry[2], client):
+                raise self._refuse(target_id, "pose", client)
             return entry[0]
 
     def _finish(self, target_id: int, status: str) -> None:
-        self._claimed.pop(target_id)
-        self._results[target_id] = status
+        self._unclaim(target_id)
+        _keep(self._results, target_id, status)
+        self._result_counts[status] += 1
+        self._end(target_id)
         self._write({"e": "report", "id": target_id, "status": status})
 
     def report(self, target_id: int, status: str, *, client: Optional[str] = None) -> None:
@@ -410,7 +543,7 @@ class TargetQueue:
             if entry is None or not owns(entry[2], client) or (target_id in self._held and client is not None
                                                                 and entry[2] != client):
                 raise self._refuse(target_id, "release_target", client)
-            t, _, owner = self._claimed.pop(target_id)
+            t, _, owner = self._unclaim(target_id)
             self._held.pop(target_id, None)
             return self._requeue(t, f"released by client {_echo(owner or '?')}").id
 
@@ -426,12 +559,30 @@ class TargetQueue:
 
     @property
     def results(self) -> dict[int, str]:
+        """Status by id of the last :data:`KEEP_ENDED` reports (every count: :meth:`summary`)."""
         with self._lock:
             return dict(self._results)
 
     def summary(self) -> dict:
         """Counts of this run: served, results by status, pending, in flight, requeued, refusals, rejected."""
         with self._lock:
-            return {"run": self.run, "served": len(self.served), "results": dict(Counter(self._results.values())),
+            return {"run": self.run, "served": self.served_total, "results": dict(self._result_counts),
                     "pending": len(self._pending), "in_flight": len(self._claimed), "requeued": self.requeued,
-                    "refused": self.refusals, "rejected": len(self.rejected), "skipped": dict(self.skips)}
+                    "refused": self.refusals, "rejected": self.rejected_total, "skipped": dict(self.skips)}
+
+    def sizes(self) -> dict[str, int]:
+        """Entries of every per-target and per-client structure (flat over a long shift)."""
+        with self._lock:
+            return {"pending": len(self._pending), "claimed": len(self._claimed), "held": len(self._held),
+                    "results": len(self._results), "history": len(self._history), "positions": len(self._cell_of),
+                    "grid_cells": len(self._grid), "ended_positions": len(self._ended_at),
+                    "run_sources": len(self._run_sources), "p2_last": len(self._p2_last),
+                    "identities": len(self._idents), "served": len(self.served), "rejected": len(self.rejected)}
+
+
+def _keep(d: OrderedDict, key, value, limit: int = KEEP_ENDED) -> None:
+    """``d[key] = value``, the oldest entries dropped beyond ``limit``."""
+    d[key] = value
+    d.move_to_end(key)
+    while len(d) > limit:
+        d.popitem(last=False)

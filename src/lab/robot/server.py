@@ -13,17 +13,26 @@ with the pool over half full, a new connection that sends nothing is closed afte
 ``request_timeout_s``.
 Listen backlog :data:`LISTEN_BACKLOG`; IPv4 or IPv6 (``host`` "::1" / "::").
 
-Exactly once: the answer of a call that changes the queue (:data:`IDEMPOTENT`) is kept until
-it was written to the socket; a call with the same body from the same address whose first
-answer was never written (the stdlib client's automatic retry after a dropped connection)
-gets that answer again instead of running twice.
+Exactly once: a call that changes the queue (:data:`IDEMPOTENT`) is registered before it
+runs and its answer kept until it was written to the socket
+(:class:`~lab.robot.answers.AnswerMemory`); a call with the same body from the same address
+whose first answer was never written (the stdlib client's automatic retry after a dropped
+connection) gets that answer instead of running twice -- also when it arrives while the first
+call still runs (a slow fsync): it waits for that answer up to ``request_timeout_s``, and
+gets fault :data:`FAULT_BUSY` (never a second run) if the first call is still running then.
+An answer counts as not written when its connection fails or its client closed the
+connection before it was written.
 
 Identity: ``hello()`` hands out a session id; a claim naming it belongs to that session, and
 only a call naming it may report or release the target (else fault :data:`FAULT_NOT_OWNER`).
-A claim without one belongs to the client's address. P2's ``get_next_pose(client_id)`` is
-keyed by ``client_id`` when given, else by the connection (address and port): a P2 program
-keeps one keep-alive connection, and a restarted one is a new client whose old target comes
-back when its lease runs out.
+Only sessions ``hello()`` issued are accepted (those of the pick log's claims too, across a
+restart); any other session is fault :data:`FAULT_NOT_OWNER` naming it. A claim without one
+belongs to the client's address. P2's ``get_next_pose(client_id)`` is keyed by ``client_id``
+when given (a session of ``hello()``, or a name that then holds on this host only), else by
+the connection (address and port): a P2 program keeps one keep-alive connection, and a
+restarted one is a new client whose old target comes back when its lease runs out. Its
+answer is replayed only on a fresh connection (the stdlib's retry opens one); a connection
+that already holds a P2 target never takes another connection's answer or state.
 """
 
 from __future__ import annotations
@@ -31,7 +40,6 @@ from __future__ import annotations
 import errno
 import inspect
 import re
-import secrets
 import logging
 import socket
 import threading
@@ -41,13 +49,14 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Optional
 from xmlrpc.server import SimpleXMLRPCServer
 
-from .answers import AnswerMemory, call_key
+from .answers import AnswerMemory, StillRunning, call_key
 from .handler import _Handler
 from .config import RobotConfig
 from .poses import EMPTY_POSE, P2_EMPTY_POSE, p2_pose, pose_struct
 from .protocol import (
     FAULT_BAD_ARGUMENTS,
     FAULT_BAD_REQUEST,
+    FAULT_BUSY,
     FAULT_INTERNAL,
     FAULT_NOT_OWNER,
     FAULT_STALE_TARGET,
@@ -71,6 +80,7 @@ __all__ = [
     "FAULT_BAD_REQUEST",
     "FAULT_INTERNAL",
     "FAULT_NOT_OWNER",
+    "FAULT_BUSY",
     "IDEMPOTENT",
     "TargetServer",
     "check_port",
@@ -348,16 +358,27 @@ class TargetServer(SimpleXMLRPCServer):
 
     # -- dispatch: parse strictly, whitelist, check arguments, never leak internals
     def _marshaled_dispatch(self, data, dispatch_method=None, path=None):
-        key = call_key(self._client, data)
-        replay = self._memory.replay(key, conn=self._p2_identity(""))
-        if replay is not None:
-            self._tls.answer, answer, old = replay
-            if old != self._p2_identity(""):   # the retry proves this connection is the old one's client
-                self.queue.p2_migrate(old, self._p2_identity(""))
-            return answer
-        method = None
+        method, handle = None, None
         try:
             params, method = parse_request(data)
+            if method in IDEMPOTENT:
+                conn = self._p2_identity("")
+                p2_conn = method == "get_next_pose" and params in ((), ("",))
+                # P2 without a client id is its connection: only a fresh one (the stdlib's retry)
+                # may take the undelivered answer of another connection of this host
+                adopt = not p2_conn or (getattr(self._tls, "fresh", True) and self.queue.last_p2_target(conn) < 0)
+                key = call_key(self._client, data)
+                try:
+                    replay = self._memory.replay(key, conn=conn, adopt=adopt)
+                except StillRunning as exc:
+                    return dump_response(xmlrpc.client.Fault(FAULT_BUSY, f"{exc}; retry later"))
+                if replay is not None:
+                    self._tls.answer, answer, old = replay
+                    if old != conn and getattr(self._tls, "fresh", True):
+                        # the retry on a fresh connection proves it is the old one's client
+                        self.queue.p2_migrate(old, conn)
+                    return answer
+                handle = self._tls.answer = self._memory.begin(key, conn=conn)
             result = self._dispatch(method, params)
         except BadRequest as exc:
             result = xmlrpc.client.Fault(FAULT_BAD_REQUEST, str(exc))
@@ -375,8 +396,8 @@ class TargetServer(SimpleXMLRPCServer):
         except (TypeError, ValueError, OverflowError):
             log.exception("cannot marshal an answer")
             answer = dump_response(xmlrpc.client.Fault(FAULT_INTERNAL, "internal server error (logged on the server)"))
-        if method in IDEMPOTENT:
-            self._tls.answer = self._memory.remember(key, answer, conn=self._p2_identity(""))
+        if handle is not None:
+            self._memory.finish(handle, answer)
         return answer
 
     def _dispatch(self, method, params):
@@ -396,16 +417,33 @@ class TargetServer(SimpleXMLRPCServer):
     def _client(self) -> str:
         return getattr(self._tls, "client", "")
 
-    def _identity(self, session) -> str:
-        """The caller: its address, or ``address|s:session`` (see :func:`~lab.robot.queue.owns`)."""
+    def _identity(self, session, call: str = "", target_id: Optional[int] = None) -> str:
+        """The caller: its address, ``address|s:session`` for a session of :meth:`hello`, or
+        ``address|n:name`` for a P2 client id this host named itself with (see
+        :func:`~lab.robot.queue.owns`); any other session is fault :data:`FAULT_NOT_OWNER`."""
         if session == "":
             return self._client
-        return f"{self._client}|s:{self._check_session(session)}"
+        session = self._check_session(session)
+        if self.queue.known(f"s:{session}"):
+            return f"{self._client}|s:{session}"
+        if self.queue.known(name := f"{self._client}|n:{session}"):
+            return name
+        why = (f"unknown session {short(session, 24)}: not issued by this server's hello() (nor a P2 client_id "
+               "of this host); call hello() and pass its answer")
+        self.queue.refused(call, why, target_id=target_id, client=self._client)
+        raise xmlrpc.client.Fault(FAULT_NOT_OWNER, why)
 
     def _p2_identity(self, client_id) -> str:
+        """P2's client: this connection, the session ``client_id`` of :meth:`hello`, or the
+        name ``client_id`` on this host (made known here: it may then report as a session)."""
         if client_id == "":
             return f"{self._client}|conn:{getattr(self._tls, 'port', 0)}"
-        return f"{self._client}|s:{self._check_session(client_id)}"   # an id is a session: it may report
+        client_id = self._check_session(client_id)
+        if self.queue.known(f"s:{client_id}"):
+            return f"{self._client}|s:{client_id}"
+        name = f"{self._client}|n:{client_id}"
+        self.queue.known(name, add=True)
+        return name
 
     @staticmethod
     def _check_session(session) -> str:
@@ -426,9 +464,10 @@ class TargetServer(SimpleXMLRPCServer):
             return xmlrpc.client.Fault(FAULT_NOT_OWNER, exc.why)
         return xmlrpc.client.Fault(FAULT_STALE_TARGET if exc.stale else FAULT_UNKNOWN_TARGET, exc.why)
 
-    def _claimed(self, target_id) -> Target:
+    def _claimed(self, target_id, session="") -> Target:
+        self._check_id(target_id)
         try:
-            return self.queue.claimed(self._check_id(target_id))
+            return self.queue.claimed(target_id, client=self._identity(session, "pose", target_id))
         except TargetRefused as exc:
             raise self._fault(exc) from None
 
@@ -443,7 +482,7 @@ class TargetServer(SimpleXMLRPCServer):
     def hello(self) -> str:
         """A new session id: pass it to the claims, reports and releases of one robot program;
         its targets are then refused to every other caller (fault 7)."""
-        return f"r{self.queue.run}-{secrets.token_hex(8)}"
+        return self.queue.new_session()
 
     def get_next_pose(self, client_id="") -> list:
         """P2's call, P2's answer: the next target's picking point ``[x, y, z, 0, 0, 0]`` in
@@ -462,7 +501,7 @@ class TargetServer(SimpleXMLRPCServer):
 
     def get_next_target(self, session="") -> dict:
         """{id, approach, picking, class, score, source}; id -1 and EMPTY_POSE poses when none."""
-        t = self._claim("get_next_target", self._identity(session))
+        t = self._claim("get_next_target", self._identity(session, "get_next_target"))
         if t is None:
             return {"id": -1, "approach": dict(EMPTY_POSE), "picking": dict(EMPTY_POSE),
                     "class": "", "score": 0.0, "source": ""}
@@ -471,14 +510,17 @@ class TargetServer(SimpleXMLRPCServer):
     def get_next_target_id(self, session="") -> int:
         """Claim the next target (for ``session`` of :meth:`hello`, else this address); its id,
         or -1 when none is queued."""
-        t = self._claim("get_next_target_id", self._identity(session))
+        t = self._claim("get_next_target_id", self._identity(session, "get_next_target_id"))
         return -1 if t is None else t.id
 
-    def get_approach_pose(self, target_id) -> dict:
-        return pose_struct(self._claimed(target_id).approach)
+    def get_approach_pose(self, target_id, session="") -> dict:
+        """The approach pose of a target claimed by this caller (``session``, else this
+        address; as :meth:`report_result`), else fault 3 / 4 / 7."""
+        return pose_struct(self._claimed(target_id, session).approach)
 
-    def get_picking_pose(self, target_id) -> dict:
-        return pose_struct(self._claimed(target_id).picking)
+    def get_picking_pose(self, target_id, session="") -> dict:
+        """The picking pose of a target claimed by this caller (as :meth:`get_approach_pose`)."""
+        return pose_struct(self._claimed(target_id, session).picking)
 
     def report_result(self, target_id, status, session="") -> bool:
         self._check_id(target_id)
@@ -486,7 +528,7 @@ class TargetServer(SimpleXMLRPCServer):
             raise xmlrpc.client.Fault(FAULT_BAD_ARGUMENTS,
                                       f"status must be one of {', '.join(RESULT_STATUSES)}, got {short(status)}")
         try:
-            self.queue.report(target_id, status, client=self._identity(session))
+            self.queue.report(target_id, status, client=self._identity(session, "report_result", target_id))
         except TargetRefused as exc:
             raise self._fault(exc) from None
         log.info("target %d: %s", target_id, status)
@@ -496,7 +538,8 @@ class TargetServer(SimpleXMLRPCServer):
         """Give a claimed target back to the queue; returns the id it is queued under now.
         Only its claimant may (the same session, else the same address)."""
         try:
-            return self.queue.release(self._check_id(target_id), client=self._identity(session))
+            return self.queue.release(self._check_id(target_id),
+                                      client=self._identity(session, "release_target", target_id))
         except TargetRefused as exc:
             raise self._fault(exc) from None
 
