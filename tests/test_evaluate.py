@@ -321,6 +321,6 @@ def test_the_evaluation_and_the_robot_loop_give_the_same_3d_points(tmp_path):
     assert rows[1]["pick_xyz"][2] == pytest.approx(0.51) and rows[1]["pick_rule_err_px"] == pytest.approx(0.0)
     assert rows[1]["pick_err_px"] > 15    # the raw key-point (P1's key-point error) is kept as it was
     # C: no depth of its own, mulch all around: rejected by both, never 1.20 m
-    assert cands[2].position is None and cands[2].skip == "no valid depth on the berry's box"
-    assert rows[2]["pick_xyz"] is None and rows[2]["reject_reason"] == "no valid depth on the berry's mask"
+    assert cands[2].position is None and cands[2].skip.startswith("no valid depth on the berry's box; the picking window's 1.200 m")
+    assert rows[2]["pick_xyz"] is None and rows[2]["reject_reason"].startswith("no valid depth on the berry's mask; the picking window's 1.200 m")
     assert out["summary"]["all"]["rejected"] == 1 and np.isnan(rows[2]["pick_err_mm"])

@@ -254,11 +254,22 @@ def test_a_berry_without_depth_of_its_own_is_rejected_not_given_the_mulch():
         for gates in ({}, GATES):
             r = P.picking_point_3d((50, 20), depth=depth, camera=CAM, top_px=(50, 31), **berry, **RULE, **gates)
             assert r["xyz"] is None and r["depth_source"] is None
-            assert r["reason"] == f"no valid depth on the berry's {region}"
+            assert r["reason"] == (f"no valid depth on the berry's {region}; the picking window's 1.500 m is the "
+                                   "background's around it (1.500 m)")
             assert r["window_z"] == pytest.approx(1.5) and r["window_px"] == 25   # what the old rule served
+    # the picking window a hole too: the top key-point's window (2 rows of mulch above the berry) is no better
+    holed = depth.copy()
+    holed[15:26, 45:56] = 0
+    r = P.picking_point_3d((50, 20), depth=holed, camera=CAM, mask=mask, top_px=(50, 31), **RULE)
+    assert r["xyz"] is None and r["reason"].startswith("no valid depth on the berry's mask; the top key-point window's")
+    # a berry of holes whose surroundings are holes too (no background surface): its window's depth is kept
+    alone = np.zeros((100, 100), np.uint16)
+    alone[16:25, 46:55] = 410
+    r = P.picking_point_3d((50, 20), depth=alone, camera=CAM, mask=mask, **RULE, **GATES)
+    assert r["depth_source"] == "picking_point" and r["xyz"][2] == pytest.approx(0.41) and r["reason"] is None
     # the robot's detector (picking_geometry with the rule): no point, the reason, no mask-median / top fallback
     rule = {k: RULE[k] for k in ("margin_ratio", "quantiles", "axis_offset_ratio")}
     g = _geo(_kps(top=(50, 31, 1.0)), mask=mask, depth=depth, camera=CAM, depth_rule={**rule, **GATES})
-    assert g["picking_xyz"] is None and g["depth_source"] is None and g["depth_reason"] == "no valid depth on the berry's mask"
+    assert g["picking_xyz"] is None and g["depth_source"] is None and g["depth_reason"].startswith("no valid depth on the berry's mask;")
     # without a berry region the window is still used as is (the old rule)
     assert P.picking_point_3d((50, 20), depth=depth, camera=CAM, **RULE)["xyz"][2] == pytest.approx(1.5)

@@ -202,10 +202,6 @@ def picking_point_3d(picking_px, *, depth, camera: CameraModel, mask=None, box=N
     out = {"xyz": None, "depth_source": None, "depth_px": 0, "window_z": window_z, "window_px": window_n,
            "rejected": False, "range_m": None, "reason": None}
     region = _region_of(mask, box)
-    if berry is None and region is not None:
-        # the berry has no depth of its own: whatever the window sees is something else (the mulch behind)
-        out["reason"] = f"no valid depth on the berry's {region}"
-        return out
     if berry is None:
         z, n, source = window_z, window_n, "picking_point"
     else:
@@ -224,6 +220,16 @@ def picking_point_3d(picking_px, *, depth, camera: CameraModel, mask=None, box=N
         z, n = depth_window(depth, top_px, half_window=half_window, depth_range_m=depth_range_m,
                             depth_scale=depth_scale)
         source = "top"
+    if berry is None and region is not None and n >= need and np.isfinite(z):
+        # the berry has no depth of its own: a window at the depth of what surrounds the berry is that (the mulch)
+        bg, side = _surrounding_depth(depth, mask=mask if region == "mask" else None, box=box, picking_px=picking_px,
+                                      half_window=half_window, depth_scale=depth_scale)
+        length_px = float(length_px) if np.isfinite(length_px) and length_px > 0 else side
+        if bg is not None and abs(z - bg) <= length_px * z / camera.fx:
+            out["depth_px"] = int(n)
+            out["reason"] = (f"no valid depth on the berry's {region}; the {'top key-point' if source == 'top' else 'picking'}"
+                             f" window's {z:.3f} m is the background's around it ({bg:.3f} m)")
+            return out
     if n < need or not np.isfinite(z):
         out["depth_px"] = int(n)
         out["reason"] = (f"no valid depth at the picking point {_uv(picking_px)}" if n == 0 else
@@ -241,6 +247,34 @@ def _region_of(mask, box) -> str | None:
     if box is not None and np.all(np.isfinite(np.asarray(box, dtype=float))):
         return "box"
     return None
+
+
+def _surrounding_depth(depth, *, mask, box, picking_px, half_window: int, depth_scale: float) -> tuple:
+    """(median depth m of what surrounds a berry region, or None; the region's longer side px): the pixels within
+    one side of the region's bounding box, outside the region (``mask``, else ``box``) and the picking window;
+    None unless at least half of them hold valid depth (a background surface, not scattered returns)."""
+    depth = np.asarray(depth)
+    h, w = depth.shape[:2]
+    if mask is not None:
+        vs, us = np.nonzero(mask)
+        x0, y0, x1, y1 = us.min(), vs.min(), us.max() + 1, vs.max() + 1
+        inside = np.asarray(mask, dtype=bool)
+    else:
+        x0, y0 = (max(int(np.floor(float(b))), 0) for b in box[:2])
+        x1, y1 = min(int(np.ceil(float(box[2]))), w), min(int(np.ceil(float(box[3]))), h)
+        inside = np.zeros((h, w), bool)
+        inside[y0:y1, x0:x1] = True
+    side = float(max(x1 - x0, y1 - y0))
+    pad = int(np.ceil(side))
+    ring = np.zeros((h, w), bool)
+    ring[max(y0 - pad, 0):y1 + pad, max(x0 - pad, 0):x1 + pad] = True
+    ring &= ~inside
+    u, v = (int(round(float(a))) for a in np.asarray(picking_px, dtype=float)[:2])
+    ring[max(v - half_window, 0):max(v + half_window + 1, 0), max(u - half_window, 0):max(u + half_window + 1, 0)] = False
+    z = depth[ring].astype(float)
+    if not z.size or np.count_nonzero(z > 0) < 0.5 * z.size:
+        return None, side
+    return float(np.median(z[z > 0])) * depth_scale, side
 
 
 def _uv(px) -> tuple:
