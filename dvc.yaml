@@ -633,3 +633,60 @@ plots:
       y_label: "mean localization error (mm)"
       y:
         reports/plots/05_localization_error/vs_noise_px.csv: [plane_box_centre, plane_picking_point, rgbd_mask_median, rgbd_picking_point]
+  - detection_learning_curve_bbox:
+      title: "Learning curve, box AP50 on val against iterations, every detection model (learning_curve.json of each model)"
+      template: linear
+      x: iteration
+      y_label: "box AP50 (%)"
+      y:
+        data/models/R50-FPN_dataset1/learning_curve.json: bbox/AP50
+        data/models/X101-FPN_dataset1/learning_curve.json: bbox/AP50
+        data/models/RegNetY-400MF-FPN_dataset1/learning_curve.json: bbox/AP50
+        data/models/R50-FPN_dataset2/learning_curve.json: bbox/AP50
+        data/models/RegNetY-400MF-FPN_dataset2/learning_curve.json: bbox/AP50
+  - detection_learning_curve_segm:
+      title: "Learning curve, segm AP50 on val against iterations, every detection model (learning_curve.json of each model)"
+      template: linear
+      x: iteration
+      y_label: "segm AP50 (%)"
+      y:
+        data/models/R50-FPN_dataset1/learning_curve.json: segm/AP50
+        data/models/X101-FPN_dataset1/learning_curve.json: segm/AP50
+        data/models/RegNetY-400MF-FPN_dataset1/learning_curve.json: segm/AP50
+        data/models/R50-FPN_dataset2/learning_curve.json: segm/AP50
+        data/models/RegNetY-400MF-FPN_dataset2/learning_curve.json: segm/AP50
+  - detection_learning_curve_keypoints:
+      title: "Learning curve, key-point AP50 on val against iterations, every detection model (learning_curve.json of each model)"
+      template: linear
+      x: iteration
+      y_label: "key-point AP50 (%)"
+      y:
+        data/models/R50-FPN_dataset1/learning_curve.json: keypoints/AP50
+        data/models/X101-FPN_dataset1/learning_curve.json: keypoints/AP50
+        data/models/RegNetY-400MF-FPN_dataset1/learning_curve.json: keypoints/AP50
+        data/models/R50-FPN_dataset2/learning_curve.json: keypoints/AP50
+        data/models/RegNetY-400MF-FPN_dataset2/learning_curve.json: keypoints/AP50
+  - weight_noise_sweep_keypoint_px:
+      title: "Weight PCW under key-point noise (px): solid of revolution and its Random Forest correction (lab.report.weight_noise_sweep_rows)"
+      template: linear
+      x: keypoint_px
+      x_label: "key-point noise (px)"
+      y_label: "PCW (%)"
+      y:
+        reports/plots/04_weight_ablation/noise_sweep_keypoint_px.csv: [revolution_pcw20, revolution_pcw05, revolution_rf_pcw20, revolution_rf_pcw05]
+  - weight_noise_sweep_mask_px:
+      title: "Weight PCW under mask erosion (-) / dilation (+) (px): solid of revolution and its Random Forest correction (lab.report.weight_noise_sweep_rows)"
+      template: linear
+      x: mask_px
+      x_label: "mask erosion (-) / dilation (+) (px)"
+      y_label: "PCW (%)"
+      y:
+        reports/plots/04_weight_ablation/noise_sweep_mask_px.csv: [revolution_pcw20, revolution_pcw05, revolution_rf_pcw20, revolution_rf_pcw05]
+  - sim_to_real_data_efficiency:
+      title: "Data efficiency: real test box mAP@0.5 against real training pictures, from scratch and from the renders (lab.report.data_efficiency_rows)"
+      template: linear
+      x: n_real_pictures
+      x_label: "real training pictures"
+      y_label: "box mAP@0.5 (%)"
+      y:
+        data/sim2real/data_efficiency.csv: [R50-FPN_renders_only, R50-FPN_scratch, R50-FPN_from_renders, RegNetY-400MF-FPN_renders_only, RegNetY-400MF-FPN_scratch, RegNetY-400MF-FPN_from_renders]

@@ -189,3 +189,60 @@ def test_paper_vs_lab_takes_every_published_number_from_papers():
     assert papers.P2_TABLE2_LOCALIZATION_MM["mean"] in published
     assert {r["AP50"] for r in papers.table3_rows("dataset1") if r["class"] == "pluckable"} <= published
     assert all(r["lab"] is None and r["why"] and r["href"] is None for r in rows)
+
+
+# --- the dvc.yaml plots -------------------------------------------------------------------
+
+def _declared_plot_files():
+    import yaml
+
+    from lab.config import project_root
+
+    spec = yaml.safe_load((project_root() / "dvc.yaml").read_text())
+    files = {}
+    for entry in spec.get("plots") or []:
+        for name, plot in (entry.items() if isinstance(entry, dict) else [(entry, {})]):
+            y = plot.get("y") if isinstance(plot, dict) else None
+            for path in (y if isinstance(y, dict) else {name: None}):
+                files.setdefault(path, []).append(name)
+    return files
+
+
+def test_every_declared_plot_file_is_written_by_a_stage():
+    dvc_repo = pytest.importorskip("dvc.repo")
+    from lab.config import project_root
+
+    repo = dvc_repo.Repo(str(project_root()))
+    outs = {str(o.def_path).rstrip("/") for st in repo.index.stages for o in st.outs}
+    files = _declared_plot_files()
+    assert files
+    orphans = sorted(p for p in files if not any(p == o or p.startswith(o + "/") for o in outs))
+    assert not orphans, f"plot files no stage writes: {orphans}"
+
+
+def test_every_trained_model_has_its_learning_curves_declared():
+    from lab.config import load_params
+
+    models = report.declared_models(load_params("detection"))
+    files = _declared_plot_files()
+    for model in models:
+        plots = files.get(f"data/models/{model}/learning_curve.json", [])
+        assert {"detection_learning_curve_bbox", "detection_learning_curve_segm"} <= set(plots), model
+
+
+def test_plot_csvs_of_the_noise_sweep_and_the_data_efficiency_curve(tmp_path):
+    sweep = {"mask_px": {"+1": {"pcw@0.20": {"mean": 70.0, "std": 1.0}, "mae_g": {"mean": 2.0}},
+                         "-2": {"pcw@0.05": {"mean": 20.0}}},
+             "revolution_rf": {"mask_px": {"+1": {"pcw@0.20": {"mean": 75.0}}}}}
+    rows = report.weight_noise_sweep_rows(sweep, variable="mask_px")
+    path = report.write_plot_csv(tmp_path / "sweep.csv", rows, x="mask_px")
+    assert path.read_text() == ("mask_px,revolution_pcw05,revolution_pcw20,revolution_rf_pcw20\n"
+                                "-2.0,20.0,,\n1.0,,70.0,75.0\n")
+    curve = {"n_train_images": 40, "models": {"R50-FPN": {
+        "renders_only": {"0": {"box_map50": 10.0}}, "scratch": {"10": {"box_map50": 20.0}, "all": {"box_map50": None}},
+        "from_renders": {"10": {"box_map50": 30.0}, "all": {"box_map50": 50.0}}}}}
+    rows = report.data_efficiency_rows(curve)
+    text = report.write_plot_csv(tmp_path / "eff.csv", rows, x="n_real_pictures").read_text()
+    assert text == ("n_real_pictures,R50-FPN_renders_only,R50-FPN_scratch,R50-FPN_from_renders\n"
+                    "0,10.0,,\n10,,20.0,30.0\n40,,,50.0\n")
+    assert report.write_plot_csv(tmp_path / "none.csv", [], x="n_real_pictures").read_text() == "n_real_pictures\n"

@@ -27,7 +27,8 @@ from .io import flatten, write_text
 from . import papers
 
 __all__ = ["machine_info", "machine_line", "machine_isa", "headline", "paper_vs_lab", "skipped_work",
-           "declared_models", "build_index", "STAGES"]
+           "declared_models", "build_index", "weight_noise_sweep_rows", "data_efficiency_rows", "write_plot_csv",
+           "STAGES"]
 
 #: report stem -> (title, what the report shows, metric-key prefixes shown first on the index)
 STAGES: dict[str, tuple[str, str, tuple[str, ...]]] = {
@@ -341,6 +342,77 @@ def _git_commit() -> str:
         return sha + (" (with uncommitted changes)" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "not a git checkout"
+
+
+# --- the CSVs behind the dvc.yaml plots (Vega reads a "." in a field name as a nested
+# field, so the columns say pcw20, not pcw@0.20) ---------------------------------------------
+
+def _pcw_column(key: str) -> str:
+    """``pcw@0.20`` -> ``pcw20``; other keys unchanged."""
+    return "pcw" + f"{round(float(key[4:]) * 100):02d}" if key.startswith("pcw@") else key
+
+
+def weight_noise_sweep_rows(sweep: dict, *, variable: str = "keypoint_px") -> list[dict[str, Any]]:
+    """Rows of the weight noise sweep (``04_weight_ablation.json``'s ``noise_sweep``) for a DVC
+    plot: one per setting of ``variable`` (``keypoint_px`` or ``mask_px``, pixels), sorted, with
+    the mean PCW (%) of the solid of revolution (``revolution_pcw20``...) and of its Random Forest
+    correction (``revolution_rf_pcw20``...).
+
+    >>> s = {"keypoint_px": {"2": {"pcw@0.20": {"mean": 80.0}}, "0": {"pcw@0.20": {"mean": 90.0}}},
+    ...      "revolution_rf": {"keypoint_px": {"0": {"pcw@0.20": {"mean": 95.0}}}}}
+    >>> weight_noise_sweep_rows(s)
+    [{'keypoint_px': 0.0, 'revolution_pcw20': 90.0, 'revolution_rf_pcw20': 95.0}, {'keypoint_px': 2.0, 'revolution_pcw20': 80.0}]
+    """
+    rows: dict[float, dict[str, Any]] = {}
+    for method, per in (("revolution", sweep.get(variable)), ("revolution_rf", _get(sweep, "revolution_rf", variable))):
+        for level, summary in (per or {}).items():
+            row = rows.setdefault(float(level), {variable: float(level)})
+            for key, stat in (summary or {}).items():
+                mean = _number(stat.get("mean")) if isinstance(stat, dict) else _number(stat)
+                if key.startswith("pcw@") and mean is not None:
+                    row[f"{method}_{_pcw_column(key)}"] = mean
+    return [rows[k] for k in sorted(rows)]
+
+
+def data_efficiency_rows(curve: dict, *, metric: str = "box_map50") -> list[dict[str, Any]]:
+    """Rows of the data-efficiency curve (``06_sim_to_real.json``'s ``curve``) for a DVC plot:
+    one per N real training pictures (``all`` at ``n_train_images``), a column per backbone and
+    start (``R50-FPN_scratch``, ``R50-FPN_from_renders``, ``R50-FPN_renders_only`` at N = 0)
+    holding ``metric``; empty when the curve was skipped.
+
+    >>> c = {"n_train_images": 50, "models": {"R50-FPN": {"renders_only": {"0": {"box_map50": 20.0}},
+    ...      "scratch": {"10": {"box_map50": 30.0}, "all": {"box_map50": 60.0}}}}}
+    >>> data_efficiency_rows(c)
+    [{'n_real_pictures': 0, 'R50-FPN_renders_only': 20.0}, {'n_real_pictures': 10, 'R50-FPN_scratch': 30.0}, {'n_real_pictures': 50, 'R50-FPN_scratch': 60.0}]
+    >>> data_efficiency_rows({"skipped": True, "reason": "no real pictures"})
+    []
+    """
+    if not isinstance(curve, dict) or curve.get("skipped"):
+        return []
+    n_all = int(curve.get("n_train_images") or 0)
+    rows: dict[int, dict[str, Any]] = {}
+    for backbone, per in (curve.get("models") or {}).items():
+        for start, points in (per or {}).items():
+            for n, scores in (points or {}).items():
+                x = n_all if n == "all" else int(n)
+                value = _number(scores.get(metric)) if isinstance(scores, dict) else None
+                if value is not None:
+                    rows.setdefault(x, {"n_real_pictures": x})[f"{backbone}_{start}"] = value
+    return [rows[k] for k in sorted(rows)]
+
+
+def write_plot_csv(path: str | os.PathLike, rows: list[dict[str, Any]], *, x: str) -> Path:
+    """Write ``rows`` as a CSV for ``dvc plots``: ``x`` first, then every other column met (in
+    order of appearance), a missing value left empty; a header alone when there are no rows."""
+    import csv
+    import io as _io
+
+    columns = [x, *dict.fromkeys(k for r in rows for k in r if k != x)]
+    buf = _io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, restval="", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return write_text(path, buf.getvalue())
 
 
 TEMPLATES = Path(__file__).parent / "templates"
