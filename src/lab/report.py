@@ -235,7 +235,7 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
                        f"(not in params.yaml detection.models / detection.chain)" if models is not None
                        else f"not run: no reports/metrics/03_detectron2_{model}.json")
             same = f"{_P1_PICTURES}; lab: renders" + (f"; {alias}" if alias else "")
-            add(f"{papers.P1} Table III, {_DATASETS[dataset]}, {backbone}",
+            add(f"P1 Table III, {_DATASETS[dataset]}, {backbone}",
                 f"{label} AP50, pluckable (%) - lab {model}", cells[key][0], f"03_detectron2_{model}",
                 ("table3", task, "pluckable", "AP50"), inputs=_RENDERS[dataset], same=same, why_missing=why)
 
@@ -246,11 +246,11 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
             continue
         for tol, published in sorted(by_tol.items(), reverse=True):
             key = f"pcw@{tol:.2f}"
-            add(f"{papers.P1} Fig. 3", f"PCW@{tol:g} {method}, annotated masks (%)", published,
+            add("P1 Fig. 3", f"PCW@{tol:g} {method}, annotated masks (%)", published,
                 "04_weight_ablation", ("methods", method, key, "mean"),
                 inputs=_inputs_label(_get(w, "inputs", method)),
                 same="P1: real berries, weighed; lab: renders with true weights")
-            add(f"{papers.P1} Fig. 3", f"PCW@{tol:g} {method}, end to end (%)", published,
+            add("P1 Fig. 3", f"PCW@{tol:g} {method}, end to end (%)", published,
                 "04_weight_ablation", ("end_to_end", method, key),
                 inputs=_inputs_label(_get(w, "end_to_end", method, "inputs") or ["detector_mask"]),
                 same="P1: real berries, weighed; lab: renders, the lab's detector masks")
@@ -258,7 +258,7 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
     # P2 Table 1: calibration reprojection error
     cal = metrics.get("01_calibration") or {}
     src = cal.get("source")
-    add(papers.P2 + " Table 1", "calibration RMS reprojection error (px)",
+    add("P2 Table 1", "calibration RMS reprojection error (px)",
         papers.P2_TABLE1_CALIBRATION["mean_reprojection_error_px"], "01_calibration", ("rms_px",),
         inputs=f"{'renders' if src in (None, 'synthetic') else 'real pictures'} of a chessboard (camera only)",
         same="P2: 25 photos of a 9x6 board; lab: " + ("25 rendered views" if src in (None, "synthetic") else str(src)),
@@ -274,7 +274,7 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
          "renders, pixel noise fitted to 4.23 mm (not an independent check)"),
     )
     for keys, what, inputs in loc_rows:
-        add(papers.P2 + " Table 2", f"localization error, mean (mm) - {what}",
+        add("P2 Table 2", f"localization error, mean (mm) - {what}",
             papers.P2_TABLE2_LOCALIZATION_MM["mean"], "05_localization_error", keys, inputs=inputs,
             same="P2: 50 real berries; lab: simulated berries at P2's distances and angles")
 
@@ -283,7 +283,7 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
     model = served if isinstance(served, str) else "R50-FPN_dataset1"
     for key in ("precision", "recall"):
         why = None if model in have else f"not run: {model} is not trained"
-        add(papers.P2 + " Table 3", f"detector {key}, pluckable - lab {model}", papers.P2_TABLE3_DETECTOR[key],
+        add("P2 Table 3", f"detector {key}, pluckable - lab {model}", papers.P2_TABLE3_DETECTOR[key],
             f"03_detectron2_{model}", ("p2", "all", f"pluckable_{key}"), inputs=_RENDERS["dataset1"],
             same="P2: its own detector and pictures; lab: Mask R-CNN on renders", digits=3, why_missing=why)
     return rows
