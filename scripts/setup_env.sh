@@ -11,6 +11,19 @@ PYTHON=${PYTHON:-python3}
 STAMP="$VENV/.lab-setup-stamp"
 quiet() { grep -v "is ignored: it is neither a file nor a directory" || true; }
 
+# optional, before the stamp check (it is no part of .venv): Debian's chromium for tests/test_browser.py (the reports in a real browser), with
+# LAB_CHROMIUM=1; without it the browser test is skipped with the reason
+if [ "${LAB_CHROMIUM:-0}" = "1" ] && ! command -v chromium >/dev/null; then
+  if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
+    echo "setup: installing the system package chromium (LAB_CHROMIUM=1, for tests/test_browser.py)"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null \
+      || echo "setup: chromium could not be installed; tests/test_browser.py will be skipped" >&2
+  else
+    echo "setup: LAB_CHROMIUM=1 needs root and apt-get; install chromium yourself (e.g. 'sudo apt-get install chromium')," >&2
+    echo "       or tests/test_browser.py is skipped" >&2
+  fi
+fi
+
 # the hash of what defines the environment
 want=$(cat environment.txt pyproject.toml scripts/setup_env.sh scripts/install_detectron2.sh \
         scripts/detectron2/vision.cpp | sha256sum | cut -d' ' -f1)
