@@ -91,7 +91,10 @@ def _metrics(tmp_path):
     m.mkdir()
     table3 = {"segm": {"pluckable": {"AP50": 80.0}}, "keypoints": {"pluckable": {"AP50": 70.5}}}
     io.write_json(m / "03_detectron2_R50-FPN_dataset1.json",
-                  {"table3": table3, "p2": {"all": {"pluckable_precision": 0.8, "pluckable_recall": None}},
+                  {"table3": table3, "p2": {"all": {"pluckable_precision": 0.8, "pluckable_recall": None, "map50": 85.0}},
+                   "machine": MACHINE})
+    io.write_json(m / "03_detectron2_R50-FPN_dataset2.json",
+                  {"p2": {"illumination": {"low": {"pluckable_precision": 0.75, "pluckable_recall": 0.5}}},
                    "machine": MACHINE})
     # left from an older run: the pipeline no longer trains it, so its zeros are never shown
     io.write_json(m / "03_detectron2_X101_dataset1.json",
@@ -104,7 +107,7 @@ def _metrics(tmp_path):
         "machine": MACHINE})
     io.write_json(m / "01_calibration.json", {"rms_px": 0.0673, "source": "synthetic", "machine": MACHINE})
     io.write_json(m / "05_localization_error.json",
-                  {"on_plane": {"plane_box_centre": {"mean_mm": 4.2}}, "table2": {"lab_detector": {"mean_mm": 4.69}},
+                  {"on_plane": {"plane_box_centre": {"mean_mm": 4.2, "arm_mean_mm": 5.0}}, "table2": {"lab_detector": {"mean_mm": 4.69}},
                    "machine": MACHINE})
     io.write_json(m / "06_sim_to_real.json", {"skipped": True, "reason": "no real pictures: sdi has none",
                                               "how_to_enable": "set convert.sdi_root"})
@@ -146,6 +149,16 @@ def test_index_rows_set_the_lab_beside_the_paper(index_page):
     assert 'href="01_calibration.html"' in cal
     loc = next(r for r in rows if "box centre, berries on the plane" in r)
     assert '<td class="num">4.23</td><td class="num">4.20</td><td class="num">-0.03</td>' in loc
+
+
+def test_index_scales_the_lab_to_the_paper_s_unit(index_page):
+    rows = _rows(index_page)
+    map50 = next(r for r in rows if "detector map50" in r)
+    assert '<td class="num">0.93</td><td class="num">0.850</td><td class="num">-0.080</td>' in map50
+    low = next(r for r in rows if "detector precision (%), low light - lab R50-FPN_dataset2" in r)
+    assert '<td class="num">81.3</td><td class="num">75.0</td><td class="num">-6.3</td>' in low
+    arm = next(r for r in rows if "P2 Table 4" in r)
+    assert '<td class="num">4.87</td><td class="num">5.00</td><td class="num">+0.13</td>' in arm
 
 
 def test_index_says_not_run_with_the_reason_never_a_number(index_page):

@@ -192,7 +192,7 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
     """
     rows: list[dict[str, Any]] = []
 
-    def add(paper, figure, published, stem, keys, *, inputs, same, digits=2, why_missing=None):
+    def add(paper, figure, published, stem, keys, *, inputs, same, digits=2, why_missing=None, scale=1.0):
         m = metrics.get(stem)
         value, why = None, None
         if why_missing:
@@ -204,6 +204,7 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
         else:
             raw = _get(m, *keys)
             value = _number(raw)
+            value = None if value is None else value * scale
             if value is None:
                 parent = _get(m, *keys[:-1]) if len(keys) > 1 else m
                 what = ("missing" if not isinstance(parent, dict) or keys[-1] not in parent
@@ -278,14 +279,34 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
             papers.P2_TABLE2_LOCALIZATION_MM["mean"], "05_localization_error", keys, inputs=inputs,
             same="P2: 50 real berries; lab: simulated berries at P2's distances and angles")
 
-    # P2 Table 3: detector precision / recall (the model the robot serves, else R50-FPN_dataset1)
+    # P2 Table 4: the arm's mean positioning error (the plane hypothesis plus the arm's error)
+    add("P2 Table 4", "mean positioning error of the arm (mm) - vertical plane, box centre",
+        papers.P2_TABLE4_ROBOT_MM["mean_positioning_error"], "05_localization_error",
+        ("on_plane", "plane_box_centre", "arm_mean_mm"), inputs="renders, detector-sized pixel noise, simulated arm",
+        same="P2: a UR5e on 50 real berries; lab: a simulated arm error")
+
+    # P2 Table 3: detector precision / recall / mAP50 (the model the robot serves, else R50-FPN_dataset1)
     served = _get(metrics.get("03_detectron2_backbones") or {}, "serve_benchmark", "model")
     model = served if isinstance(served, str) else "R50-FPN_dataset1"
-    for key in ("precision", "recall"):
+    for key, keys, scale in (("precision", ("p2", "all", "pluckable_precision"), 1.0),
+                             ("recall", ("p2", "all", "pluckable_recall"), 1.0),
+                             ("map50", ("p2", "all", "map50"), 0.01)):
         why = None if model in have else f"not run: {model} is not trained"
-        add("P2 Table 3", f"detector {key}, pluckable - lab {model}", papers.P2_TABLE3_DETECTOR[key],
-            f"03_detectron2_{model}", ("p2", "all", f"pluckable_{key}"), inputs=_RENDERS["dataset1"],
-            same="P2: its own detector and pictures; lab: Mask R-CNN on renders", digits=3, why_missing=why)
+        add("P2 Table 3", f"detector {key}{', pluckable' if key != 'map50' else ''} - lab {model}",
+            papers.P2_TABLE3_DETECTOR[key], f"03_detectron2_{model}", keys, inputs=_RENDERS["dataset1"],
+            same="P2: its own detector and pictures; lab: Mask R-CNN on renders", digits=3, why_missing=why,
+            scale=scale)
+
+    # P2 Table 5: the detector under three lights (%), beside the Dataset-2 model of the served backbone
+    backbone = model.rsplit("_", 1)[0]
+    model2 = f"{backbone}_dataset2" if f"{backbone}_dataset2" in have else "R50-FPN_dataset2"
+    for light, cells in papers.P2_TABLE5_ILLUMINATION_PCT.items():
+        for key in ("precision", "recall"):
+            why = None if model2 in have else f"not run: {model2} is not trained"
+            add("P2 Table 5", f"detector {key} (%), {light} light - lab {model2}", cells[key],
+                f"03_detectron2_{model2}", ("p2", "illumination", light, f"pluckable_{key}"),
+                inputs=_RENDERS["dataset2"] + f", {light} light", same="P2: real pictures under three lights; "
+                "lab: Dataset-2 renders under three lights", digits=1, why_missing=why, scale=100.0)
     return rows
 
 
