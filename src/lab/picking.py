@@ -277,6 +277,23 @@ def _surrounding_depth(depth, *, mask, box, picking_px, half_window: int, depth_
     return float(np.median(z[z > 0])) * depth_scale, side
 
 
+def _berry_top(mask, box) -> tuple | None:
+    """(the berry's top (u, v) pixels, "mask_top" / "box_top"): the mean column of the mask's top row, else the
+    box's top-edge midpoint; None without either.
+
+    >>> _berry_top(None, [10, 20, 30, 60])
+    (array([20., 20.]), 'box_top')
+    """
+    if mask is not None and np.any(mask):
+        vs, us = np.nonzero(mask)
+        v0 = vs.min()
+        return np.array([float(us[vs == v0].mean()), float(v0)]), "mask_top"
+    if box is not None and np.all(np.isfinite(np.asarray(box, dtype=float))):
+        x0, y0, x1, _ = (float(b) for b in box)
+        return np.array([(x0 + x1) / 2, y0]), "box_top"
+    return None
+
+
 def _uv(px) -> tuple:
     return tuple(round(float(a), 1) for a in np.asarray(px, dtype=float)[:2])
 
@@ -292,6 +309,7 @@ def picking_geometry(
     half_window: int,
     offset_ratio: float,
     depth_rule: dict | None = None,
+    top_fallback_thresh: float | None = None,
 ) -> dict:
     """Picking point, approach axis and grasp points of one instance.
 
@@ -308,10 +326,15 @@ def picking_geometry(
     dict holds them (``min_valid_px``, ``depth_range_m``): the rule's point or none (``depth_reason``
     says why), never another fallback; None: the window, else the mask median, else the top key-point.
     box : [x0, y0, x1, y1] pixels (optional): the berry's region for the rule where the mask is missing.
+    top_fallback_thresh : the key-point score gate of the picking pixel (None: off, the rule as before): a
+    picking key-point scoring at most this is replaced by the berry's top -- the mask's top (the mean column of
+    its top row), else the box's top-edge midpoint (the StrawDI annotations' picking point), else the usual
+    top + axis estimate; ``picking_source`` says which.
 
     Returns a dict of plain values:
     ``picking_px`` [u, v]; ``picking_visible`` (bool); ``picking_estimated`` (bool: the
-    pixel came from top + axis); ``axis_px`` unit top->bottom in the image;
+    pixel came from top + axis, or the berry's top); ``picking_source`` "keypoint" / "estimated" /
+    "mask_top" / "box_top"; ``axis_px`` unit top->bottom in the image;
     ``axis_source`` "keypoints" or "pca"; ``picking_xyz`` [x, y, z] m; ``depth_source``
     "picking_point" / "mask" / "top" / None; ``depth_reason`` (the rule's ``reason``: why no
     ``picking_xyz``; None); ``axis_xyz`` unit 3-D; ``grasp_xyz``
@@ -352,8 +375,15 @@ def picking_geometry(
         picking_estimated = True
     else:
         picking_px = xy[_PICK].copy()  # best we have; flagged as not visible
+    picking_source = "estimated" if picking_estimated else "keypoint"
+    if top_fallback_thresh is not None and not kp[_PICK, 2] > top_fallback_thresh:
+        berry_top = _berry_top(mask, box)
+        if berry_top is not None:
+            picking_px, picking_source = berry_top
+            picking_visible, picking_estimated = False, True
     out = {
         "picking_px": picking_px.tolist(),
+        "picking_source": picking_source,
         "picking_visible": picking_visible,
         "picking_estimated": picking_estimated,
         "axis_px": None if axis_px is None else axis_px.tolist(),

@@ -35,6 +35,7 @@ __all__ = [
     "image_depth",
     "image_truth_points",
     "pick_err_distribution",
+    "pick_tail_causes",
     "picking_errors",
     "picking_rule_of_params",
 ]
@@ -301,8 +302,10 @@ def picking_rule_of_params(path=None) -> dict:
     (None: the project's params.yaml): ``detection.picking`` (``keypoint_visible_thresh`` ->
     ``score_thresh``, ``offset_ratio``, ``depth_half_window_px`` -> ``half_window``, ``depth_margin_ratio``,
     ``depth_quantiles``, ``depth_axis_offset_ratio``) and the robot's depth gates (``robot.min_valid_px``,
-    ``robot.depth_range_m`` [lo, hi] m). The keys of :func:`lab.picking.picking_geometry`
-    (``score_thresh``, ``offset_ratio``, ``half_window``) and of its ``depth_rule`` (the rest)."""
+    ``robot.depth_range_m`` [lo, hi] m), ``top_fallback_thresh`` (``detection.picking.top_fallback_thresh``;
+    None, the default while the key is absent: off). The keys of :func:`lab.picking.picking_geometry`
+    (``score_thresh``, ``offset_ratio``, ``half_window``, ``top_fallback_thresh``) and of its ``depth_rule``
+    (the rest)."""
     from ..config import load_params
 
     pk = load_params("detection", path=path)["picking"]
@@ -312,12 +315,15 @@ def picking_rule_of_params(path=None) -> dict:
             "half_window": int(pk["depth_half_window_px"]), "margin_ratio": float(pk["depth_margin_ratio"]),
             "quantiles": (lo, hi), "axis_offset_ratio": float(pk["depth_axis_offset_ratio"]),
             "min_valid_px": int(rb["min_valid_px"]),
-            "depth_range_m": None if rb["depth_range_m"] is None else [float(v) for v in rb["depth_range_m"]]}
+            "depth_range_m": None if rb["depth_range_m"] is None else [float(v) for v in rb["depth_range_m"]],
+            # the key-point score gate with the berry's top as the fallback (issue 30; absent / null: off)
+            "top_fallback_thresh": None if pk.get("top_fallback_thresh") is None else float(pk["top_fallback_thresh"])}
 
 
 def _split_rule(rule: dict) -> tuple[dict, dict]:
     """A :func:`picking_rule_of_params` dict -> (picking_geometry's keywords, its ``depth_rule``)."""
     geo = {k: rule[k] for k in ("score_thresh", "offset_ratio", "half_window")}
+    geo["top_fallback_thresh"] = rule.get("top_fallback_thresh")
     return geo, {k: rule[k] for k in ("margin_ratio", "quantiles", "axis_offset_ratio", "min_valid_px", "depth_range_m")}
 
 
@@ -334,7 +340,7 @@ def _berry_point_3d(kp: np.ndarray, segmentation, bbox_xywh, *, depth, camera, r
     g = picking.picking_geometry(kp, mask=mask, box=[x, y, x + bw, y + bh], depth=depth, camera=camera,
                                  depth_rule=depth_rule, **geo)
     return {"xyz": g["picking_xyz"], "picking_px": g["picking_px"], "picking_estimated": g["picking_estimated"],
-            "depth_source": g["depth_source"], "reason": g["depth_reason"]}
+            "picking_source": g["picking_source"], "depth_source": g["depth_source"], "reason": g["depth_reason"]}
 
 
 #: the tail of the 3-D picking error the summary counts (the robot's failure, issue 24)
@@ -353,7 +359,8 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
     its window depth only where it lies on the berry: ``half_window``, ``margin_ratio``, ``quantiles``,
     ``axis_offset_ratio``; the mask, else the box, as the berry; its ``depth_source`` in the row) under the
     robot's gates: ``gates`` {"score_thresh", "offset_ratio" (a picking key-point scoring at most score_thresh is
-    estimated from top + axis, as the robot's detector does), "min_valid_px", "depth_range_m"}; None: params.yaml's
+    estimated from top + axis, as the robot's detector does), "min_valid_px", "depth_range_m", optionally
+    "top_fallback_thresh" (:func:`lab.picking.picking_geometry`)}; None: params.yaml's
     (:func:`picking_rule_of_params`: ``detection.picking``, ``robot.min_valid_px``, ``robot.depth_range_m``).
     A berry the rule gives no point (no depth of its own, too few valid pixels) is counted in the
     summary's ``rejected``, its ``reject_reason`` in the row, never given the background's depth.
@@ -371,9 +378,10 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
     g = picking_rule_of_params() if gates is None else gates
     rule = {"half_window": half_window, "margin_ratio": margin_ratio, "quantiles": quantiles,
             "axis_offset_ratio": axis_offset_ratio,
-            **{k: g[k] for k in ("score_thresh", "offset_ratio", "min_valid_px", "depth_range_m")}}
-    # the annotated key-points: seen where labelled (v 1, 2), whatever the score gate of the predictions
-    rule_gt = {**rule, "score_thresh": 0.0}
+            **{k: g[k] for k in ("score_thresh", "offset_ratio", "min_valid_px", "depth_range_m")},
+            "top_fallback_thresh": g.get("top_fallback_thresh")}
+    # the annotated key-points: seen where labelled (v 1, 2), whatever the score gates of the predictions
+    rule_gt = {**rule, "score_thresh": 0.0, "top_fallback_thresh": None}
     rows = []
     for img_id in sorted(coco_gt.getImgIds()):
         pairs, _, _ = match_image(coco_gt, results, img_id, min_iou=match_iou)
@@ -392,7 +400,7 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
                    if gk[1, 2] > 0 and gk[2, 2] > 0 else float("nan"),
                    "pick_err_mm": float("nan"), "depth_source": None, "reject_reason": None, "pick_xyz": None,
                    "pick_kp_score": float(pk[0, 2]), "picking_estimated": not pk[0, 2] > rule["score_thresh"],
-                   "pick_rule_err_px": float("nan"),
+                   "pick_rule_err_px": float("nan"), "picking_source": None,
                    "top_to_box_top_px": float(abs(pk[1, 1] - float(d["bbox"][1]))) if pk[1, 2] > rule["score_thresh"]
                    else float("nan")}
             if dk is not None:
@@ -404,7 +412,7 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
                     true_xyz = _berry_point_3d(gk, g.get("segmentation"), g["bbox"], depth=depth, camera=camera,
                                                rule=rule_gt)["xyz"]
                 row["depth_source"], row["reject_reason"], row["pick_xyz"] = pred["depth_source"], pred["reason"], pred["xyz"]
-                row["picking_estimated"] = bool(pred["picking_estimated"])
+                row["picking_estimated"], row["picking_source"] = bool(pred["picking_estimated"]), pred["picking_source"]
                 row["pick_rule_err_px"] = float(np.linalg.norm(np.asarray(pred["picking_px"]) - gk[0, :2]))
                 if pred["xyz"] is not None and true_xyz is not None:
                     row["pick_err_mm"] = float(np.linalg.norm(np.asarray(pred["xyz"]) - np.asarray(true_xyz)) * 1000)
@@ -429,3 +437,43 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
     for vis in ("visible", "occluded"):
         summary[vis] = stats([r for r in rows if r["visibility"] == vis])
     return {"rows": rows, "summary": summary}
+
+
+#: the causes :func:`pick_tail_causes` assigns a tail berry to, in the order they are tried
+TAIL_CAUSES = ("no_keypoint", "occluded", "low_score", "top_off_box", "berry_depth", "other")
+
+
+def pick_tail_causes(rows: list, *, score_thresh: float, top_gap_px: float, limit_mm: float = PICK_ERR_MM_LIMIT) -> dict:
+    """Where the 3-D picking error's tail comes from: each :func:`picking_errors` row with ``pick_err_mm`` >
+    ``limit_mm`` is given the first cause of :data:`TAIL_CAUSES` that holds -- ``no_keypoint`` (its pixel was
+    estimated or the berry's top: ``picking_estimated``), ``occluded`` (the annotated point's visibility 1),
+    ``low_score`` (``pick_kp_score`` < ``score_thresh``), ``top_off_box`` (``top_to_box_top_px`` >
+    ``top_gap_px``: the top key-point off the box's top edge), ``berry_depth`` (the depth is the berry's, not
+    the window's), else ``other``. Returns {"n": berries with a 3-D error, "n_tail", "count": {cause: n},
+    "share": {cause: share of the tail}} (shares sum to 1; NaN without a tail).
+
+    >>> rows = [{"pick_err_mm": 30.0, "picking_estimated": False, "visibility": "visible", "pick_kp_score": 0.1,
+    ...          "top_to_box_top_px": 2.0, "depth_source": "picking_point"},
+    ...         {"pick_err_mm": 25.0, "picking_estimated": False, "visibility": "occluded", "pick_kp_score": 0.9,
+    ...          "top_to_box_top_px": 2.0, "depth_source": "picking_point"},
+    ...         {"pick_err_mm": 3.0, "picking_estimated": False, "visibility": "visible", "pick_kp_score": 0.9,
+    ...          "top_to_box_top_px": 2.0, "depth_source": "picking_point"}]
+    >>> t = pick_tail_causes(rows, score_thresh=0.5, top_gap_px=10.0)
+    >>> t["n"], t["n_tail"], t["share"]["low_score"], t["share"]["occluded"], t["share"]["other"]
+    (3, 2, 0.5, 0.5, 0.0)
+    """
+    def cause(r) -> str:
+        gap = r.get("top_to_box_top_px", float("nan"))
+        tests = {"no_keypoint": bool(r.get("picking_estimated")), "occluded": r.get("visibility") == "occluded",
+                 "low_score": float(r.get("pick_kp_score", float("nan"))) < score_thresh,
+                 "top_off_box": gap is not None and np.isfinite(gap) and gap > top_gap_px,
+                 "berry_depth": r.get("depth_source") not in ("picking_point", "estimated")}
+        return next((c for c in TAIL_CAUSES[:-1] if tests[c]), "other")
+
+    with_err = [r for r in rows if np.isfinite(float(r.get("pick_err_mm", float("nan"))))]
+    tail = [r for r in with_err if float(r["pick_err_mm"]) > limit_mm]
+    count = {c: 0 for c in TAIL_CAUSES}
+    for r in tail:
+        count[cause(r)] += 1
+    share = {c: (count[c] / len(tail) if tail else float("nan")) for c in TAIL_CAUSES}
+    return {"n": len(with_err), "n_tail": len(tail), "count": count, "share": share}

@@ -161,38 +161,46 @@ def _geometry_in_window(kp: np.ndarray, mask: np.ndarray | None, box, *, depth, 
     pad = int(rule["half_window"]) + 2    # Detectron-2 pastes a mask at most one pixel outside its box
     x0, y0, x1, y1 = _window(box, kp, (), pad=pad, size=size)
     off = np.array([x0, y0, 0.0])
+
+    def shifted(b):
+        return None if b is None else [float(b[0]) - x0, float(b[1]) - y0, float(b[2]) - x0, float(b[3]) - y0]
+
     if depth is None or cam is None:      # the 2-D part only: the window of the box and key-points holds it
-        g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], **rule)
+        g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], box=shifted(box),
+                                     **rule)
         g["picking_px"] = (np.asarray(g["picking_px"], dtype=float) + off[:2]).tolist()
         return g
     if not kp[KEYPOINT_NAMES.index("picking_point"), 2] > rule["score_thresh"]:
         # the picking pixel is estimated (top + axis): the window must hold it and its depth window too
-        g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], **rule)
+        g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], box=shifted(box),
+                                     **rule)
         px = np.asarray(g["picking_px"], dtype=float) + off[:2]
         w = _window(box, kp, [px], pad=pad, size=size)
         if w != (x0, y0, x1, y1):
             x0, y0, x1, y1 = w
             off = np.array([x0, y0, 0.0])
-    box_w = None if box is None else [float(box[0]) - x0, float(box[1]) - y0, float(box[2]) - x0, float(box[3]) - y0]
-    g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], box=box_w,
+    g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], box=shifted(box),
                                  depth=depth[y0:y1, x0:x1], camera=cam.crop(x0, y0, x1 - x0, y1 - y0), **rule)
     g["picking_px"] = (np.asarray(g["picking_px"], dtype=float) + off[:2]).tolist()
     return g
 
 
-def _depth_rule() -> dict:
-    """params.yaml's picking depth rule (and the robot's gates), read once per version of the file."""
+def _params_rule() -> dict:
+    """params.yaml's picking rule: {"depth_rule" (the depth rule and the robot's gates), "top_fallback_thresh"},
+    read once per version of the file (:func:`lab.detection.evaluate.picking_rule_of_params`)."""
     from ..config import project_root
 
     path = project_root() / "params.yaml"
-    return dict(_depth_rule_of(str(path), path.stat().st_mtime_ns))
+    geo, depth_rule = _params_rule_of(str(path), path.stat().st_mtime_ns)
+    return {"depth_rule": dict(depth_rule), "top_fallback_thresh": dict(geo)["top_fallback_thresh"]}
 
 
 @functools.lru_cache(maxsize=4)
-def _depth_rule_of(path: str, mtime_ns: int) -> tuple:
+def _params_rule_of(path: str, mtime_ns: int) -> tuple:
     from .evaluate import _split_rule, picking_rule_of_params
 
-    return tuple(_split_rule(picking_rule_of_params(path))[1].items())
+    geo, depth_rule = _split_rule(picking_rule_of_params(path))
+    return tuple(geo.items()), tuple(depth_rule.items())
 
 
 def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = None, camera=None,
@@ -230,8 +238,10 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
     st = predictor.cfg.STRAWBERRY
     rule = dict(score_thresh=float(st.KEYPOINT_VISIBLE_THRESH), half_window=int(st.DEPTH_HALF_WINDOW),
                 offset_ratio=float(st.PICKING_OFFSET_RATIO))
+    params_rule = _params_rule()
+    rule["top_fallback_thresh"] = params_rule["top_fallback_thresh"]   # the key-point score gate (issue 30; None: off)
     if depth is not None:
-        rule["depth_rule"] = _depth_rule() if depth_rule is None else dict(depth_rule)
+        rule["depth_rule"] = params_rule["depth_rule"] if depth_rule is None else dict(depth_rule)
     res = []
     for i in range(len(out)):
         cid = int(out.pred_classes[i])
