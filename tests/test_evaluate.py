@@ -324,3 +324,28 @@ def test_the_evaluation_and_the_robot_loop_give_the_same_3d_points(tmp_path):
     assert cands[2].position is None and cands[2].skip.startswith("no valid depth on the berry's box; the picking window's 1.200 m")
     assert rows[2]["pick_xyz"] is None and rows[2]["reject_reason"].startswith("no valid depth on the berry's mask; the picking window's 1.200 m")
     assert out["summary"]["all"]["rejected"] == 1 and np.isnan(rows[2]["pick_err_mm"])
+
+
+def test_pick_tail_causes_and_the_top_fallback_on_the_tail(tmp_path):
+    from lab.camera import CameraModel
+    from lab.detection.evaluate import TAIL_CAUSES, pick_tail_causes
+
+    cam = CameraModel(K=np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]]), dist=np.zeros(5), image_size=(100, 100))
+    coco, results, depths = _peduncle_coco(tmp_path)
+    true_xyz = np.array([0.0, -30 / 500 * 0.41, 0.41])
+    kw = dict(match_iou=0.5, half_window=2, margin_ratio=0.5, quantiles=(0.25, 0.75), axis_offset_ratio=0.3,
+              depth_lookup=lambda im: (depths[im["id"]], cam), truth_lookup=lambda im: {10 + im["id"]: true_xyz})
+    rows = D.picking_errors(coco, results, gates=LOOSE, **kw)["rows"]
+    assert [r["pick_kp_score"] for r in rows] == [0.5] * 3
+    assert [r["top_to_box_top_px"] for r in rows] == [0.0] * 3 and [r["picking_source"] for r in rows] == ["keypoint"] * 3
+    # the tail is image 3 (40 px to the side): its key-point scored 0.5, its depth the berry's
+    t = pick_tail_causes(rows, score_thresh=0.6, top_gap_px=10.0)
+    assert (t["n"], t["n_tail"], t["count"]["low_score"]) == (3, 1, 1) and sum(t["share"].values()) == pytest.approx(1.0)
+    t = pick_tail_causes(rows, score_thresh=0.1, top_gap_px=10.0)
+    assert t["count"]["berry_depth"] == 1 and set(t["share"]) == set(TAIL_CAUSES)
+    # the key-point score gate at 0.6: the mask's top (49.5, 30) replaces the picking key-point, 10 mm from the truth
+    fixed = D.picking_errors(coco, results, gates={**LOOSE, "top_fallback_thresh": 0.6}, **kw)
+    assert [r["picking_source"] for r in fixed["rows"]] == ["mask_top"] * 3
+    assert fixed["summary"]["all"]["pick_err_mm_max"] < 20 < D.picking_errors(coco, results, gates=LOOSE, **kw)[
+        "summary"]["all"]["pick_err_mm_max"]
+    assert np.isnan(pick_tail_causes(fixed["rows"], score_thresh=0.6, top_gap_px=10.0)["share"]["other"])

@@ -273,3 +273,19 @@ def test_a_berry_without_depth_of_its_own_is_rejected_not_given_the_mulch():
     assert g["picking_xyz"] is None and g["depth_source"] is None and g["depth_reason"].startswith("no valid depth on the berry's mask;")
     # without a berry region the window is still used as is (the old rule)
     assert P.picking_point_3d((50, 20), depth=depth, camera=CAM, **RULE)["xyz"][2] == pytest.approx(1.5)
+
+
+def test_top_fallback_replaces_a_low_score_picking_key_point_by_the_berry_top():
+    depth, mask = _peduncle_over_mulch()
+    kp = _kps(pick=(90, 20, 0.3))      # a picking key-point 40 px off, scored 0.3 (seen by the 0.05 gate)
+    off = _geo(kp, mask=mask)
+    assert off["picking_px"] == [90.0, 20.0] and off["picking_source"] == "keypoint"   # the option off: as before
+    g = _geo(kp, mask=mask, top_fallback_thresh=0.5)
+    assert g["picking_px"] == [49.5, 30.0] and g["picking_source"] == "mask_top" and g["picking_estimated"]
+    g = _geo(kp, box=[40, 30, 60, 70], top_fallback_thresh=0.5)
+    assert g["picking_px"] == [50.0, 30.0] and g["picking_source"] == "box_top"
+    assert _geo(kp, mask=mask, top_fallback_thresh=0.2)["picking_px"] == [90.0, 20.0]   # 0.3 passes a 0.2 gate
+    # in 3-D: the berry's top with the rule, the peduncle's foot on the berry
+    rule = {k: RULE[k] for k in ("margin_ratio", "quantiles", "axis_offset_ratio")}
+    g = _geo(kp, mask=mask, depth=depth, camera=CAM, depth_rule=rule, top_fallback_thresh=0.5)
+    assert g["depth_source"] == "estimated" and g["picking_xyz"][2] == pytest.approx(0.4)
