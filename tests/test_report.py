@@ -259,3 +259,17 @@ def test_plot_csvs_of_the_noise_sweep_and_the_data_efficiency_curve(tmp_path):
     assert text == ("n_real_pictures,R50-FPN_renders_only,R50-FPN_scratch,R50-FPN_from_renders\n"
                     "0,10.0,,\n10,,20.0,30.0\n40,,,50.0\n")
     assert report.write_plot_csv(tmp_path / "none.csv", [], x="n_real_pictures").read_text() == "n_real_pictures\n"
+
+
+def test_index_command_reads_the_trained_models_from_params_yaml(tmp_path, monkeypatch, capsys):
+    import argparse
+
+    (tmp_path / "reports").mkdir()
+    reports = _metrics(tmp_path / "reports")
+    (tmp_path / "params.yaml").write_text("detection:\n  models:\n    R50-FPN_dataset1: {}\n  chain:\n"
+                                          "    R50-FPN_dataset2: {}\n")
+    monkeypatch.chdir(tmp_path)
+    assert report.main(argparse.Namespace(reports="reports", out=None)) == 0
+    rows = _rows((reports / "index.html").read_text())
+    assert all("is not trained by the default profile" in r for r in rows if "lab X101" in r)
+    assert "wrote reports/index.html" in capsys.readouterr().out

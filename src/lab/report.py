@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import importlib
 import json
 import os
 import platform
@@ -23,8 +24,6 @@ from pathlib import Path
 from typing import Any
 
 from .io import flatten, write_text
-
-from . import papers
 
 __all__ = ["machine_info", "machine_line", "machine_isa", "headline", "paper_vs_lab", "skipped_work",
            "declared_models", "build_index", "weight_noise_sweep_rows", "data_efficiency_rows", "write_plot_csv",
@@ -177,6 +176,14 @@ def _inputs_label(inputs: Any, *, source: str = "renders") -> str:
     return f"{source}, {kind}"
 
 
+def _papers():
+    """:mod:`lab.papers`, imported by name. ``report.py`` runs in every stage (the machine stamp of
+    :func:`machine_info`), but only the ``report`` stage's index reads the published figures: a
+    static import would make ``papers.py`` a dep of stages that never read it (``lab.deps``). The
+    ``report`` stage itself must list ``src/lab/papers.py`` in dvc.yaml."""
+    return importlib.import_module("lab.papers")
+
+
 def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
                  reports: set[str] | frozenset[str] = frozenset()) -> list[dict[str, Any]]:
     """The *paper vs lab* rows: one per published figure of :mod:`lab.papers` the lab sets
@@ -190,6 +197,7 @@ def paper_vs_lab(metrics: dict[str, dict], *, models: list[str] | None = None,
     figure used), ``same`` (like for like, or how not), ``difference`` (lab - published, or
     None), ``digits``, ``href`` (report file or None).
     """
+    papers = _papers()
     rows: list[dict[str, Any]] = []
 
     def add(paper, figure, published, stem, keys, *, inputs, same, digits=2, why_missing=None, scale=1.0):
@@ -318,6 +326,7 @@ def skipped_work(metrics: dict[str, dict], *, models: list[str] | None = None) -
     >>> skipped_work({"06_x": {"skipped": True, "reason": "no pictures", "curve": {"skipped": "no time"}}})
     [('06_x', 'no pictures'), ('06_x: curve', 'no time')]
     """
+    papers = _papers()
     out: list[tuple[str, str]] = []
 
     def walk(stem: str, d: Any, path: tuple[str, ...]) -> None:
@@ -508,13 +517,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="page to write (default REPORTS/index.html)")
 
 
-def main(args: argparse.Namespace) -> int:
-    try:
-        from .config import load_params
+def _declared_models_of(params_file: Path) -> list[str] | None:
+    """The detection models ``params_file`` trains (:func:`declared_models`), None without it."""
+    if not params_file.is_file():
+        return None
+    import yaml
 
-        models = declared_models(load_params("detection"))
-    except (OSError, KeyError, ValueError):  # no params.yaml: every model with metrics counts
-        models = None
-    path = build_index(args.reports, out=args.out, models=models)
+    return declared_models((yaml.safe_load(params_file.read_text()) or {}).get("detection"))
+
+
+def main(args: argparse.Namespace) -> int:
+    # run from the project root (as dvc repro does); without params.yaml every model with metrics counts
+    path = build_index(args.reports, out=args.out, models=_declared_models_of(Path("params.yaml")))
     print(f"wrote {path}")
     return 0
