@@ -224,6 +224,8 @@ stages:
         - detection.kpt_sigmas_avg
         - detection.augment
         - detection.picking
+        - robot.min_valid_px       # the evaluation's 3-D picking point: the robot's gates (lab.detection.evaluate.picking_rule_of_params)
+        - robot.depth_range_m
         - detection.targets
         - detection.profiles.${detection.profile}
       outs:
@@ -290,6 +292,8 @@ stages:
         - detection.kpt_sigmas_avg
         - detection.augment
         - detection.picking
+        - robot.min_valid_px       # the evaluation's 3-D picking point: the robot's gates (lab.detection.evaluate.picking_rule_of_params)
+        - robot.depth_range_m
         - detection.targets
         - detection.profiles.${detection.profile}
       outs:
@@ -544,6 +548,8 @@ stages:
       - detection.iou_thrs
       - detection.kpt_sigmas_avg
       - detection.picking
+      - robot.min_valid_px
+      - robot.depth_range_m
     outs:
       - ${sim2real.results_dir}:
           persist: true       # the curve's points, reused by a rerun whose point config is unchanged (curve_cache_key)
@@ -564,7 +570,9 @@ stages:
       - src/lab/__init__.py
       - src/lab/__main__.py
       - src/lab/io.py
+      - src/lab/papers.py      # every published figure of the paper-vs-lab table (imported where the index is built)
       - src/lab/report.py
+      - src/lab/templates
       - reports/00_synthesize_dataset1.html
       - ${synth.metrics}
       - reports/00_synthesize_dataset2.html
@@ -581,6 +589,9 @@ stages:
       - ${localization.metrics}
       - reports/06_sim_to_real.html
       - ${sim2real.metrics}
+    params:
+      - detection.models       # the index reads which models the pipeline trains (a stale metrics file is left out)
+      - detection.chain
     outs:
       - reports/index.html:
           cache: false

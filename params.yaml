@@ -214,6 +214,7 @@ detection:
     depth_margin_ratio: 0.5  # picking depth kept within the berry's depth range +- this x berry length (lab.picking.picking_point_3d)
     depth_quantiles: [0.25, 0.75]   # the berry's depth range: these quantiles of its mask's (else box's) valid depths
     depth_axis_offset_ratio: 0.3    # else the berry's: near surface + this x length (val split: picking z - near, median 0.28)
+    top_fallback_thresh: null       # picking key-point score below this: the berry's mask / box top instead (null: off; issue 30)
   targets:                   # what the cpu profile aims at on the 2-core lab machine (issue 11; lab.detection.targets)
     model: R50-FPN_dataset1  # the model the per-metric targets below apply to, whole test split
     metrics:                 # a metric path in its metrics file, >= or <=, the target

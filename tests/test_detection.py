@@ -270,6 +270,9 @@ def test_stage_runner_trains_evaluates_and_writes(trained, tiny):
     # the operating point: chosen on val, applied to the eval split; p2 stays at score_thresh
     op = json.loads((out / "operating_point.json").read_text())
     assert saved["operating_point"] == op and saved["p2_operating"]["threshold"] == op["threshold"]
+    # the robot's: the val-chosen threshold, else detection.score_thresh, saying which
+    assert op["robot_threshold"] == (op["threshold"] if op["threshold"] is not None else PARAMS["score_thresh"])
+    assert op["robot_threshold_source"].startswith("val" if op["threshold"] is not None else "detection.score_thresh")
     assert "pluckable" in saved["coco_sigmas"]["keypoints"] and saved["camera"]["width"] == 128
     assert {"pick_err_px_rms", "box_centre_err_px_median"} <= set(saved["picking"]["all"])
     hist = json.loads((out / "loss_history.json").read_text())

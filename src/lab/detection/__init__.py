@@ -11,7 +11,8 @@ One file per job:
   overriding ``build_evaluator`` / ``build_train_loader``) and :func:`train`;
 - :mod:`.evaluate` -- Table III, COCO AP, P2's detector view, picking errors;
 - :mod:`.operating` -- the score threshold chosen on val (the operating point);
-- :mod:`.runner` -- the stage runner (:func:`train_and_evaluate`) and the summary across models;
+- :mod:`.runner` -- the stage runner (:func:`train_and_evaluate`: schedule, training, val operating point, scores);
+- :mod:`.summary` -- the summary across models (Table III at equal training time, the tables);
 - :mod:`.inference` -- :func:`load_predictor`, :func:`predict_instances`, overlays;
 - :mod:`.benchmark` -- the training step on every compute path side by side, per component, and the
   PyTorch vs exported forward pass (frame -> robot targets: :mod:`lab.robot.benchmark`);
@@ -79,31 +80,33 @@ from .inference import (
 )
 from .runner import (
     HOW_TO_ENABLE_REAL,
-    benchmark_table,
     benchmarked_models,
-    coco_table,
-    collect_models,
     eval_camera,
     evaluation_metrics,
     metrics_path,
     model_dir,
-    p2_table,
-    paper_table3,
-    picking_table,
-    summary_metrics,
     summary_path,
     skipped_model_metrics,
-    summary_table,
-    table3_pivot,
     train_and_evaluate,
     train_pictures,
     probe_step_s,
     val_split_file,
     operating_point,
-    learning_curve_table,
+)
+from .summary import (
+    benchmark_table,
     budget_table,
-    time_to_box,
+    coco_table,
+    collect_models,
+    learning_curve_table,
+    p2_table,
+    paper_table3,
+    picking_table,
     plot_learning_curves,
+    summary_metrics,
+    summary_table,
+    table3_pivot,
+    time_to_box,
 )
 from .train import MEMORY_FORMATS, check_init_weights, compute_path, cpu_isa, resolve_memory_format, train, trainer_class, write_loss_csv
 

@@ -49,7 +49,7 @@ def check_model(metrics_path: str | os.PathLike, model_dir: str | os.PathLike, e
 def check_summary(summary_path: str | os.PathLike, models: list[dict], serve: dict) -> None:
     """The summary: :func:`check_models`, the file holds exactly ``summary_metrics(models, serve)``, and
     the frame -> robot benchmark timed at least one frame."""
-    from .runner import summary_metrics
+    from .summary import summary_metrics
 
     check_models(models)
     assert Path(summary_path).is_file(), f"{summary_path}: summary not written"

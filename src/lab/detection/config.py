@@ -20,7 +20,8 @@ without downloads: ``RegNetY-400MF-FPN`` (zoo base R50-FPN key-points, trunk swa
 through :mod:`lab.detection.backbones`; lab file keypoint_rcnn_RegNetY_400MF_FPN_strawberry.yaml).
 
 >>> picking = {"keypoint_visible_thresh": 0.5, "offset_ratio": 0.25, "depth_half_window_px": 2,
-...            "depth_margin_ratio": 0.5, "depth_quantiles": [0.25, 0.75], "depth_axis_offset_ratio": 0.3}
+...            "depth_margin_ratio": 0.5, "depth_quantiles": [0.25, 0.75], "depth_axis_offset_ratio": 0.3,
+...            "top_fallback_thresh": None}
 >>> load_config(PickingConfig, picking, section="detection.picking").depth_half_window_px
 2
 >>> load_config(PickingConfig, {**picking, "offset": 0.1}, section="detection.picking")
@@ -34,7 +35,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Optional
 
 from ..params import MISSING, load_config
 from ..schema import CLASSES, KEYPOINT_NAMES, OKS_SIGMAS
@@ -96,8 +97,8 @@ class Profile:
     # {backbone: factor on max_iter}: one factor per backbone, whatever the data set (the data set's own
     # length is max_iter[dataset]; e.g. 0.8 x dataset2 200 = 160 iterations)
     iter_factor: dict[str, float] = MISSING
-    budget_s: dict[str, float] = MISSING          # {dataset: training seconds per model} ({}: none)
-    epochs: dict[str, float] = MISSING            # {dataset: passes over the train split} ({}: none)
+    budget_s: dict[str, Optional[float]] = MISSING  # {dataset: training seconds per model} ({} / null: none)
+    epochs: dict[str, Optional[float]] = MISSING    # {dataset: passes over the train split} ({} / null: none)
     min_iter: int = MISSING                       # the floor of a budget or epoch schedule
     steps: list[float] = MISSING                  # fractions of max_iter where the LR drops x0.1
     base_lr: dict[str, float] = MISSING           # {backbone: lr}
@@ -138,6 +139,7 @@ class PickingConfig:
     depth_margin_ratio: float = MISSING        # picking depth within the berry's range +- this x its length
     depth_quantiles: list[float] = MISSING     # the berry's depth range: these quantiles of its mask's depths
     depth_axis_offset_ratio: float = MISSING   # berry-derived depth: near surface + this x its length
+    top_fallback_thresh: Optional[float] = MISSING  # picking key-point score below this: the mask / box top instead (null: off)
 
 
 @dataclass
@@ -338,7 +340,7 @@ def schedule(profile: Profile, *, backbone: str, dataset: str | None, n_train: i
     """
     import math
 
-    epochs = profile.epochs.get(dataset) if dataset else None
+    epochs = profile.epochs.get(dataset) if dataset else None   # a null entry: no such schedule
     budget = profile.budget_s.get(dataset) if dataset else None
     if epochs is not None:
         source, it = "epochs", max(int(profile.min_iter), math.ceil(float(epochs) * int(n_train) / max(int(ims_per_batch), 1)))

@@ -34,8 +34,8 @@ from .offline import SimToRealConfig
 from .runner import HOW_TO_ENABLE_REAL, train_and_evaluate, train_pictures
 
 __all__ = ["CurveConfig", "SimToRealStageConfig", "CURVE_METRICS", "STARTS", "nested_subsets", "curve_points",
-           "curve_iterations", "curve_cache_key", "real_part_time", "real_config", "curve_entry", "train_real_models", "data_efficiency",
-           "curve_table", "plot_curve", "published_anchors", "transfer_table", "sdi_table3", "real_photo_statistics", "domain_gap", "REALISM_NOTES", "realism_text"]
+           "curve_iterations", "curve_cache_key", "real_part_time", "real_part_text", "real_models_summary", "real_config", "curve_entry", "train_real_models", "data_efficiency",
+           "curve_table", "plot_curve", "published_anchors", "transfer_table", "sdi_table3", "real_photo_statistics", "domain_gap", "REALISM_NOTES", "realism_text", "check_stage"]
 
 #: the curve's scores: name -> path in :func:`~lab.detection.runner.evaluation_metrics`
 CURVE_METRICS: dict[str, str] = {
@@ -286,6 +286,28 @@ def _point_time(m: dict) -> dict:
             "s_per_iter": b.get("train_s_per_iter")}
 
 
+def real_models_summary(real_models: dict, *, split: str | None, n_dropped_overlap: int | None) -> dict:
+    """Stage 06's ``real_models`` entry: per real-picture model its start, training pictures, iterations and
+    schedule, the split it was scored on and the pictures dropped from it (render layouts), and the curve's
+    scores (:func:`curve_entry`); a skipped model its reason."""
+    return {k: {"skipped": True, "reason": m["reason"]} if m.get("skipped") else
+            {"backbone": m["backbone"], "init": m["init"], "n_train_images": m["n_train_images"],
+             "iterations": m["max_iter"], "schedule": m.get("schedule"), "split": split,
+             "n_dropped_overlap": n_dropped_overlap, **curve_entry(m)}
+            for k, m in real_models.items()}
+
+
+def real_part_text(t: dict) -> str:
+    """One line of :func:`real_part_time`: measured minutes, and hours estimated per backbone.
+
+    >>> real_part_text({"measured_s": 600.0, "n_pictures_estimated": 2800, "epochs": 8.0, "estimated_s": {"R50-FPN": 7200.0}})
+    'real part (measured here): 10.0 min of training; estimated for 2,800 real pictures at 8 epochs: R50-FPN 2.0 h'
+    """
+    return (f"real part (measured here): {t['measured_s'] / 60:.1f} min of training; estimated for "
+            f"{t['n_pictures_estimated']:,} real pictures at {t['epochs']:g} epochs: "
+            + ", ".join(f"{b} {v / 3600:.1f} h" for b, v in t["estimated_s"].items()))
+
+
 def real_part_time(curve: dict, real_models: dict, *, n_pictures: int, epochs: float, ims_per_batch: int) -> dict:
     """The real part's time: measured (the curve's trained points and the real models, wall seconds) and, per
     backbone, estimated for a root of ``n_pictures`` training pictures: ``epochs`` passes at the measured
@@ -368,12 +390,12 @@ def transfer_table(curve: dict):
 
 def sdi_table3(models: list[dict]):
     """Table III of the real-picture models (data set ``sdi``) beside P1's published Dataset-2 column
-    (P1's Dataset-2 is the real StrawDI_Db1): :func:`~lab.detection.runner.paper_table3` with ``sdi``
+    (P1's Dataset-2 is the real StrawDI_Db1): :func:`~lab.detection.summary.paper_table3` with ``sdi``
     read as P1's ``dataset2``; the P1 rows are every backbone P1 published there."""
     import pandas as pd
 
     from ..papers import table3_rows
-    from .runner import summary_table
+    from .summary import summary_table
 
     lab = summary_table([m for m in models if not m.get("skipped")])
     p1 = pd.DataFrame([{"who": f"P1 {r['backbone']}", **r} for r in table3_rows("dataset2")])
@@ -467,4 +489,30 @@ def realism_text(curve: dict) -> str:
                  + ". The gain at the smallest N is what a few real pictures (their canopy, peduncles and mulch included) "
                  "add to the renders: the most that closing these differences in the renderer could be worth at that N.")
     return "\n".join(lines)
+
+
+def check_stage(metrics: dict, real_models: dict, cfg: SimToRealStageConfig, *, examples: list) -> None:
+    """Stage 06's final checks (AssertionError naming what is wrong): every render model scored, or the stage
+    skipped saying how to turn it on; the split used and the pictures dropped agree; each operating point was
+    chosen (or says why not); every real-picture model was scored on the same unseen pictures with its val
+    threshold recorded; the curve has every start and the same N from scratch and from the renders."""
+    curve = metrics["curve"]
+    assert metrics["skipped"] or set(metrics["models"]) == set(cfg.backbones), "a render model was not scored"
+    if metrics["skipped"]:
+        assert "convert.sdi_root" in metrics["how_to_enable"] and not examples, "skipped without saying how to enable"
+    else:
+        assert metrics["split"] in cfg.splits and examples, f"split {metrics['split']} / no examples"
+        assert metrics["n_dropped_overlap"] == len(metrics["dropped"]) and metrics["overlap_checked"], "overlap not checked"
+        for backbone, m in metrics["models"].items():
+            assert m["n_real_images"] > 0 and m["real"]["box AP"] is not None, backbone
+            op = m["operating"]
+            assert op["at_0.5"]["threshold"] == 0.5 and ((op["val_threshold"]["threshold"] is None)
+                                                         == (op["at_val_threshold"] is None)), backbone
+    assert curve["skipped"] or (curve["eval_split"] in [cfg.curve.eval_split, *cfg.splits]
+                                and curve["n_dropped_overlap"] == len(curve["dropped"])), "curve split"
+    assert set(metrics["real_models"]) == set(cfg.models) and curve["skipped"] == (not curve.get("models")), "models"
+    for name, m in real_models.items():  # scored on the pictures the renders never saw, the threshold from val
+        assert m.get("skipped") or (m["eval_coco"] == metrics["eval_coco"] and "threshold" in m["operating_point"]), name
+    for b, per in curve.get("models", {}).items():
+        assert set(per) == set(STARTS) and set(per["from_renders"]) == set(per["scratch"]), b
 

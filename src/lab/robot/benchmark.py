@@ -268,6 +268,9 @@ def dry_run_errors(coco_file, *, image_root, robot_cfg, picking=None, detector=N
             _seen.extend(berry_ids_of(found, frame.annotations or [], min_iou=min_iou))
             return found
 
+        det.operating_threshold = getattr(detector, "operating_threshold", None)  # robot.min_score: null
+        det.model_dir = getattr(detector, "model_dir", None)
+
         cands = frame_targets(s.rgb, s.depth, s.camera, detector=det, T_base_cam=T, cfg=robot_cfg, stem=s.stem,
                               picking=picking, annotations=s.annotations)
         rows += served_errors(cands, seen, truth, T_base_cam=T)

@@ -132,7 +132,7 @@ class ModelDetector:
         self.predictor = detection.load_predictor(model_dir, exported=exported)
         # the score threshold chosen on val when the model was trained (robot.min_score: null takes it)
         op = Path(model_dir) / "operating_point.json"
-        self.operating_threshold = json.loads(op.read_text()).get("threshold") if op.is_file() else None
+        self.operating_threshold = json.loads(op.read_text()).get("robot_threshold") if op.is_file() else None
         self.model_dir = Path(model_dir)
         # a lab.detection without the windowed geometry / timings (an older one, a stand-in) gets neither
         takes = inspect.signature(detection.predict_instances).parameters

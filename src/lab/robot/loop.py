@@ -114,7 +114,7 @@ def min_score_of(cfg: RobotConfig, detector) -> float:
     if t is None:
         where = getattr(detector, "model_dir", None)
         raise ValueError(f"robot.min_score is null (the model's val-chosen threshold), but {where or 'the detector'} "
-                         "has no operating_point.json threshold (a model trained before it, or no val pictures): "
+                         "has no operating_point.json (a model trained before the val-chosen threshold): "
                          "retrain it or set robot.min_score to a number")
     return float(t)
 

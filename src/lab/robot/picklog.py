@@ -25,12 +25,15 @@ written with one ``write`` on an ``O_APPEND`` descriptor, so a ``kill -9`` betwe
 writes leaves whole records; ``fsync`` (``robot.log_fsync``) is ``every`` (each record is
 on disk before the call that made it is answered: a power cut loses nothing answered) or
 ``clean`` (only on close: a power cut may lose what the OS had not written). The log is
-read line by line at start, never whole.
+read line by line at start, never whole. A log has one writer: :class:`PickLog` holds an
+exclusive ``flock`` on it while open (a second server on the same file is refused, named).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import logging
 import os
@@ -125,9 +128,11 @@ def _apply(state: LogState, ev: dict) -> None:
 class PickLog:
     """Append-only pick log at ``path`` for a server of ``frames`` / ``model``.
 
-    Opening replays the file (:attr:`previous`), refuses a log of another frames source,
-    cuts a torn last line, and appends a ``run`` event (:attr:`run` = last run + 1).
-    :meth:`append` writes one event with one ``write`` (fsynced under ``fsync="every"``); thread-safe.
+    Opening takes an exclusive lock on the file (``flock``, not waiting: a second server on
+    the same log is an OSError naming it), replays it (:attr:`previous`), refuses a log of
+    another frames source, cuts a torn last line, and appends a ``run`` event (:attr:`run` =
+    last run + 1). :meth:`append` writes one event with one ``write`` (fsynced under
+    ``fsync="every"``); thread-safe. The lock goes with :meth:`close` (or the process).
     """
 
     def __init__(self, path: str | os.PathLike, *, frames: str, model: str, fsync: str = "every"):
@@ -135,22 +140,35 @@ class PickLog:
             raise ValueError(f"robot.log_fsync must be one of {', '.join(FSYNC_POLICIES)}, got {str(fsync)[:40]!r}")
         self.fsync = fsync
         self.path = Path(path)
-        self.previous = replay(self.path)
-        if self.previous.frames is not None and self.previous.frames != str(frames):
-            raise ValueError(f"{self.path}: pick log of frames {self.previous.frames!r}, not {str(frames)!r}; "
-                             "choose another robot.log for another source")
-        if self.previous.torn_at is not None:
-            log.warning("%s: cutting a torn last line at byte %d", self.path, self.previous.torn_at)
-            with open(self.path, "r+b") as fh:
-                fh.truncate(self.previous.torn_at)
-        self.run = self.previous.last_run + 1
         self._lock = threading.Lock()
         self._deferred = 0
+        self._fd: Optional[int] = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fd: Optional[int] = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         except OSError as exc:
             raise OSError(f"{self.path}: cannot open the pick log ({exc.strerror or exc})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)   # before reading: nobody else appends from here on
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OSError(f"{self.path}: the pick log is in use by another server (locked); stop that "
+                              "server or choose another robot.log") from None
+            raise OSError(f"{self.path}: cannot lock the pick log ({exc.strerror or exc})") from None
+        try:
+            self.previous = replay(self.path)
+            if self.previous.frames is not None and self.previous.frames != str(frames):
+                raise ValueError(f"{self.path}: pick log of frames {self.previous.frames!r}, not {str(frames)!r}; "
+                                 "choose another robot.log for another source")
+            if self.previous.torn_at is not None:
+                log.warning("%s: cutting a torn last line at byte %d", self.path, self.previous.torn_at)
+                os.ftruncate(fd, self.previous.torn_at)
+        except BaseException:
+            os.close(fd)
+            raise
+        self._fd = fd
+        self.run = self.previous.last_run + 1
         self.append({"e": "run", "run": self.run, "frames": str(frames), "model": str(model)})
 
     @property
@@ -163,11 +181,28 @@ class PickLog:
         with self._lock:
             if self._fd is None:
                 raise ValueError(f"{self.path}: pick log is closed")
-            done = os.write(self._fd, line)
-            while done < len(line):      # a short write (a full disk): the rest, still appended
-                done += os.write(self._fd, line[done:])
+            self._write_line(line)
             if self.fsync == "every" and not self._deferred:
                 os.fsync(self._fd)
+
+    def _write_line(self, line: bytes) -> None:
+        """One ``write``; a short one (a full disk) goes on with the rest. A write that makes no
+        progress, or fails part-way, cuts the part written (the lock: nobody appended since)
+        and raises an OSError naming the file -- the log never holds half a line before a
+        whole one."""
+        start = os.lseek(self._fd, 0, os.SEEK_END)
+        done = 0
+        try:
+            while done < len(line):
+                n = os.write(self._fd, line[done:])
+                if n <= 0:
+                    raise OSError(errno.ENOSPC, f"wrote 0 of {len(line) - done} bytes")
+                done += n
+        except OSError as exc:
+            if done:
+                with contextlib.suppress(OSError):
+                    os.ftruncate(self._fd, start)
+            raise OSError(f"{self.path}: cannot append to the pick log ({exc.strerror or exc})") from None
 
     @contextlib.contextmanager
     def deferred_fsync(self):
