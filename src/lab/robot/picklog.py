@@ -125,11 +125,35 @@ def _apply(state: LogState, ev: dict) -> None:
         t["state"], t["status"] = "reported", str(ev["status"])
 
 
+#: a pick log locked by another process is tried again for this long (a server killed -9 a
+#: moment ago may not have died yet), then refused
+LOCK_WAIT_S = 1.0
+
+
+def _lock_exclusive(fd: int, path: Path) -> None:
+    """``flock(LOCK_EX | LOCK_NB)`` on ``fd``, retried for :data:`LOCK_WAIT_S`; else ``fd`` is
+    closed and an OSError names ``path``."""
+    deadline = time.monotonic() + LOCK_WAIT_S
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                os.close(fd)
+                raise OSError(f"{path}: cannot lock the pick log ({exc.strerror or exc})") from None
+            if time.monotonic() >= deadline:
+                os.close(fd)
+                raise OSError(f"{path}: the pick log is in use by another server (locked for more than "
+                              f"{LOCK_WAIT_S:g} s); stop that server or choose another robot.log") from None
+        time.sleep(0.01)
+
+
 class PickLog:
     """Append-only pick log at ``path`` for a server of ``frames`` / ``model``.
 
-    Opening takes an exclusive lock on the file (``flock``, not waiting: a second server on
-    the same log is an OSError naming it), replays it (:attr:`previous`), refuses a log of
+    Opening takes an exclusive lock on the file (``flock``, non-blocking, tried again for
+    :data:`LOCK_WAIT_S`: a second server on the same log is an OSError naming it), replays it (:attr:`previous`), refuses a log of
     another frames source, cuts a torn last line, and appends a ``run`` event (:attr:`run` =
     last run + 1). :meth:`append` writes one event with one ``write`` (fsynced under
     ``fsync="every"``); thread-safe. The lock goes with :meth:`close` (or the process).
@@ -148,14 +172,7 @@ class PickLog:
             fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         except OSError as exc:
             raise OSError(f"{self.path}: cannot open the pick log ({exc.strerror or exc})") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)   # before reading: nobody else appends from here on
-        except OSError as exc:
-            os.close(fd)
-            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise OSError(f"{self.path}: the pick log is in use by another server (locked); stop that "
-                              "server or choose another robot.log") from None
-            raise OSError(f"{self.path}: cannot lock the pick log ({exc.strerror or exc})") from None
+        _lock_exclusive(fd, self.path)   # before reading: nobody else appends from here on
         try:
             self.previous = replay(self.path)
             if self.previous.frames is not None and self.previous.frames != str(frames):
