@@ -205,6 +205,7 @@ stages:
         - detection.backbone
         - detection.dataset
         - detection.init
+        - detection.link_scratch
         - detection.part
         - detection.profile
         - detection.num_gpus
@@ -273,6 +274,7 @@ stages:
         - detection.backbone
         - detection.dataset
         - detection.init
+        - detection.link_scratch
         - detection.part
         - detection.profile
         - detection.num_gpus

@@ -183,6 +183,7 @@ detection:
   chain:
     R50-FPN_dataset2: {backbone: R50-FPN, dataset: dataset2, init: dataset1}
     RegNetY-400MF-FPN_dataset2: {backbone: RegNetY-400MF-FPN, dataset: dataset2, init: dataset1}
+  link_scratch: true         # each chain model's stage also trains its twin from scratch on the same budget (the link's worth, `link` in its metrics)
   profile: cpu               # a key of `profiles`
   num_gpus: 1                # > 1: Detectron-2's launch (torch.distributed)
   coco_root: *coco

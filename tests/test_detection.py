@@ -717,3 +717,27 @@ def test_budget_table_and_learning_curves_against_training_time():
     assert any(lab.startswith("P1 R50-FPN dataset1") for lab in labels)
     assert axes[0].get_xlabel() == "training minutes (this machine)"
     plt.close(fig)
+
+
+def test_a_chain_model_starts_from_the_earlier_model_and_measures_its_link(trained, tiny, tmp_path):
+    """Issue 28: a chain model (init: the data set of an earlier model of its backbone) loads that model's
+    weights, and link_against_scratch trains its twin from scratch on the same schedule and records both."""
+    import dataclasses
+    import shutil
+
+    first, _ = trained
+    base = _tiny_cfg(tiny)
+    cfg = dataclasses.replace(base, init="dataset1", models_dir=str(tmp_path / "models"),
+                              metrics_dir=str(tmp_path / "metrics"))
+    shutil.copytree(first, tmp_path / "models" / "R50-FPN_dataset1")
+    m = D.train_and_evaluate(cfg, benchmark=False, timing=False)
+    assert m["init"] == "dataset1" and str(tmp_path / "models" / "R50-FPN_dataset1" / "model_final.pth") in (
+        D.model_dir(cfg) / "config.yaml").read_text()
+    link = D.link_against_scratch(cfg, m)
+    assert link["init"] == "dataset1" and link["iterations"] == {"from_init": 2, "scratch": 2}
+    twin = json.loads((D.model_dir(cfg) / "scratch_twin.json").read_text())
+    assert twin["init"] == "scratch" and link["box_map50"]["scratch"] == twin["box_map50"]
+    assert link["box_map50"]["gain"] == pytest.approx(m["box_map50"] - twin["box_map50"])
+    assert json.loads(D.metrics_path(cfg).read_text())["link"] == link
+    row = D.summary_metrics([m])["models"]["R50-FPN_tiny"]
+    assert row["link"] == link and row["init"] == "dataset1"

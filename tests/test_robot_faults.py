@@ -1031,3 +1031,265 @@ def test_pick_log_fsync_policies_write_whole_lines_and_are_measured(tmp_path):
     b = pick_log_benchmark(tmp_path, n=30)
     print(f"\npick log, per record: fsync every {b['every_us']:.0f} us, clean {b['clean_us']:.0f} us (n={b['n']})")
     assert b["n"] == 30 and b["every_us"] > 0 and b["clean_us"] > 0 and not list(tmp_path.glob("pick_log_bench*"))
+
+
+# --------------------------------------------------------------------------- last double runs and bounds (issue 30 part 4)
+
+
+def _slow_fsync(monkeypatch, seconds, *, before=None):
+    """The pick log's fsync takes ``seconds`` while armed (``armed.append(1)``); ``before``
+    runs first (the test drops the connection there)."""
+    armed, fsync = [], os.fsync
+
+    def slow(fd):
+        if armed:
+            armed.clear()
+            if before is not None:
+                before()
+            time.sleep(seconds)
+        fsync(fd)
+
+    monkeypatch.setattr(robot.picklog.os, "fsync", slow)
+    return armed
+
+
+def _drop_open_connections(srv):
+    for sock in list(srv._open):
+        sock.shutdown(socket.SHUT_RDWR)
+
+
+def test_a_retry_during_a_1s_fsync_waits_for_the_first_answer_and_runs_once(tmp_path, monkeypatch):
+    """The connection drops while the claim's record is fsynced (1 s): the stdlib client
+    retries at once on a new connection, which waits for the first call's answer (never
+    written: its connection is gone) and gets it; the claim ran once."""
+    cfg = _cfg(request_timeout_s=3.0)
+    holder = {}
+    armed = _slow_fsync(monkeypatch, 1.0, before=lambda: _drop_open_connections(holder["srv"]))
+    with robot.PickLog(tmp_path / "log.jsonl", frames="R", model="m", fsync="every") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        _offer_grid(q, 4)
+        with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
+            holder["srv"] = srv
+            runs = []
+            claim = q.claim
+            monkeypatch.setattr(q, "claim", lambda **kw: runs.append(kw["via"]) or claim(**kw))
+            for call in (c.get_next_target_id, c.get_next_pose):
+                armed.append(1)
+                t0 = time.perf_counter()
+                answer = call()
+                waited = time.perf_counter() - t0
+                assert not armed and waited >= 1.0
+            tid, pose = q.served[0], answer
+            assert runs == ["get_next_target_id", "get_next_pose"] and list(q.served) == [tid, tid + 1]
+            assert srv.replays == 2 and pose != robot.P2_EMPTY_POSE
+            assert c.get_last_target_id() == tid + 1            # P2's target moved to the retry's connection
+            armed.append(1)                                     # a report's record, the same way
+            assert c.report_result(tid, "picked") is True and srv.replays == 3 and q.results[tid] == "picked"
+    print(f"\nretry during a 1 s fsync: {len(runs)} calls run once each, {srv.replays} answers replayed")
+
+
+def test_a_retry_whose_first_call_outlasts_the_wait_gets_a_fault_not_a_second_run(tmp_path, monkeypatch):
+    cfg = _cfg(request_timeout_s=0.3)
+    holder = {}
+    armed = _slow_fsync(monkeypatch, 1.0, before=lambda: _drop_open_connections(holder["srv"]))
+    with robot.PickLog(tmp_path / "log.jsonl", frames="R", model="m", fsync="every") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        _offer_grid(q, 2)
+        with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
+            holder["srv"] = srv
+            armed.append(1)
+            with pytest.raises(xmlrpc.client.Fault) as exc:
+                c.get_next_target_id()
+            assert exc.value.faultCode == robot.FAULT_BUSY and "still running" in exc.value.faultString
+            time.sleep(1.0)
+            assert len(q.served) == 1 and q.in_flight() == 1     # run once; its lease brings it back if unused
+
+
+def test_two_p2_programs_on_one_host_without_client_id_one_dropping_pick_every_berry_once(monkeypatch):
+    """A's answer is lost (A closed before it was written); B, on its own connection, sends
+    the same body: B gets a berry of its own, not A's answer; A's retry on a fresh
+    connection gets A's answer. Then both drain the queue: every berry once."""
+    cfg = _cfg(lease_s=30.0)
+    q = robot.TargetQueue.from_config(cfg)
+    _offer_grid(q, 10)
+    claim, slow = q.claim, []
+
+    def maybe_slow(**kw):
+        if slow:
+            slow.clear()
+            time.sleep(0.3)                        # A closes meanwhile
+        return claim(**kw)
+
+    monkeypatch.setattr(q, "claim", maybe_slow)
+    empty = tuple(robot.P2_EMPTY_POSE)
+    with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as b:
+        got = {"a": [], "b": [tuple(b.get_next_pose())]}
+        a = _plain_proxy(srv)
+        got["a"].append(tuple(a.get_next_pose()))
+        a("close")()
+        slow.append(1)
+        with socket.create_connection(("127.0.0.1", srv.port)) as raw:   # A's next call; A dies
+            raw.sendall(_raw_call("get_next_pose"))
+        deadline = time.monotonic() + 5
+        while len(q.served) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.1)
+        lost_id = q.served[-1]
+        got["b"].append(tuple(b.get_next_pose()))            # the same body, B's connection: not A's answer
+        assert srv.replays == 0 and len(q.served) == 4 and b.get_last_target_id() == q.served[-1]
+        with _plain_proxy(srv) as a2:                         # A's retry: a fresh connection
+            got["a"].append(tuple(a2.get_next_pose()))
+            assert srv.replays == 1 and a2.get_last_target_id() == lost_id and len(q.served) == 4
+            while True:
+                pa, pb = tuple(a2.get_next_pose()), tuple(b.get_next_pose())
+                got["a"].append(pa)
+                got["b"].append(pb)
+                if pa == pb == empty:
+                    break
+    picked = [p for k in ("a", "b") for p in got[k] if p != empty]
+    assert len(picked) == len(set(picked)) == 10                    # each berry once, none lost
+    assert q.pending() == 0 and q.in_flight() == 1                  # A's first: leased to the dead program
+
+
+class _FromAddress(xmlrpc.client.Transport):
+    """The stdlib transport, its connections from a chosen loopback address."""
+
+    def __init__(self, source):
+        super().__init__()
+        self.source = source
+
+    def make_connection(self, host):
+        conn = super().make_connection(host)
+        conn.source_address = (self.source, 0)
+        return conn
+
+
+def test_only_issued_sessions_are_accepted_and_pose_calls_check_the_owner():
+    cfg = _cfg()
+    q = robot.TargetQueue.from_config(cfg)
+    _offer_grid(q, 4)
+    with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c, \
+            xmlrpc.client.ServerProxy(srv.url + "/RPC2", transport=_FromAddress("127.0.0.2")) as far:
+        for call in (lambda: c.get_next_target_id("r1-guessed"), lambda: c.report_result(1, "picked", "r1-guessed"),
+                     lambda: c.get_picking_pose(1, "made-up")):
+            with pytest.raises(xmlrpc.client.Fault) as exc:
+                call()
+            assert exc.value.faultCode == robot.FAULT_NOT_OWNER and "not issued by this server's hello()" in \
+                exc.value.faultString
+        assert q.in_flight() == 0
+        # a P2 name is its host's: another host naming it is refused
+        c.get_next_pose("arm-1")
+        tid = c.get_last_target_id("arm-1")
+        with pytest.raises(xmlrpc.client.Fault) as exc:
+            far.report_result(tid, "picked", "arm-1")
+        assert exc.value.faultCode == robot.FAULT_NOT_OWNER and "unknown session" in exc.value.faultString
+        assert far.get_last_target_id("arm-1") == -1
+        # a session of hello() is the program's on any address; the pose calls check the owner
+        s1, s2 = c.hello(), c.hello()
+        t1 = c.get_next_target_id(s1)
+        for pose_call in (far.get_picking_pose, far.get_approach_pose, c.get_picking_pose):
+            for args in ((t1,), (t1, s2)):
+                with pytest.raises(xmlrpc.client.Fault) as exc:
+                    pose_call(*args)
+                assert exc.value.faultCode == robot.FAULT_NOT_OWNER
+        assert far.get_picking_pose(t1, s1) == c.get_picking_pose(t1, s1)
+        t2 = c.get_next_target_id()                              # owned by the address 127.0.0.1
+        assert c.get_approach_pose(t2)["z"] > 0
+        with pytest.raises(xmlrpc.client.Fault) as exc:
+            far.get_approach_pose(t2)
+        assert exc.value.faultCode == robot.FAULT_NOT_OWNER
+        assert far.report_result(t1, "picked", s1) and c.report_result(tid, "picked", "arm-1")
+
+
+def test_sessions_survive_a_restart_through_the_pick_log(tmp_path):
+    cfg = _cfg()
+    path = tmp_path / "log.jsonl"
+    with robot.PickLog(path, frames="S", model="m") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        _offer_grid(q, 3)
+        with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
+            s = c.hello()
+            c.report_result(c.get_next_target_id(s), "picked", s)
+    with robot.PickLog(path, frames="S", model="m") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
+            tid = c.get_next_target_id(s)                        # the program goes on with its session
+            assert tid > 0 and c.report_result(tid, "picked", s)
+
+
+def _dispatch(srv, body: bytes, port: int) -> bytes:
+    """One call through the server in this thread, as a connection from 127.0.0.1:``port``."""
+    tls = srv._tls
+    tls.client, tls.port, tls.answer, tls.fresh = "127.0.0.1", port, None, False
+    answer = srv._marshaled_dispatch(body)
+    srv._memory.answered(tls.answer, delivered=True)
+    return answer
+
+
+def test_100000_targets_keep_the_servers_memory_flat(monkeypatch):
+    """A long shift in-process: 100,000 targets offered, claimed (P2, sessions, addresses),
+    reported, released, expired and refused through one server; every per-target structure
+    and the traced memory stay flat (within 10 %) from warm-up to the end."""
+    import logging
+    import tracemalloc
+
+    for name in ("lab.robot.queue", "lab.robot.server", "lab.robot.answers"):   # 100,000 log lines cost more
+        monkeypatch.setattr(logging.getLogger(name), "level", logging.ERROR)    # than the calls themselves
+    clock = _Clock()
+    cfg = _cfg(lease_s=5.0)
+    q = robot.TargetQueue(robot.Envelope.from_config(cfg.envelope), approach_offset_m=0.08,
+                          duplicate_distance_m=0.001, lease_s=5.0, clock=clock)
+    n, warm = 100_000, 20_000
+    srv = robot.TargetServer.from_config(q, cfg)   # never started: called in this thread
+    try:
+        session = srv.hello()
+        pose_call = _call_bytes("get_next_pose")
+        sizes, mem = {}, {}
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        for i in range(n):
+            # a fresh position each time: 5 mm apart in a 40 x 40 x 40 grid cycling (a berry seen
+            # again after 64,000 others is long gone from the duplicate window)
+            k = i % 64_000
+            q.offer([0.30 + 0.005 * (k % 40), -0.10 + 0.005 * (k // 40 % 40), 0.30 + 0.005 * (k // 1600)],
+                    [1, 0, 0], source=f"f{i}#0", frame=f"f{i}")
+            m = i % 5
+            if m == 0:                                   # P2: each call closes the previous
+                _dispatch(srv, pose_call, 40_000 + i % 50)
+            elif m == 1:
+                srv._tls.client, srv._tls.port = "127.0.0.1", 1
+                tid = srv.get_next_target_id(session)
+                srv.report_result(tid, "picked", session)
+            elif m == 2:
+                srv._tls.client = "127.0.0.1"
+                tid = srv.get_next_target_id()
+                srv.release_target(tid)
+                srv.report_result(srv.get_next_target_id(), "failed")
+            elif m == 3:
+                srv._tls.client = f"127.0.0.{2 + i % 200}"
+                srv.get_next_target_id()                 # never reported: its lease runs out
+                clock.t += 0.3
+            else:
+                q.reject(f"f{i}#1", "depth from 3 of 25 pixels")
+                srv._tls.client = "127.0.0.1"
+                t = srv.get_next_target(session)
+                for bad in (i - 4, t["id"]):             # stale, reported, or not the caller's
+                    with pytest.raises(xmlrpc.client.Fault):
+                        srv.report_result(bad, "picked")
+                srv.report_result(t["id"], "skipped", session)
+            if i + 1 in (warm, n):
+                clock.t += 10.0
+                q.pending()                              # every lease out
+                sizes[i + 1] = {**q.sizes(), "answers": len(srv._memory)}
+                mem[i + 1] = tracemalloc.get_traced_memory()[0]
+        elapsed = time.perf_counter() - t0
+        tracemalloc.stop()
+    finally:
+        srv.server_close()
+    summary = q.summary()
+    print(f"\n{n} targets in {elapsed:.1f} s: traced memory {mem[warm] / 1e6:.2f} MB after {warm}, "
+          f"{mem[n] / 1e6:.2f} MB after {n}; sizes {sizes[n]}")
+    assert summary["served"] >= n and summary["results"]["picked"] == n // 5 and summary["pending"] == 0
+    assert mem[n] <= 1.10 * mem[warm], (mem, sizes)
+    for name, size in sizes[n].items():
+        assert size <= max(1.10 * sizes[warm][name], 64), (name, sizes)

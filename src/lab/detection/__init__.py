@@ -92,6 +92,7 @@ from .runner import (
     probe_step_s,
     val_split_file,
     operating_point,
+    link_against_scratch,
 )
 from .summary import (
     benchmark_table,
@@ -136,6 +137,7 @@ __all__ = [
     "probe_step_s",
     "val_split_file",
     "operating_point",
+    "link_against_scratch",
     "learning_curve_table",
     "budget_table",
     "time_to_box",

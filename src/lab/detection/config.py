@@ -195,6 +195,7 @@ class DetectionConfig:
     # the pretraining chain: models that start from an earlier model of the same backbone (init: its data set),
     # e.g. Dataset-1 -> Dataset-2 (dvc foreach detection_chain, after the model they start from)
     chain: dict[str, ModelSpec] = MISSING
+    link_scratch: bool = MISSING     # each chain model also trained from scratch on its schedule: what its start is worth
     profile: str = MISSING           # a key of profiles
     num_gpus: int = MISSING
     coco_root: str = MISSING

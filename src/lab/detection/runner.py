@@ -43,6 +43,7 @@ __all__ = [
     "probe_step_s",
     "val_split_file",
     "operating_point",
+    "link_against_scratch",
     "benchmarked_models",
     "train_pictures",
     "skipped_model_metrics",
@@ -377,6 +378,34 @@ def train_and_evaluate(cfg: DetectionConfig, *, overrides: dict | None = None, t
     write_json(out_dir / "picking_errors.json", metrics.pop("picking_rows"))
     write_json(metrics_file, metrics)
     return metrics
+
+
+def link_against_scratch(cfg: DetectionConfig, metrics: dict) -> dict:
+    """What a link of the pretraining chain is worth: the same model (``cfg``, started from ``cfg.init``) trained
+    from scratch on the same schedule (the budget, epochs or iterations of its data set), into
+    ``<model_dir>/scratch_twin`` (metrics ``<model_dir>/scratch_twin.json``, no benchmark, no export), and the two
+    side by side: ``{"init", "from_init", "scratch", "gain"}`` per score (box mAP@0.5, segm / key-point AP50
+    pluckable), ``iterations`` of each. Written into the model's metrics file under ``link``."""
+    import dataclasses
+
+    out = model_dir(cfg)
+    twin = train_and_evaluate(dataclasses.replace(cfg, init="scratch"), out_dir=out / "scratch_twin",
+                              metrics_file=out / "scratch_twin.json", benchmark=False, timing=False)
+    keys = {"box_map50": ("box_map50",), "segm.pluckable.AP50": ("table3", "segm", "pluckable", "AP50"),
+            "keypoints.pluckable.AP50": ("table3", "keypoints", "pluckable", "AP50")}
+
+    def at(m, path):
+        for k in path:
+            m = (m or {}).get(k)
+        return None if m is None else float(m)
+
+    link = {"init": cfg.init, "iterations": {"from_init": metrics.get("max_iter"), "scratch": twin.get("max_iter")},
+            **{name: {"from_init": at(metrics, p), "scratch": at(twin, p),
+                      "gain": None if at(metrics, p) is None or at(twin, p) is None else at(metrics, p) - at(twin, p)}
+               for name, p in keys.items()}}
+    metrics["link"] = link
+    write_json(metrics_path(cfg), metrics)
+    return link
 
 
 def _isa() -> str:

@@ -78,6 +78,7 @@ def budget_table(models: list[dict], *, box: float = 50.0, untrained: tuple[str,
                      "step s": x["benchmark"].get("train_s_per_iter"),
                      f"min to val box {box:.0f}": None if t is None else t / 60.0,
                      "last val box AP50": c[-1].get("bbox/AP50") if c else None, "test box mAP@0.5": x.get("box_map50"),
+                     "from scratch, same budget": ((x.get("link") or {}).get("box_map50") or {}).get("scratch"),
                      "note": "" if t is not None or not c else f"below {box:.0f} within its budget"})
     for name in untrained:
         rows.append({"model": name, "note": "not trained by this profile (paper profile: P1's schedule on a GPU)"})
@@ -138,6 +139,7 @@ def summary_metrics(models: list[dict], *, serve: dict | None = None) -> dict:
         "learning_curve": x.get("learning_curve"),
         "time_to_box50_s": time_to_box(x.get("learning_curve") or []) if x.get("learning_curve") else None,
         "p2_operating": x.get("p2_operating"),
+        **({"link": x["link"]} if "link" in x else {}),
     } for x in models}, "train_total_s": float(sum(x["benchmark"]["train_wall_s"] for x in models)),
         **({"serve_benchmark": serve} if serve is not None else {})}
 

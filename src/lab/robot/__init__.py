@@ -53,8 +53,8 @@ XML-RPC methods (see :data:`METHODS`):
 ``get_next_target_id([s])`` claims the next target and returns its id (-1 when empty) --
                             for URScript, which reads scalars and poses, not nested
                             structs; follow with the two calls below.
-``get_approach_pose(id)``   approach pose of a claimed target.
-``get_picking_pose(id)``    picking pose of a claimed target.
+``get_approach_pose(id[, s])`` approach pose of a target claimed by this caller (fault 7 else).
+``get_picking_pose(id[, s])`` picking pose of a target claimed by this caller (fault 7 else).
 ``report_result(id, st[, s])`` ``st`` in :data:`RESULT_STATUSES`; returns True.
 ``release_target(id[, s])`` give a claimed target back; returns the id it is queued under.
 ``targets_pending()``       number of targets still queued (not yet claimed).
@@ -65,8 +65,10 @@ Errors are XML-RPC faults with the codes ``FAULT_*`` of :mod:`lab.robot.protocol
 method, 2 bad arguments, 3 unknown / not claimed / already reported id, 4 stale id (an
 earlier run, an expired lease, a released target), 5 not an XML-RPC call (malformed,
 DOCTYPE / entity declarations), 6 internal error (logged; the message names nothing
-inside), 7 a target claimed by another client (another session, address or connection). A
-retried call whose first answer was never written gets that answer, not a second run. An
+inside), 7 a target claimed by another client (another session, address or connection) or a
+session ``hello()`` never issued, 8 a retried call whose first run is still running (retry
+later; it is never run twice). A retried call whose first answer was never written gets that
+answer, not a second run (also while the first still runs: it waits for it). An
 oversized body is answered HTTP 413, no Content-Length 411, over the connection
 cap 503 (``xmlrpc.client.ProtocolError`` on the client). The server keeps answering after
 any of them. Doubles are written as plain decimals (the XML-RPC spec has no exponent).
@@ -100,6 +102,7 @@ from .picklog import LogState, PickLog, replay
 from .protocol import (
     FAULT_BAD_ARGUMENTS,
     FAULT_BAD_REQUEST,
+    FAULT_BUSY,
     FAULT_INTERNAL,
     FAULT_NOT_OWNER,
     FAULT_STALE_TARGET,
@@ -128,6 +131,7 @@ __all__ = [
     "FAULT_BAD_REQUEST",
     "FAULT_INTERNAL",
     "FAULT_NOT_OWNER",
+    "FAULT_BUSY",
     "IDEMPOTENT",
     "owns",
     "check_port",
