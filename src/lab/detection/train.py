@@ -1,7 +1,7 @@
 """Training: Detectron-2's ``DefaultTrainer`` with the lab's evaluator, loader, writers and CPU step.
 
 :func:`trainer_class` builds ``StrawberryTrainer`` on demand (importing the package needs no
-detectron2); :func:`train` runs it through ``detectron2.engine.launch``.
+detectron2); :func:`train` runs it in one or more processes (:mod:`lab.detection.distributed`).
 
 Precision (``cfg.STRAWBERRY.PRECISION``, resolved by :func:`resolve_precision` when the config is
 built): ``bf16`` runs each CPU step under ``torch.autocast("cpu", torch.bfloat16)``
@@ -336,8 +336,9 @@ def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: s
         register_datasets(coco_root)
     for name, js, root in registrations:
         register_coco_split(name, js, root)
-    if not logging.getLogger("detectron2").handlers:
-        setup_logger(output=cfg.OUTPUT_DIR, distributed_rank=comm.get_rank(), name="detectron2")
+    if not logging.getLogger("detectron2").handlers:  # the log file: rank 0's only (others log to the console)
+        setup_logger(output=cfg.OUTPUT_DIR if comm.is_main_process() else None, distributed_rank=comm.get_rank(),
+                     name="detectron2")
     cls = trainer_class()
     if cfg.MODEL.WEIGHTS:  # before the trainer opens its writers: a refused start leaves no open file
         check_init_weights(cls.build_model(cfg), cfg.MODEL.WEIGHTS)
@@ -347,6 +348,8 @@ def _train_worker(cfg, registrations: list, coco_root: str | None, final_eval: s
     trainer.train()
     iterations = int(trainer.iter) + (0 if trainer.stopped_early is None else 1)  # trained steps
     chosen = _keep_best(trainer, cfg, iterations=iterations)
+    if comm.get_world_size() > 1:  # rank 0 kept the best or the last weights: every rank evaluates those
+        chosen = _broadcast_kept(trainer.model, chosen)
     tasks = ["bbox"] + (["segm"] if cfg.MODEL.MASK_ON else []) + (["keypoints"] if cfg.MODEL.KEYPOINT_ON else [])
     for split, folder in ((final_eval, "inference"), (val_results, "inference_val")):
         if split:  # the kept model on the eval split (the scores) and on val (the operating point)
@@ -389,10 +392,24 @@ def write_loss_csv(path: str | os.PathLike, losses: dict) -> None:
         tmp.write_text("\n".join(lines) + "\n")
 
 
-def train(cfg, *, num_gpus: int, registrations: list | None = None, coco_root: str | os.PathLike | None = None,
-          final_eval: str | None = None, val_results: str | None = None) -> Path:
-    """Train ``cfg`` with Detectron-2's DefaultTrainer through ``detectron2.engine.launch``
-    (``num_gpus`` processes; 1 = this process). Each worker registers the conversion stage's
+def _broadcast_kept(model, chosen: dict) -> dict:
+    """Rank 0's kept weights and ``chosen`` on every rank (only rank 0's hooks see the val metric)."""
+    import torch.distributed as dist
+    from detectron2.utils import comm
+
+    for t in model.state_dict().values():
+        dist.broadcast(t, src=0)
+    return comm.all_gather(chosen)[0]
+
+
+def train(cfg, *, num_processes: int | None = None, num_gpus: int | None = None, registrations: list | None = None,
+          coco_root: str | os.PathLike | None = None, final_eval: str | None = None,
+          val_results: str | None = None) -> Path:
+    """Train ``cfg`` with Detectron-2's DefaultTrainer in ``num_processes`` processes
+    (:func:`lab.detection.distributed.launch`: 1 = this process; > 1: gloo on a CPU, NCCL through
+    ``detectron2.engine.launch`` on GPUs; one rank of a ``torchrun`` job when started by torchrun).
+    ``num_gpus`` is the same number under its former name (``detection.num_gpus``). ``SOLVER.IMS_PER_BATCH``
+    is the global batch, split over the processes; only rank 0 writes. Each worker registers the conversion stage's
     sets under ``coco_root`` (:func:`lab.datasets.register_datasets`) and the
     (name, json, image_root) triples of ``registrations`` (:func:`lab.datasets.register_coco_split`).
     ``cfg.DATASETS.TEST`` is evaluated every ``TEST.EVAL_PERIOD`` iterations (the learning curve);
@@ -403,9 +420,14 @@ def train(cfg, *, num_gpus: int, registrations: list | None = None, coco_root: s
     and training stops early after ``STRAWBERRY.PATIENCE`` evaluations without improvement.
     Writes OUTPUT_DIR/model_final.pth, config.yaml, metrics.json (Detectron-2's log), schedule.json
     (iterations trained, the kept checkpoint), loss_history.json, learning_curve.json and losses.csv."""
-    from detectron2.engine import launch
+    from .distributed import launch
 
+    if num_processes is None and num_gpus is None:
+        raise TypeError("train() needs num_processes (or its former name num_gpus)")
+    if num_processes is not None and num_gpus is not None and int(num_processes) != int(num_gpus):
+        raise ValueError(f"num_processes={num_processes} and num_gpus={num_gpus} disagree (one name is enough)")
+    n = int(num_processes if num_processes is not None else num_gpus)
     Path(cfg.OUTPUT_DIR).mkdir(parents=True, exist_ok=True)
-    launch(_train_worker, int(num_gpus), dist_url="auto",
+    launch(_train_worker, n, device=cfg.MODEL.DEVICE,
            args=(cfg, list(registrations or []), str(coco_root) if coco_root else None, final_eval, val_results))
     return Path(cfg.OUTPUT_DIR)
