@@ -8,6 +8,7 @@ module only adds the robot's own checks on them (keys ``R`` / ``T``, ``|T|`` in 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 from collections.abc import Mapping
@@ -197,8 +198,18 @@ def pose_vector(position: Sequence[float], axis: Sequence[float]) -> np.ndarray:
     p = np.asarray(position, dtype=float).ravel()
     if p.shape != (3,):
         raise ValueError(f"position must have 3 values, got {p.size}")
-    rv = Rotation.from_matrix(tool_rotation(axis)).as_rotvec()
+    a = np.asarray(axis, dtype=float).ravel()
+    rv = _rotvec(tuple(float(v) for v in a)) if a.shape == (3,) else _rotvec(tuple(a.tolist()))
     return np.concatenate([p, rv])
+
+
+@functools.lru_cache(maxsize=1024)
+def _rotvec(axis: tuple[float, ...]) -> np.ndarray:
+    """The rotation vector of :func:`tool_rotation` (cached: most targets share an axis).
+    Read-only, so a cached array cannot be changed by a caller."""
+    rv = Rotation.from_matrix(tool_rotation(axis)).as_rotvec()
+    rv.flags.writeable = False
+    return rv
 
 
 def pose_struct(pose: Sequence[float]) -> dict[str, float]:
