@@ -1295,3 +1295,26 @@ def test_100000_targets_keep_the_servers_memory_flat():
     assert mem[n] <= 1.10 * mem[warm], (mem, sizes)
     for name, size in sizes[n].items():
         assert size <= max(1.10 * sizes[warm][name], 64), (name, sizes)
+
+
+def test_one_server_per_pick_log_and_a_write_of_0_bytes_raises(tmp_path, monkeypatch):
+    path = tmp_path / "pick_log.jsonl"
+    monkeypatch.setattr(robot.picklog, "LOCK_WAIT_S", 0.1)
+    with robot.PickLog(path, frames="L", model="m") as log:
+        with pytest.raises(OSError, match="in use by another server") as exc:
+            robot.PickLog(path, frames="L", model="m")
+        assert str(path) in str(exc.value)
+        size, write, calls = path.stat().st_size, os.write, []
+
+        def half_then_nothing(fd, data):
+            calls.append(len(data))
+            return write(fd, data[:5]) if len(calls) == 1 else 0
+
+        monkeypatch.setattr(robot.picklog.os, "write", half_then_nothing)
+        with pytest.raises(OSError, match="cannot append") as exc:
+            log.append({"e": "reject", "source": "f1#0", "reason": "x"})
+        assert str(path) in str(exc.value) and len(calls) == 2 and path.stat().st_size == size   # no half line
+        monkeypatch.setattr(robot.picklog.os, "write", write)
+        log.append({"e": "reject", "source": "f1#0", "reason": "x"})
+    with robot.PickLog(path, frames="L", model="m") as log:     # the lock went with the close
+        assert log.run == 2
