@@ -96,20 +96,14 @@ def _unwrap(model):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """The tiny model trained 2 iterations on a global batch of 2 images: in 1 process, in 2 gloo processes."""
-    import importlib
-
-    import torch
-
+def tiny_set(tmp_path_factory):
+    """4 tiny images registered, and the RegNetY-400MF-FPN test config training on them (global batch 2)."""
     from lab.datasets import register_coco_split
 
-    T = importlib.import_module("lab.detection.train")
     root = tmp_path_factory.mktemp("dist")
     js = make_tiny_coco(root / "imgs", n_images=4)
     ds = register_coco_split("tiny_dist_train", js, "/")
     params = copy.deepcopy(load_params("detection"))
-    sys.path.insert(0, str(Path(__file__).parent))
     from test_detection import TINY  # the 128-px test profile
 
     params.update(profile="test", seed=1, profiles={"test": {**TINY, "precision": "fp32", "memory_format": "contiguous"}},
@@ -121,6 +115,19 @@ def runs(tmp_path_factory):
                                      # anchor and every proposal in the losses (no sampling)
                                      "INPUT.RANDOM_FLIP": "none", "MODEL.RPN.BATCH_SIZE_PER_IMAGE": 1 << 20,
                                      "MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE": 1 << 12}, output_dir=root / "unused")
+    return {"root": root, "base": base, "dataset": ds, "registrations": [(ds, str(js), "/")]}
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_set):
+    """The tiny model trained 2 iterations on a global batch of 2 images: in 1 process, in 2 gloo processes."""
+    import importlib
+
+    import torch
+
+    T = importlib.import_module("lab.detection.train")
+    root, base, ds = tiny_set["root"], tiny_set["base"], tiny_set["dataset"]
+    js = Path(tiny_set["registrations"][0][1])
     out = {}
     T._train_worker_real = T._train_worker
     try:
@@ -219,3 +226,28 @@ def test_two_processes_match_one_on_the_same_global_batch(runs):
     print(f"1 vs 2 processes: step-1 total loss {l1:.4f} / {l2:.4f}; update difference {rel:.3f} of its norm, "
           f"cosine {float(torch.nn.functional.cosine_similarity(d1, d2, dim=0)):.3f}")
     assert rel < REL_UPDATE
+
+
+@pytest.mark.slow
+def test_two_processes_evaluate_periodically_and_after_training(tiny_set, tmp_path):
+    """The val evaluations (best checkpoint hook) and the final evaluation in 2 ranks: rank 0 writes the COCO
+    results of every image; the kept weights are the same on both ranks (rank 0's, broadcast)."""
+    cfg = _dist_cfg(tiny_set, tmp_path)
+    D.train(cfg, num_processes=2, registrations=tiny_set["registrations"], final_eval=tiny_set["dataset"],
+            val_results=tiny_set["dataset"])
+    results = json.loads((tmp_path / "eval" / "inference" / "coco_instances_results.json").read_text())
+    assert {r["image_id"] for r in results} <= {1, 2, 3, 4}
+    schedule = json.loads((tmp_path / "eval" / "schedule.json").read_text())
+    assert schedule["iterations_trained"] == 2 and schedule["kept"] in ("best", "last")
+    assert (tmp_path / "eval" / "inference_val" / "coco_instances_results.json").is_file()
+    assert not [p for p in (tmp_path / "eval").rglob("*rank*")]
+
+
+def _dist_cfg(tiny_set, tmp_path):
+    cfg = tiny_set["base"].clone()
+    cfg.defrost()
+    cfg.OUTPUT_DIR = str(tmp_path / "eval")
+    cfg.DATASETS.TEST = (tiny_set["dataset"],)
+    cfg.TEST.EVAL_PERIOD = 2  # one val evaluation (after the last step) and its best-checkpoint check
+    cfg.freeze()
+    return cfg

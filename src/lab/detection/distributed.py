@@ -121,6 +121,10 @@ def launch(main_func, num_processes: int, *, device: str = "cpu", args: tuple = 
     if run is not None:  # torchrun started this process: it is one rank (single- or multi-node)
         import torch.distributed as dist
 
+        if int(num_processes) not in (1, run["world_size"]):
+            logging.getLogger(__name__).warning("torchrun started %d ranks; num_processes=%s is ignored",
+                                                run["world_size"], num_processes)
+
         if not dist.is_initialized():
             backend = backend_for(device)
             if backend == "gloo":
