@@ -208,7 +208,7 @@ stages:
         - detection.link_scratch
         - detection.part
         - detection.profile
-        - detection.num_gpus
+        - detection.num_processes
         - detection.coco_root
         - detection.models_dir
         - detection.metrics_dir
@@ -277,7 +277,7 @@ stages:
         - detection.link_scratch
         - detection.part
         - detection.profile
-        - detection.num_gpus
+        - detection.num_processes
         - detection.coco_root
         - detection.models_dir
         - detection.metrics_dir
@@ -531,7 +531,7 @@ stages:
       - detection.num_threads
       - detection.init
       - detection.profile
-      - detection.num_gpus
+      - detection.num_processes
       - detection.coco_root
       - detection.train_split
       - detection.val_split

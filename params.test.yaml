@@ -35,8 +35,11 @@ detection:
       max_iter: {dataset1: 2, dataset2: 2}   # fixed iterations instead of the time budget
       iter_factor: {R50-FPN: 1.0, X101: 1.0, X101-FPN: 1.0, RegNetY-400MF-FPN: 1.0}
       budget_s: {dataset1: null, dataset2: null}
+      epochs: {sdi: 1}      # a real root in the test (tests/test_dag.py): a pass over its pictures, at least 2 steps
+      min_iter: 2
       eval_points: 0
-      dataset_opts: {dataset2: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 160, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 160}}
+      dataset_opts: {dataset2: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 160, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 160},
+                     sdi: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 176, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 176}}
       opts: {INPUT.MIN_SIZE_TRAIN: [128], INPUT.MAX_SIZE_TRAIN: 160, INPUT.MIN_SIZE_TEST: 128, INPUT.MAX_SIZE_TEST: 160,
              MODEL.RPN.POST_NMS_TOPK_TRAIN: 64, MODEL.RPN.POST_NMS_TOPK_TEST: 16, MODEL.ROI_HEADS.BATCH_SIZE_PER_IMAGE: 16,
              MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS: [32, 32], SOLVER.WARMUP_ITERS: 1}

@@ -185,7 +185,7 @@ detection:
     RegNetY-400MF-FPN_dataset2: {backbone: RegNetY-400MF-FPN, dataset: dataset2, init: dataset1}
   link_scratch: true         # each chain model's stage also trains its twin from scratch on the same budget (the link's worth, `link` in its metrics)
   profile: cpu               # a key of `profiles`
-  num_gpus: 1                # > 1: Detectron-2's launch (torch.distributed)
+  num_processes: 1           # > 1: training as N processes through torch.distributed (gloo on a CPU, NCCL on GPUs; lab.detection.distributed)
   coco_root: *coco
   models_dir: data/models            # -> data/models/<backbone>_<dataset>/
   metrics_dir: reports/metrics       # -> 03_detectron2_<backbone>_<dataset>.json

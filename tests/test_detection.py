@@ -165,8 +165,8 @@ def test_config_schema_names_missing_unknown_and_mistyped_keys():
     del p["profiles"]["cpu"]["budget_s"]
     with pytest.raises(ConfigError, match="budget_s"):
         _load(p)
-    with pytest.raises(ConfigError, match="num_gpus"):
-        _load({**PARAMS, "num_gpus": "two"})
+    with pytest.raises(ConfigError, match="num_processes"):
+        _load({**PARAMS, "num_processes": "two"})
     with pytest.raises(ConfigError, match="detection'.*profile 'gpu'"):
         _load({**PARAMS, "profile": "gpu"})
     with pytest.raises(ConfigError, match="part must be"):
@@ -292,7 +292,7 @@ def test_backbone_trains_two_iterations(backbone, tiny, tmp_path):
     assert MetadataCatalog.get(name).keypoint_flip_map == [("left_grasp", "right_grasp")]
     cfg = D.build_config(backbone, _tiny_cfg(tiny), dataset=None, overrides={"DATASETS.TRAIN": (name,)},
                          output_dir=tmp_path)
-    D.train(cfg, registrations=[(name, str(js), "/")], num_gpus=1)
+    D.train(cfg, registrations=[(name, str(js), "/")], num_processes=1)
     hist = json.loads((tmp_path / "loss_history.json").read_text())
     assert len(hist["total_loss"]) == 2 and all(np.isfinite(v) for _, v in hist["total_loss"])
     assert "loss_keypoint" in hist and "loss_mask" in hist
@@ -564,7 +564,7 @@ def test_bf16_step_losses_finite_and_close_to_fp32(tiny, tmp_path):
 
 def test_fp32_fallback_trains(tiny, tmp_path):
     cfg, regs = _tiny_d2cfg(tiny, tmp_path, "f", precision="fp32", channels_last=False)
-    D.train(cfg, registrations=regs, num_gpus=1)
+    D.train(cfg, registrations=regs, num_processes=1)
     hist = json.loads((tmp_path / "f" / "loss_history.json").read_text())
     assert len(hist["total_loss"]) == 2 and all(np.isfinite(v) for _, v in hist["total_loss"])
 
@@ -576,7 +576,7 @@ def test_second_training_run_is_identical(tiny, tmp_path):
     runs = []
     for name in ("a", "b"):
         cfg, regs = _tiny_d2cfg(tiny, tmp_path, name)
-        D.train(cfg, registrations=regs, num_gpus=1)
+        D.train(cfg, registrations=regs, num_processes=1)
         runs.append((json.loads((tmp_path / name / "loss_history.json").read_text()),
                      torch.load(tmp_path / name / "model_final.pth", map_location="cpu", weights_only=False)["model"]))
     (ha, wa), (hb, wb) = runs
@@ -639,7 +639,7 @@ def test_robot_backbone_config_builds_and_trains_two_iterations(tiny, tmp_path):
     assert sum(p.numel() for p in trunk.parameters()) < 0.2 * n_r50
     assert any(isinstance(m, torch.nn.GroupNorm) for m in trunk.modules())
     c, regs = _tiny_d2cfg(tiny, tmp_path, "regnet", precision="fp32", backbone="RegNetY-400MF-FPN")
-    D.train(c, registrations=regs, num_gpus=1)
+    D.train(c, registrations=regs, num_processes=1)
     hist = json.loads((tmp_path / "regnet" / "loss_history.json").read_text())
     assert len(hist["total_loss"]) == 2 and all(np.isfinite(v) for _, v in hist["total_loss"])
     assert "MODEL.REGNETS" in (tmp_path / "regnet" / "config.yaml").read_text().replace("\n  REGNETS:", "MODEL.REGNETS")

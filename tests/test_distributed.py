@@ -207,7 +207,9 @@ def test_only_rank_0_wrote(runs):
     assert r1["writes"] == []
     assert any(w.endswith("model_final.pth") for w in r0["writes"])
     names = {p.name for p in runs[2]["dir"].iterdir()}
-    assert names == {p.name for p in runs[1]["dir"].iterdir()}  # the same files as one process writes
+    # the same files as one process writes (log.txt: Detectron-2's logger writes it only where no earlier test of
+    # this pytest process set the logger up, as the spawned ranks always do)
+    assert names - {"log.txt"} == {p.name for p in runs[1]["dir"].iterdir()} - {"log.txt"}
     assert {"model_final.pth", "metrics.json", "schedule.json", "losses.csv", "config.yaml"} <= names
 
 

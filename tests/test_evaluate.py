@@ -109,7 +109,7 @@ def test_sim_to_real_skipped_without_pictures_and_run_with(model, real_coco, tmp
     m = offline.sim_to_real(cfg, dcfg, progress=False)
     assert m["skipped"] and "convert.sdi_root" in m["how_to_enable"] and len(offline.gap_table(m)) == 0
     assert json.loads((tmp_path / "sim2real" / "skipped.json").read_text()) == m  # the stage's out exists
-    # only test has pictures: it is used, and the note says why
+    # only test has pictures: it is used (sim2real.splits: test first, its render layouts dropped when given)
     root = make_strawdi_root(tmp_path / "S2", per_split={"test": 1})
     cv.convert_sources({"sdi": {"format": "sdi-root", "root": str(root)}}, out_dir=cfg.coco_root, fractions={"test": 1},
                        seed=0, margin=1.0, skip_bad=False, label_min_iou=0.3)
@@ -117,7 +117,7 @@ def test_sim_to_real_skipped_without_pictures_and_run_with(model, real_coco, tmp
     (tmp_path / "metrics" / "03_detectron2_R50-FPN_dataset2.json").write_text(json.dumps(
         {"coco": {"bbox": {"AP": 40.0}}, "p2": {"all": {"map50": 60.0}}}))
     m = offline.sim_to_real(cfg, dcfg, progress=False)
-    assert not m["skipped"] and m["split"] == "test" and "val has no pictures" in m["note"]
+    assert not m["skipped"] and m["split"] == "test" and "not checked against the render layouts" in m["note"]
     t = offline.gap_table(m)
     row = t.loc[("R50-FPN", "box AP")]
     assert row["renders"] == 40.0 and row["gap"] == pytest.approx(row["real"] - 40.0)

@@ -197,7 +197,7 @@ class DetectionConfig:
     chain: dict[str, ModelSpec] = MISSING
     link_scratch: bool = MISSING     # each chain model also trained from scratch on its schedule: what its start is worth
     profile: str = MISSING           # a key of profiles
-    num_gpus: int = MISSING
+    num_processes: int = MISSING     # training processes (torch.distributed: gloo on a CPU, NCCL on GPUs); 1: this process
     coco_root: str = MISSING
     models_dir: str = MISSING
     metrics_dir: str = MISSING

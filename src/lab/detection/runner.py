@@ -290,7 +290,7 @@ def train_and_evaluate(cfg: DetectionConfig, *, overrides: dict | None = None, t
                       "TEST.EVAL_PERIOD": sch["eval_period"]})
     d2cfg = build_config(backbone, cfg, dataset=dataset, overrides=overrides, output_dir=out_dir)
     t0 = time.perf_counter()
-    train(d2cfg, registrations=regs, coco_root=None, num_gpus=cfg.num_gpus, final_eval=eval_name, val_results=val_name)
+    train(d2cfg, registrations=regs, coco_root=None, num_processes=cfg.num_processes, final_eval=eval_name, val_results=val_name)
     wall = time.perf_counter() - t0  # includes the periodic and the final evaluations
     kept = read_json(out_dir / "schedule.json")
     op = operating_point(val_json, out_dir / "inference_val" / "coco_instances_results.json", match_iou=cfg.match_iou)

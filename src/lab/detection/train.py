@@ -158,10 +158,19 @@ def best_checkpoint_hook_class():
                 self.evals_since_best = 0 if self.best_iter != before else self.evals_since_best + 1
 
         def after_step(self):
+            from detectron2.utils import comm
+
             super().after_step()  # a periodic evaluation (the last one, at the end, runs in after_train)
-            if self.patience and self.best_iter is not None and self.evals_since_best >= self.patience:
-                raise EarlyStop(f"early stop at iteration {self.trainer.iter + 1}: val {BEST_METRIC} has not improved "
-                                f"on {self.best_metric:.2f} (iteration {self.best_iter + 1}) for {self.patience} evaluations")
+            next_iter = self.trainer.iter + 1
+            if not (self._period > 0 and next_iter % self._period == 0 and next_iter != self.trainer.max_iter):
+                return
+            stop = bool(self.patience and self.best_iter is not None and self.evals_since_best >= self.patience)
+            if comm.get_world_size() > 1:  # rank 0 holds the val metric: every rank stops with it
+                stop = bool(comm.all_gather(stop)[0])
+            if stop:
+                best = "" if self.best_iter is None else f" on {self.best_metric:.2f} (iteration {self.best_iter + 1})"
+                raise EarlyStop(f"early stop at iteration {next_iter}: val {BEST_METRIC} has not improved{best} "
+                                f"for {self.patience} evaluations")
 
     return BestAndEarlyStop
 
