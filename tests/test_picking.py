@@ -38,7 +38,7 @@ def test_depth_window_ignores_holes_and_uses_half_window():
 def test_params_hold_the_stage_thresholds():
     p = load_params("detection")["picking"]
     assert set(p) == {"keypoint_visible_thresh", "offset_ratio", "depth_half_window_px", "depth_margin_ratio",
-                      "depth_quantiles", "depth_axis_offset_ratio"}
+                      "depth_quantiles", "depth_axis_offset_ratio", "top_fallback_thresh"}
     assert 0 <= p["depth_quantiles"][0] <= p["depth_quantiles"][1] <= 1 and p["depth_margin_ratio"] > 0
     with pytest.raises(TypeError, match="half_window"):
         P.picking_geometry(_kps(), score_thresh=0.05, offset_ratio=0.25)  # no default of its own

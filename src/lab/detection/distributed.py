@@ -21,10 +21,10 @@ import logging
 import os
 from datetime import timedelta
 
-__all__ = ["DEFAULT_TIMEOUT", "backend_for", "launch", "torchrun_env"]
+__all__ = ["PROCESS_GROUP_TIMEOUT", "backend_for", "launch", "torchrun_env"]
 
 #: how long a rank waits for the others (Detectron-2's default)
-DEFAULT_TIMEOUT = timedelta(minutes=30)
+PROCESS_GROUP_TIMEOUT = timedelta(minutes=30)
 
 
 def backend_for(device: str) -> str:
@@ -54,7 +54,7 @@ def torchrun_env(environ=None) -> dict | None:
 
 
 def _setup_comm(*, rank: int, local_rank: int, world_size: int, local_world_size: int, backend: str,
-                init_method: str, timeout=DEFAULT_TIMEOUT) -> None:
+                init_method: str, timeout=PROCESS_GROUP_TIMEOUT) -> None:
     """Join the process group and make Detectron-2's per-machine group, as ``detectron2.engine.launch`` does."""
     import torch
     import torch.distributed as dist
@@ -111,7 +111,7 @@ def _cpu_worker(local_rank, main_func, num_processes, init_method, args, timeout
         dist.destroy_process_group()
 
 
-def launch(main_func, num_processes: int, *, device: str = "cpu", args: tuple = (), timeout=DEFAULT_TIMEOUT) -> None:
+def launch(main_func, num_processes: int, *, device: str = "cpu", args: tuple = (), timeout=PROCESS_GROUP_TIMEOUT) -> None:
     """Run ``main_func(*args)`` as ``num_processes`` ranks on this machine (1: in this process), or as
     this process's rank under ``torchrun``. ``device``: the model's (``cfg.MODEL.DEVICE``); CUDA with
     enough GPUs goes through Detectron-2's ``launch`` (NCCL), a CPU through gloo."""
