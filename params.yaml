@@ -216,6 +216,10 @@ detection:
     depth_quantiles: [0.25, 0.75]   # the berry's depth range: these quantiles of its mask's (else box's) valid depths
     depth_axis_offset_ratio: 0.3    # else the berry's: near surface + this x length (val split: picking z - near, median 0.28)
     top_fallback_thresh: null       # picking key-point score below this: the berry's mask / box top instead (null: off; issue 30)
+    # an unseen picking key-point (score <= keypoint_visible_thresh): its top + axis estimate (true) or where the
+    # heat-map puts it (false). Chosen on val (R50-FPN, Dataset-1 val predictions, the robot's rule): kept, mean 3-D
+    # error 14.8 mm, p95 29.8, 21 % over 20 mm; estimated, 19.9 / 45.0 / 38 % (the visibility flag is unchanged)
+    estimate_unseen: false
   targets:                   # what the cpu profile aims at on the 2-core lab machine (issue 11; lab.detection.targets)
     model: R50-FPN_dataset1  # the model the per-metric targets below apply to, whole test split
     metrics:                 # a metric path in its metrics file, >= or <=, the target

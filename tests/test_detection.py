@@ -741,3 +741,30 @@ def test_a_chain_model_starts_from_the_earlier_model_and_measures_its_link(train
     assert json.loads(D.metrics_path(cfg).read_text())["link"] == link
     row = D.summary_metrics([m])["models"]["R50-FPN_tiny"]
     assert row["link"] == link and row["init"] == "dataset1"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backbone", list(D.BACKBONES))
+def test_the_paper_profile_trains_two_iterations(backbone, tiny, tmp_path):
+    """Issue 32: P1's `paper` profile (its full heads, batch 4, its warm-up and LR steps as fractions of the
+    schedule) builds and trains on a CPU for 2 iterations, its iterations overridden; only the input size is
+    the tiny set's (128 px) and the data loader runs in this process."""
+    p = copy.deepcopy(PARAMS)
+    p.update(dataset="tiny", profile="paper", seed=1, coco_root=str(tiny / "coco"), models_dir=str(tmp_path / "m"),
+             metrics_dir=str(tmp_path / "x"))
+    p["profiles"]["paper"]["max_iter"] = {"tiny": 2}
+    cfg = _load(p)
+    js = tiny / "coco" / "tiny" / "train.json"
+    from lab.datasets import register_coco_split
+
+    name = register_coco_split("tiny_paper_train", js, "/")
+    d2 = D.build_config(backbone, cfg, dataset=None, output_dir=tmp_path / backbone, overrides={
+        "DATASETS.TRAIN": (name,), "INPUT.MIN_SIZE_TRAIN": (128,), "INPUT.MAX_SIZE_TRAIN": 160,
+        "DATALOADER.NUM_WORKERS": 0, "SOLVER.WARMUP_ITERS": 1})
+    paper = PARAMS["profiles"]["paper"]
+    assert d2.SOLVER.IMS_PER_BATCH == paper["opts"]["SOLVER.IMS_PER_BATCH"] and d2.SOLVER.MAX_ITER == 2
+    assert d2.MODEL.ROI_KEYPOINT_HEAD.CONV_DIMS == (512,) * 8 and d2.STRAWBERRY.PATIENCE == paper["patience"]
+    D.train(d2, registrations=[(name, str(js), "/")], num_processes=1)
+    hist = json.loads((tmp_path / backbone / "loss_history.json").read_text())
+    assert len(hist["total_loss"]) == 2 and all(np.isfinite(v) for _, v in hist["total_loss"])
+    assert (tmp_path / backbone / "model_final.pth").is_file()

@@ -312,13 +312,17 @@ def test_the_evaluation_and_the_robot_loop_give_the_same_3d_points(tmp_path):
                            axis_offset_ratio=pk["depth_axis_offset_ratio"], depth_lookup=lambda im: (depth, cam))
     rows = out["rows"]   # matched by score: A, B, C
     assert [round(r["pick_kp_score"], 2) for r in rows] == [0.9, 0.01, 0.9] and len(cands) == 3
-    assert [r["picking_estimated"] for r in rows] == [False, True, False]
+    est = load_params("detection")["picking"]["estimate_unseen"]  # the low-score picking point: estimated or kept
+    assert [r["picking_estimated"] for r in rows] == [False, est, False]
     for c, r in zip(cands, rows[:2]):   # (the envelope may still skip them: this rig is the identity)
         assert c.position is not None and r["reject_reason"] is None and not (c.skip or "").startswith(("no ", "depth"))
         assert np.allclose(c.position, r["pick_xyz"], rtol=0, atol=1e-12)
     # A: 15 peduncle pixels >= robot.min_valid_px 13: the peduncle's depth; B: the estimated pixel on its peduncle
     assert rows[0]["depth_source"] == "picking_point" and rows[0]["pick_xyz"][2] == pytest.approx(0.41)
-    assert rows[1]["pick_xyz"][2] == pytest.approx(0.51) and rows[1]["pick_rule_err_px"] == pytest.approx(0.0)
+    if est:
+        assert rows[1]["pick_xyz"][2] == pytest.approx(0.51) and rows[1]["pick_rule_err_px"] == pytest.approx(0.0)
+    else:  # kept where the heat-map puts it: the rule's pixel is the raw key-point
+        assert rows[1]["pick_rule_err_px"] == pytest.approx(rows[1]["pick_err_px"])
     assert rows[1]["pick_err_px"] > 15    # the raw key-point (P1's key-point error) is kept as it was
     # C: no depth of its own, mulch all around: rejected by both, never 1.20 m
     assert cands[2].position is None and cands[2].skip.startswith("no valid depth on the berry's box; the picking window's 1.200 m")

@@ -38,7 +38,7 @@ def test_depth_window_ignores_holes_and_uses_half_window():
 def test_params_hold_the_stage_thresholds():
     p = load_params("detection")["picking"]
     assert set(p) == {"keypoint_visible_thresh", "offset_ratio", "depth_half_window_px", "depth_margin_ratio",
-                      "depth_quantiles", "depth_axis_offset_ratio", "top_fallback_thresh"}
+                      "depth_quantiles", "depth_axis_offset_ratio", "top_fallback_thresh", "estimate_unseen"}
     assert 0 <= p["depth_quantiles"][0] <= p["depth_quantiles"][1] <= 1 and p["depth_margin_ratio"] > 0
     with pytest.raises(TypeError, match="half_window"):
         P.picking_geometry(_kps(), score_thresh=0.05, offset_ratio=0.25)  # no default of its own
@@ -71,6 +71,10 @@ def test_unseen_picking_point_estimated_from_top_and_axis():
     assert not g["picking_visible"] and g["picking_estimated"]
     assert g["picking_px"] == pytest.approx([50.0, 30 - 0.25 * 40])
     assert g["picking_xyz"] is None
+    # estimate_unseen false (params.yaml's, chosen on val): the heat-map's own location, still flagged unseen
+    g = _geo(_kps(pick=(47, 12, 0.0)), estimate_unseen=False)
+    assert not g["picking_visible"] and not g["picking_estimated"] and g["picking_source"] == "keypoint"
+    assert g["picking_px"] == [47.0, 12.0]
 
 
 def test_tilted_berry_axis_and_pca_fallback():

@@ -310,6 +310,7 @@ def picking_geometry(
     offset_ratio: float,
     depth_rule: dict | None = None,
     top_fallback_thresh: float | None = None,
+    estimate_unseen: bool = True,
 ) -> dict:
     """Picking point, approach axis and grasp points of one instance.
 
@@ -330,6 +331,9 @@ def picking_geometry(
     picking key-point scoring at most this is replaced by the berry's top -- the mask's top (the mean column of
     its top row), else the box's top-edge midpoint (the StrawDI annotations' picking point), else the usual
     top + axis estimate; ``picking_source`` says which.
+    estimate_unseen : an unseen picking key-point (score at most ``score_thresh``) is replaced by the top + axis
+    estimate (True), or kept where the heat-map puts it (False: ``detection.picking.estimate_unseen``, chosen on
+    val); ``picking_visible`` is False either way.
 
     Returns a dict of plain values:
     ``picking_px`` [u, v]; ``picking_visible`` (bool); ``picking_estimated`` (bool: the
@@ -365,7 +369,7 @@ def picking_geometry(
     picking_estimated = False
     if picking_visible:
         picking_px = xy[_PICK].copy()
-    elif axis_px is not None and (seen[_TOP] or mask is not None):
+    elif estimate_unseen and axis_px is not None and (seen[_TOP] or mask is not None):
         if seen[_TOP]:
             top = xy[_TOP]
         else:  # the mask point furthest against the axis

@@ -21,7 +21,7 @@ through :mod:`lab.detection.backbones`; lab file keypoint_rcnn_RegNetY_400MF_FPN
 
 >>> picking = {"keypoint_visible_thresh": 0.5, "offset_ratio": 0.25, "depth_half_window_px": 2,
 ...            "depth_margin_ratio": 0.5, "depth_quantiles": [0.25, 0.75], "depth_axis_offset_ratio": 0.3,
-...            "top_fallback_thresh": None}
+...            "top_fallback_thresh": None, "estimate_unseen": False}
 >>> load_config(PickingConfig, picking, section="detection.picking").depth_half_window_px
 2
 >>> load_config(PickingConfig, {**picking, "offset": 0.1}, section="detection.picking")
@@ -140,6 +140,7 @@ class PickingConfig:
     depth_quantiles: list[float] = MISSING     # the berry's depth range: these quantiles of its mask's depths
     depth_axis_offset_ratio: float = MISSING   # berry-derived depth: near surface + this x its length
     top_fallback_thresh: Optional[float] = MISSING  # picking key-point score below this: the mask / box top instead (null: off)
+    estimate_unseen: bool = MISSING             # an unseen picking key-point: top + axis estimate (true) or kept (false)
 
 
 @dataclass

@@ -317,13 +317,16 @@ def picking_rule_of_params(path=None) -> dict:
             "min_valid_px": int(rb["min_valid_px"]),
             "depth_range_m": None if rb["depth_range_m"] is None else [float(v) for v in rb["depth_range_m"]],
             # the key-point score gate with the berry's top as the fallback (issue 30; absent / null: off)
-            "top_fallback_thresh": None if pk.get("top_fallback_thresh") is None else float(pk["top_fallback_thresh"])}
+            "top_fallback_thresh": None if pk.get("top_fallback_thresh") is None else float(pk["top_fallback_thresh"]),
+            # an unseen picking key-point: estimated from top + axis, or kept where the heat-map puts it
+            "estimate_unseen": bool(pk.get("estimate_unseen", True))}
 
 
 def _split_rule(rule: dict) -> tuple[dict, dict]:
     """A :func:`picking_rule_of_params` dict -> (picking_geometry's keywords, its ``depth_rule``)."""
     geo = {k: rule[k] for k in ("score_thresh", "offset_ratio", "half_window")}
     geo["top_fallback_thresh"] = rule.get("top_fallback_thresh")
+    geo["estimate_unseen"] = bool(rule.get("estimate_unseen", True))
     return geo, {k: rule[k] for k in ("margin_ratio", "quantiles", "axis_offset_ratio", "min_valid_px", "depth_range_m")}
 
 
@@ -379,9 +382,9 @@ def picking_errors(coco_gt, results: list, *, match_iou: float, half_window: int
     rule = {"half_window": half_window, "margin_ratio": margin_ratio, "quantiles": quantiles,
             "axis_offset_ratio": axis_offset_ratio,
             **{k: g[k] for k in ("score_thresh", "offset_ratio", "min_valid_px", "depth_range_m")},
-            "top_fallback_thresh": g.get("top_fallback_thresh")}
+            "top_fallback_thresh": g.get("top_fallback_thresh"), "estimate_unseen": bool(g.get("estimate_unseen", True))}
     # the annotated key-points: seen where labelled (v 1, 2), whatever the score gates of the predictions
-    rule_gt = {**rule, "score_thresh": 0.0, "top_fallback_thresh": None}
+    rule_gt = {**rule, "score_thresh": 0.0, "top_fallback_thresh": None, "estimate_unseen": True}
     rows = []
     for img_id in sorted(coco_gt.getImgIds()):
         pairs, _, _ = match_image(coco_gt, results, img_id, min_iou=match_iou)

@@ -170,7 +170,7 @@ def _geometry_in_window(kp: np.ndarray, mask: np.ndarray | None, box, *, depth, 
                                      **rule)
         g["picking_px"] = (np.asarray(g["picking_px"], dtype=float) + off[:2]).tolist()
         return g
-    if not kp[KEYPOINT_NAMES.index("picking_point"), 2] > rule["score_thresh"]:
+    if rule.get("estimate_unseen", True) and not kp[KEYPOINT_NAMES.index("picking_point"), 2] > rule["score_thresh"]:
         # the picking pixel is estimated (top + axis): the window must hold it and its depth window too
         g = picking.picking_geometry(kp - off, mask=None if mask is None else mask[y0:y1, x0:x1], box=shifted(box),
                                      **rule)
@@ -192,7 +192,8 @@ def _params_rule() -> dict:
 
     path = project_root() / "params.yaml"
     geo, depth_rule = _params_rule_of(str(path), path.stat().st_mtime_ns)
-    return {"depth_rule": dict(depth_rule), "top_fallback_thresh": dict(geo)["top_fallback_thresh"]}
+    return {"depth_rule": dict(depth_rule), "top_fallback_thresh": dict(geo)["top_fallback_thresh"],
+            "estimate_unseen": dict(geo)["estimate_unseen"]}
 
 
 @functools.lru_cache(maxsize=4)
@@ -240,6 +241,7 @@ def predict_instances(predictor, rgb: np.ndarray, *, depth: np.ndarray | None = 
                 offset_ratio=float(st.PICKING_OFFSET_RATIO))
     params_rule = _params_rule()
     rule["top_fallback_thresh"] = params_rule["top_fallback_thresh"]   # the key-point score gate (issue 30; None: off)
+    rule["estimate_unseen"] = params_rule["estimate_unseen"]           # an unseen picking key-point: estimated or kept
     if depth is not None:
         rule["depth_rule"] = params_rule["depth_rule"] if depth_rule is None else dict(depth_rule)
     res = []
