@@ -7,6 +7,7 @@ kill mid-pick) are killed in ``finally``. The measured figures are printed (``py
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections import Counter
 import os
@@ -1058,51 +1059,52 @@ def _drop_open_connections(srv):
         sock.shutdown(socket.SHUT_RDWR)
 
 
+@contextlib.contextmanager
+def _server_dropping_during_fsync(tmp_path, monkeypatch, *, request_timeout_s: float, n_targets: int):
+    """A server on a fresh fsynced pick log with ``n_targets`` queued, whose every armed fsync takes 1 s and
+    first drops the open connections: yields (queue, server, plain proxy, the list that arms the next fsync)."""
+    cfg = _cfg(request_timeout_s=request_timeout_s)
+    holder = {}
+    armed = _slow_fsync(monkeypatch, 1.0, before=lambda: _drop_open_connections(holder["srv"]))
+    with robot.PickLog(tmp_path / "log.jsonl", frames="R", model="m", fsync="every") as log:
+        q = robot.TargetQueue.from_config(cfg, log=log)
+        _offer_grid(q, n_targets)
+        with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
+            holder["srv"] = srv
+            yield q, srv, c, armed
+
+
 def test_a_retry_during_a_1s_fsync_waits_for_the_first_answer_and_runs_once(tmp_path, monkeypatch):
     """The connection drops while the claim's record is fsynced (1 s): the stdlib client
     retries at once on a new connection, which waits for the first call's answer (never
     written: its connection is gone) and gets it; the claim ran once."""
-    cfg = _cfg(request_timeout_s=3.0)
-    holder = {}
-    armed = _slow_fsync(monkeypatch, 1.0, before=lambda: _drop_open_connections(holder["srv"]))
-    with robot.PickLog(tmp_path / "log.jsonl", frames="R", model="m", fsync="every") as log:
-        q = robot.TargetQueue.from_config(cfg, log=log)
-        _offer_grid(q, 4)
-        with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
-            holder["srv"] = srv
-            runs = []
-            claim = q.claim
-            monkeypatch.setattr(q, "claim", lambda **kw: runs.append(kw["via"]) or claim(**kw))
-            for call in (c.get_next_target_id, c.get_next_pose):
-                armed.append(1)
-                t0 = time.perf_counter()
-                answer = call()
-                waited = time.perf_counter() - t0
-                assert not armed and waited >= 1.0
-            tid, pose = q.served[0], answer
-            assert runs == ["get_next_target_id", "get_next_pose"] and list(q.served) == [tid, tid + 1]
-            assert srv.replays == 2 and pose != robot.P2_EMPTY_POSE
-            assert c.get_last_target_id() == tid + 1            # P2's target moved to the retry's connection
-            armed.append(1)                                     # a report's record, the same way
-            assert c.report_result(tid, "picked") is True and srv.replays == 3 and q.results[tid] == "picked"
+    with _server_dropping_during_fsync(tmp_path, monkeypatch, request_timeout_s=3.0, n_targets=4) as (q, srv, c, armed):
+        runs = []
+        claim = q.claim
+        monkeypatch.setattr(q, "claim", lambda **kw: runs.append(kw["via"]) or claim(**kw))
+        for call in (c.get_next_target_id, c.get_next_pose):
+            armed.append(1)
+            t0 = time.perf_counter()
+            answer = call()
+            waited = time.perf_counter() - t0
+            assert not armed and waited >= 1.0
+        tid, pose = q.served[0], answer
+        assert runs == ["get_next_target_id", "get_next_pose"] and list(q.served) == [tid, tid + 1]
+        assert srv.replays == 2 and pose != robot.P2_EMPTY_POSE
+        assert c.get_last_target_id() == tid + 1            # P2's target moved to the retry's connection
+        armed.append(1)                                     # a report's record, the same way
+        assert c.report_result(tid, "picked") is True and srv.replays == 3 and q.results[tid] == "picked"
     print(f"\nretry during a 1 s fsync: {len(runs)} calls run once each, {srv.replays} answers replayed")
 
 
 def test_a_retry_whose_first_call_outlasts_the_wait_gets_a_fault_not_a_second_run(tmp_path, monkeypatch):
-    cfg = _cfg(request_timeout_s=0.3)
-    holder = {}
-    armed = _slow_fsync(monkeypatch, 1.0, before=lambda: _drop_open_connections(holder["srv"]))
-    with robot.PickLog(tmp_path / "log.jsonl", frames="R", model="m", fsync="every") as log:
-        q = robot.TargetQueue.from_config(cfg, log=log)
-        _offer_grid(q, 2)
-        with robot.TargetServer.from_config(q, cfg) as srv, _plain_proxy(srv) as c:
-            holder["srv"] = srv
-            armed.append(1)
-            with pytest.raises(xmlrpc.client.Fault) as exc:
-                c.get_next_target_id()
-            assert exc.value.faultCode == robot.FAULT_BUSY and "still running" in exc.value.faultString
-            time.sleep(1.0)
-            assert len(q.served) == 1 and q.in_flight() == 1     # run once; its lease brings it back if unused
+    with _server_dropping_during_fsync(tmp_path, monkeypatch, request_timeout_s=0.3, n_targets=2) as (q, srv, c, armed):
+        armed.append(1)
+        with pytest.raises(xmlrpc.client.Fault) as exc:
+            c.get_next_target_id()
+        assert exc.value.faultCode == robot.FAULT_BUSY and "still running" in exc.value.faultString
+        time.sleep(1.0)
+        assert len(q.served) == 1 and q.in_flight() == 1     # run once; its lease brings it back if unused
 
 
 def test_two_p2_programs_on_one_host_without_client_id_one_dropping_pick_every_berry_once(monkeypatch):
